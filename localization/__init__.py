@@ -1,0 +1,9 @@
+"""Landmark-based stereo self-localization (Bais et al.): rig, estimators, uncertainty.
+
+Pure numpy (OpenCV only in :mod:`localization.vision`); usable on a real robot.
+"""
+from .geometry import angle_residual, pose_residual, robot_to_world, world_to_robot, wrap_angle
+from .rig import StereoRig
+
+__all__ = ["StereoRig", "wrap_angle", "angle_residual", "pose_residual", "world_to_robot",
+           "robot_to_world"]

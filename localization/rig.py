@@ -1,0 +1,145 @@
+"""The pivoted stereo rig: camera parameters and the exact forward projection.
+
+Head frame: origin at the stereo centre, on the vertical pan axis at ``(xc, 0,
+cam_height)`` in the robot frame; X along the (parallel) optical axes, Y left,
+Z up. The left camera sits at head ``Y = +b/2``, the right at ``-b/2``. Image u
+points right (opposite to Y), v down (opposite to Z); pixel *centres* are at
+integer coordinates. A head point is rotated by the pan angle ``phi`` (counter-
+clockwise about Z) and shifted by ``xc`` (and ``cam_height``) into the robot
+frame.
+
+This module is the single source of truth for f, b, o_u, o_v and x_c: the MuJoCo
+scene is built from a ``StereoRig`` and the estimators read the same object.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import world_to_robot
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """Parameters of an ideal, rectified, pivoted stereo pair.
+
+    Attributes:
+        f: focal length in pixels (both cameras, square pixels).
+        baseline: distance between the optical centres (m).
+        ou, ov: principal point (pixels; pixel centres at integers).
+        xc: forward offset of the pan axis from the robot centre (m).
+        cam_height: height of the optical centres above the ground (m).
+        width, height: image size in pixels.
+        min_disparity: observations with ``u_l - u_r`` at or below this (pixels)
+            are geometrically unusable and flagged invalid by the estimators.
+    """
+
+    f: float
+    baseline: float
+    ou: float
+    ov: float
+    xc: float
+    cam_height: float
+    width: int = 320
+    height: int = 240
+    min_disparity: float = 2.0
+
+    def __post_init__(self):
+        for name in ("f", "baseline", "ou", "ov", "xc", "cam_height", "min_disparity"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise ValueError(f"StereoRig.{name} must be a finite number, got {v!r}")
+        if self.f <= 0:
+            raise ValueError(f"StereoRig.f must be > 0 pixels, got {self.f}")
+        if self.baseline <= 0:
+            raise ValueError(f"StereoRig.baseline must be > 0 m, got {self.baseline}")
+        if self.min_disparity < 0:
+            raise ValueError(f"StereoRig.min_disparity must be >= 0, got {self.min_disparity}")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v <= 0:
+                raise ValueError(f"StereoRig.{name} must be a positive integer, got {v!r}")
+
+    @classmethod
+    def from_fovy(cls, fovy_deg, baseline, xc, cam_height, width=320, height=240, **kwargs):
+        """Rig whose cameras have MuJoCo's vertical field of view ``fovy_deg``.
+
+        ``f = (H/2) / tan(fovy/2)``, principal point at the image centre in the
+        pixel-centre convention, ``((W-1)/2, (H-1)/2)``.
+        """
+        if not (0.0 < float(fovy_deg) < 180.0):
+            raise ValueError(f"fovy_deg must be in (0, 180), got {fovy_deg}")
+        f = (height / 2.0) / math.tan(math.radians(fovy_deg) / 2.0)
+        return cls(f=f, baseline=float(baseline), ou=(width - 1) / 2.0, ov=(height - 1) / 2.0,
+                   xc=float(xc), cam_height=float(cam_height), width=int(width),
+                   height=int(height), **kwargs)
+
+    @property
+    def fovy_deg(self) -> float:
+        """Vertical field of view (degrees) that MuJoCo needs for this f and height."""
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.f))
+
+    @property
+    def hfov(self) -> float:
+        """Horizontal field of view (radians) of one camera."""
+        return 2.0 * math.atan((self.width / 2.0) / self.f)
+
+    @property
+    def max_range(self) -> float:
+        """Depth (m) at which the disparity equals ``min_disparity`` (inf if 0)."""
+        return math.inf if self.min_disparity == 0 else self.f * self.baseline / self.min_disparity
+
+    # --- frames -----------------------------------------------------------
+    def robot_to_head(self, points_robot, pan=0.0):
+        """Robot-frame points ``(..., 3)`` into the head frame at pan ``pan``."""
+        p = np.asarray(points_robot, dtype=float)
+        pan = np.asarray(pan, dtype=float)
+        dx = p[..., 0] - self.xc
+        c, s = np.cos(pan), np.sin(pan)
+        return np.stack([c * dx + s * p[..., 1], -s * dx + c * p[..., 1],
+                         p[..., 2] - self.cam_height], axis=-1)
+
+    def head_to_robot(self, points_head, pan=0.0):
+        """Head-frame points ``(..., 3)`` into the robot frame at pan ``pan``."""
+        p = np.asarray(points_head, dtype=float)
+        pan = np.asarray(pan, dtype=float)
+        c, s = np.cos(pan), np.sin(pan)
+        return np.stack([self.xc + c * p[..., 0] - s * p[..., 1], s * p[..., 0] + c * p[..., 1],
+                         p[..., 2] + self.cam_height], axis=-1)
+
+    # --- projection -------------------------------------------------------
+    def project_head(self, points_head):
+        """Exact pinhole projection of head-frame points ``(..., 3)``.
+
+        Returns ``(..., 4)``: ``[u_l, v_l, u_r, v_r]`` (pixels). Points at or behind
+        the image plane (``X <= 0``) give NaN.
+        """
+        p = np.asarray(points_head, dtype=float)
+        X, Y, Z = p[..., 0], p[..., 1], p[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(X > 0, 1.0 / X, np.nan)
+        half_b = 0.5 * self.baseline
+        ul = self.ou - self.f * (Y - half_b) * inv
+        ur = self.ou - self.f * (Y + half_b) * inv
+        v = self.ov - self.f * Z * inv
+        return np.stack([ul, v, ur, v], axis=-1)
+
+    def project(self, points_robot, pan=0.0):
+        """Project robot-frame points ``(..., 3)`` seen with head pan ``pan``: ``(..., 4)``
+        ``[u_l, v_l, u_r, v_r]``."""
+        return self.project_head(self.robot_to_head(points_robot, pan))
+
+    def project_world(self, pose, points_world, pan=0.0):
+        """Project world points ``(..., 3)`` from robot ``pose (..., 3)``: ``(..., 4)``."""
+        return self.project(world_to_robot(pose, points_world), pan)
+
+    def in_image(self, uv, margin=0.0):
+        """True where ``[u_l, v_l, u_r, v_r] (..., 4)`` lie inside both images, at least
+        ``margin`` pixels from the border (pixel-centre convention)."""
+        uv = np.asarray(uv, dtype=float)
+        lo = -0.5 + margin
+        ok_u = (uv[..., [0, 2]] >= lo) & (uv[..., [0, 2]] <= self.width - 0.5 - margin)
+        ok_v = (uv[..., [1, 3]] >= lo) & (uv[..., [1, 3]] <= self.height - 0.5 - margin)
+        return np.all(ok_u & ok_v, axis=-1) & np.all(np.isfinite(uv), axis=-1)

@@ -1,0 +1,106 @@
+"""Scene configuration: one dataclass from which the MJCF model *and* the StereoRig are made."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from localization import StereoRig
+
+
+@dataclass(frozen=True)
+class LandmarkSpec:
+    """A globally distinct landmark: a coloured sphere on a thin grey pole.
+
+    ``position`` is the sphere centre (world, m): the landmark's feature point.
+    """
+
+    name: str
+    position: tuple[float, float, float]
+    rgba: tuple[float, float, float, float]
+    radius: float = 0.025
+
+    def __post_init__(self):
+        if len(self.position) != 3 or not all(math.isfinite(v) for v in self.position):
+            raise ValueError(f"landmark {self.name!r}: position must be 3 finite numbers")
+        if len(self.rgba) != 4 or not all(0.0 <= v <= 1.0 for v in self.rgba):
+            raise ValueError(f"landmark {self.name!r}: rgba must be 4 numbers in [0, 1]")
+        if not self.radius > 0:
+            raise ValueError(f"landmark {self.name!r}: radius must be > 0")
+
+
+def default_landmarks(field_length: float = 2.2, field_width: float = 1.8,
+                      height: float = 0.15) -> tuple[LandmarkSpec, ...]:
+    """Four beacons, two at each goal end (the paper's 'left and right sides'),
+    each identified by its single, saturated hue (none of them green or white)."""
+    x = field_length / 2 + 0.05
+    y = field_width / 2 - 0.35
+    return (
+        LandmarkSpec("red", (-x, y, height), (0.9, 0.05, 0.05, 1.0)),
+        LandmarkSpec("yellow", (-x, -y, height), (0.9, 0.85, 0.05, 1.0)),
+        LandmarkSpec("blue", (x, y, height), (0.05, 0.15, 0.9, 1.0)),
+        LandmarkSpec("magenta", (x, -y, height), (0.85, 0.05, 0.85, 1.0)),
+    )
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Everything that shapes the scene and its stereo rig.
+
+    Defaults: a 2.2 m x 1.8 m small-league field, the paper's 3 cm baseline and
+    320x240 images, MuJoCo's default 45 deg vertical field of view (f ~ 290 px).
+    Give ``focal_px`` to set the focal length instead of ``fovy_deg``.
+    """
+
+    field_length: float = 2.2
+    field_width: float = 1.8
+    landmarks: tuple[LandmarkSpec, ...] = field(default_factory=default_landmarks)
+    fovy_deg: float = 45.0
+    focal_px: float | None = None
+    baseline: float = 0.03
+    xc: float = 0.03
+    cam_height: float = 0.10
+    width: int = 320
+    height: int = 240
+    min_disparity: float = 2.0
+    light_level: float = 1.0
+    pan_range_deg: float = 120.0
+
+    def __post_init__(self):
+        for name in ("field_length", "field_width", "baseline", "cam_height", "light_level"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SceneConfig.{name} must be a positive number, got {v!r}")
+        if self.focal_px is None and not (0 < self.fovy_deg < 180):
+            raise ValueError(f"SceneConfig.fovy_deg must be in (0, 180), got {self.fovy_deg}")
+        if self.focal_px is not None and not self.focal_px > 0:
+            raise ValueError(f"SceneConfig.focal_px must be > 0, got {self.focal_px}")
+        if not 90.0 <= self.pan_range_deg < 180.0:
+            raise ValueError("SceneConfig.pan_range_deg must be in [90, 180) (the paper's head "
+                             f"needs at least +-90 deg), got {self.pan_range_deg}")
+        names = [lm.name for lm in self.landmarks]
+        if len(set(names)) != len(names):
+            raise ValueError(f"SceneConfig.landmarks: names must be unique, got {names}")
+        if len(self.landmarks) < 1:
+            raise ValueError("SceneConfig.landmarks: need at least one landmark")
+
+    @property
+    def effective_fovy_deg(self) -> float:
+        """The vertical field of view MuJoCo renders with."""
+        if self.focal_px is not None:
+            return math.degrees(2 * math.atan((self.height / 2) / self.focal_px))
+        return float(self.fovy_deg)
+
+    def make_rig(self) -> StereoRig:
+        """The StereoRig that both the rendered cameras and the estimators use."""
+        return StereoRig.from_fovy(self.effective_fovy_deg, self.baseline, self.xc,
+                                   self.cam_height, self.width, self.height,
+                                   min_disparity=self.min_disparity)
+
+    def landmark_positions(self) -> np.ndarray:
+        """``(n, 3)`` feature points in config order."""
+        return np.array([lm.position for lm in self.landmarks], dtype=float)
+
+    def replace(self, **changes) -> "SceneConfig":
+        return replace(self, **changes)
