@@ -65,7 +65,7 @@ class SceneConfig:
     height: int = 240
     min_disparity: float = 2.0
     light_level: float = 1.0
-    pan_range_deg: float = 120.0
+    pan_limit_deg: float = 120.0  # the pan hinge turns within +-pan_limit_deg
 
     def __post_init__(self):
         for name in ("field_length", "field_width", "baseline", "cam_height", "light_level"):
@@ -76,9 +76,9 @@ class SceneConfig:
             raise ValueError(f"SceneConfig.fovy_deg must be in (0, 180), got {self.fovy_deg}")
         if self.focal_px is not None and not self.focal_px > 0:
             raise ValueError(f"SceneConfig.focal_px must be > 0, got {self.focal_px}")
-        if not 90.0 <= self.pan_range_deg < 180.0:
-            raise ValueError("SceneConfig.pan_range_deg must be in [90, 180) (the paper's head "
-                             f"needs at least +-90 deg), got {self.pan_range_deg}")
+        if not 90.0 <= self.pan_limit_deg < 180.0:
+            raise ValueError("SceneConfig.pan_limit_deg must be in [90, 180) (the head "
+                             f"must reach at least +-90 deg), got {self.pan_limit_deg}")
         names = [lm.name for lm in self.landmarks]
         if len(set(names)) != len(names):
             raise ValueError(f"SceneConfig.landmarks: names must be unique, got {names}")
