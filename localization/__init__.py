@@ -4,6 +4,10 @@ Pure numpy (OpenCV only in :mod:`localization.vision`); usable on a real robot.
 """
 from .geometry import angle_residual, pose_residual, robot_to_world, world_to_robot, wrap_angle
 from .rig import StereoRig
+from .estimate import PoseEstimate
+from .single import single_landmark_jacobian, single_landmark_pose
+from .triangulation import triangulate, triangulation_jacobian
 
 __all__ = ["StereoRig", "wrap_angle", "angle_residual", "pose_residual", "world_to_robot",
-           "robot_to_world"]
+           "robot_to_world", "PoseEstimate", "triangulate", "triangulation_jacobian",
+           "single_landmark_pose", "single_landmark_jacobian"]
