@@ -1,0 +1,353 @@
+"""The MuJoCo soccer scene and its off-screen stereo renderer.
+
+``SoccerScene`` loads ``assets/scene.xml`` with :class:`mujoco.MjSpec`, edits it from a
+:class:`sim.config.SceneConfig` (camera fovy and positions, head position, field size,
+landmarks, light level, off-screen buffer) and compiles it. The same config gives the
+:class:`localization.StereoRig` (``config.make_rig()``), so the cameras that render and
+the estimators that use them share one set of parameters.
+
+Rendering uses ONE lazily created :class:`mujoco.Renderer` and one ``MjData``: a pose
+is written into the robot joints' ``qpos`` and only ``mj_kinematics`` + ``mj_camlight``
+run before ``update_scene`` (no dynamics are needed to take a picture).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from ._gl import gl_help
+from .config import SceneConfig
+
+#: Joint names in assets/robot.xml: qpos of the first three is the pose [x, y, theta].
+POSE_JOINTS = ("robot_x", "robot_y", "robot_yaw")
+PAN_JOINT = "head_pan"
+CAMERAS = ("cam_left", "cam_right")
+TOP_CAMERA = "top"
+_LANDMARK_PREFIX = "landmark_"
+_LINE_HALF_WIDTH = 0.01  # 2 cm field lines, drawn inside the field boundary
+_TOPDOWN_SIZE = (240, 320)  # default (H, W) of render_topdown; the off-screen buffer fits it
+
+
+def assets_dir() -> Path:
+    """The project's ``assets/`` folder (next to the installed ``sim`` package)."""
+    path = Path(__file__).resolve().parent.parent / "assets"
+    if not (path / "scene.xml").is_file():
+        raise FileNotFoundError(
+            f"MuJoCo assets not found: expected {path / 'scene.xml'}. Install the project "
+            "from its source tree (pip install -e .) so that assets/ sits next to sim/.")
+    return path
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """A landmark as placed in the scene.
+
+    Attributes:
+        name: the landmark's name (its colour).
+        position: ``(3,)`` world position of its feature point (sphere centre), m.
+        rgba: its colour, 4 numbers in [0, 1].
+    """
+
+    name: str
+    position: np.ndarray
+    rgba: tuple[float, float, float, float]
+
+
+def _scale(values, k):
+    return [float(v) * k for v in values]
+
+
+def _layout_field(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    """Size carpet, lines, goals and the overhead camera for ``cfg``'s field.
+
+    For the default 2.2 m x 1.8 m field this reproduces the numbers in field.xml.
+    """
+    hl, hw, lw = cfg.field_length / 2, cfg.field_width / 2, _LINE_HALF_WIDTH
+    spec.geom("surround").size[:2] = [hl + 0.9, hw + 0.8]
+    spec.geom("carpet").size[:2] = [hl + 0.15, hw + 0.15]
+    for sign, suffix in ((1, "pos"), (-1, "neg")):
+        side = spec.geom(f"line_side_{suffix}_y")
+        side.pos[:2] = [0.0, sign * (hw - lw)]
+        side.size[:2] = [hl, lw]
+        goal_line = spec.geom(f"line_goal_{suffix}_x")
+        goal_line.pos[:2] = [sign * (hl - lw), 0.0]
+        goal_line.size[:2] = [lw, hw]
+        spec.body(f"goal_{suffix}_x").pos[:2] = [sign * hl, 0.0]
+    spec.geom("line_centre").size[:2] = [lw, hw]
+    # Overhead camera height grows with the field so that it stays in view.
+    spec.camera(TOP_CAMERA).pos[2] = 2.7 * max(cfg.field_length / 2.2, cfg.field_width / 1.8)
+
+
+def _place_landmarks(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    """Replace field.xml's landmark bodies by those of ``cfg.landmarks``.
+
+    Each landmark is a body at its feature point with a sphere geom
+    ``landmark_<name>_sphere`` (material ``landmark_<name>``) and a grey pole from the
+    ground up to the sphere centre, hidden inside the sphere.
+    """
+    old_bodies = [b for b in spec.bodies if b.name.startswith(_LANDMARK_PREFIX)]
+    old_mats = [m for m in spec.materials if m.name.startswith(_LANDMARK_PREFIX)]
+    if not old_bodies or not old_mats:
+        raise RuntimeError("assets/field.xml must define at least one landmark body/material")
+    # The first XML landmark is the template for everything but name, place and colour.
+    template = old_mats[0]
+    emission, specular, shininess = template.emission, template.specular, template.shininess
+    for element in old_bodies + old_mats:
+        spec.delete(element)
+    sphere_cls = spec.find_default("landmark_sphere")
+    pole_cls = spec.find_default("landmark_pole")
+    for lm in cfg.landmarks:
+        name = _LANDMARK_PREFIX + lm.name
+        spec.add_material(name=name, rgba=list(lm.rgba), emission=emission,
+                          specular=specular, shininess=shininess)
+        body = spec.worldbody.add_body(name=name, pos=list(lm.position))
+        body.add_geom(name=name + "_sphere", default=sphere_cls,
+                      type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[lm.radius, 0, 0], material=name)
+        height = lm.position[2]
+        if height > lm.radius:  # a sphere resting on (or below) the ground needs no pole
+            body.add_geom(name=name + "_pole", default=pole_cls,
+                          type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                          fromto=[0, 0, -height, 0, 0, 0], material="pole")
+
+
+def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
+    """``assets/scene.xml`` edited for ``cfg`` (not yet compiled)."""
+    spec = mujoco.MjSpec.from_file(str(assets_dir() / "scene.xml"))
+    rig = cfg.make_rig()
+    for cam_name, sign in zip(CAMERAS, (1.0, -1.0)):  # left camera at head Y = +b/2
+        cam = spec.camera(cam_name)
+        cam.fovy = rig.fovy_deg
+        cam.pos = [0.0, sign * rig.baseline / 2, 0.0]
+    spec.body("head").pos = [rig.xc, 0.0, rig.cam_height]
+    pan = spec.joint(PAN_JOINT)
+    pan.range = [-math.radians(cfg.pan_limit_deg), math.radians(cfg.pan_limit_deg)]
+    _layout_field(spec, cfg)
+    _place_landmarks(spec, cfg)
+    k = cfg.light_level
+    for light in spec.lights:
+        light.diffuse = _scale(light.diffuse, k)
+    head = spec.visual.headlight
+    head.ambient = _scale(head.ambient, k)
+    head.diffuse = _scale(head.diffuse, k)
+    glob = spec.visual.global_
+    glob.offwidth = max(cfg.width, _TOPDOWN_SIZE[1])
+    glob.offheight = max(cfg.height, _TOPDOWN_SIZE[0])
+    return spec
+
+
+class SoccerScene:
+    """The soccer field with landmarks and the stereo robot, rendered off-screen.
+
+    Args:
+        config: a :class:`SceneConfig` (default ``SceneConfig()``).
+
+    Attributes:
+        config: the config the scene was built from.
+        rig: the :class:`StereoRig` of the rendered cameras (``config.make_rig()``).
+        model: the compiled ``mujoco.MjModel``.
+        landmarks: ``dict`` name -> :class:`Landmark`, in ``config.landmarks`` order.
+    """
+
+    def __init__(self, config: SceneConfig | None = None):
+        if config is None:
+            config = SceneConfig()
+        if not isinstance(config, SceneConfig):
+            raise ValueError(f"config must be a SceneConfig or None, got {type(config).__name__}")
+        self.config = config
+        self.rig = config.make_rig()
+        self.model = build_spec(config).compile()
+        self.landmarks = {
+            lm.name: Landmark(lm.name, np.array(lm.position, dtype=float), tuple(lm.rgba))
+            for lm in config.landmarks}
+        self._positions = config.landmark_positions()
+        m = self.model
+        self._pose_qpos = np.array([m.jnt_qposadr[m.joint(j).id] for j in POSE_JOINTS])
+        self._pan_qpos = int(m.jnt_qposadr[m.joint(PAN_JOINT).id])
+        self._pan_limit = math.radians(config.pan_limit_deg)
+        # Geom id -> landmark index (-1 elsewhere); only the sphere is the landmark.
+        self._geom_to_landmark = np.full(m.ngeom, -1, dtype=np.int64)
+        for i, lm in enumerate(config.landmarks):
+            self._geom_to_landmark[m.geom(f"{_LANDMARK_PREFIX}{lm.name}_sphere").id] = i
+        self._cameras = []
+        for name in CAMERAS + (TOP_CAMERA,):
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = m.camera(name).id
+            self._cameras.append(cam)
+        self._data = mujoco.MjData(m)
+        self._renderer = None
+        self._top_renderer = None
+        self._palette = None
+
+    # --- pickling: drop GL resources and MjData, rebuild from the config ---------
+    def __getstate__(self):
+        return {"config": self.config}
+
+    def __setstate__(self, state):
+        self.__init__(state["config"])
+
+    # --- lifetime -------------------------------------------------------------
+    def close(self) -> None:
+        """Free the renderers' GL contexts (safe to call more than once)."""
+        for attr in ("_renderer", "_top_renderer"):
+            r = getattr(self, attr, None)
+            if r is not None:
+                setattr(self, attr, None)
+                r.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: GL may already be gone
+            pass
+
+    # --- properties -----------------------------------------------------------
+    @property
+    def palette(self):
+        """``localization.vision.Palette`` of the landmark colours (for detect_landmarks)."""
+        if self._palette is None:
+            from localization.vision import Palette  # lazy: vision may be absent
+            self._palette = Palette.from_rgb({n: lm.rgba[:3] for n, lm in self.landmarks.items()})
+        return self._palette
+
+    @property
+    def landmark_names(self) -> tuple[str, ...]:
+        """Landmark names in config order (the index used by :meth:`segment_stereo`)."""
+        return tuple(self.landmarks)
+
+    # --- validation and state -------------------------------------------------
+    def _check(self, pose, pan):
+        p = np.asarray(pose, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"pose must be 3 finite numbers [x, y, theta], got {pose!r}")
+        try:
+            phi = float(pan)
+        except (TypeError, ValueError):
+            raise ValueError(f"pan must be a finite number (radians), got {pan!r}") from None
+        if not math.isfinite(phi):
+            raise ValueError(f"pan must be a finite number (radians), got {pan!r}")
+        if abs(phi) > self._pan_limit + 1e-12:
+            raise ValueError(f"pan={phi:.4f} rad is outside the head's range "
+                             f"+-{self._pan_limit:.4f} rad (pan_limit_deg={self.config.pan_limit_deg})")
+        return p, phi
+
+    def _set_state(self, pose, pan):
+        d = self._data
+        d.qpos[self._pose_qpos] = pose
+        d.qpos[self._pan_qpos] = pan
+        # Positions and camera frames are all a picture needs.
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_camlight(self.model, d)
+
+    def _make_renderer(self, height, width):
+        try:
+            return mujoco.Renderer(self.model, height=height, width=width)
+        except Exception as err:  # no working GL backend on this machine
+            raise RuntimeError(gl_help(err)) from err
+
+    def _stereo_renderer(self):
+        if self._renderer is None:
+            self._renderer = self._make_renderer(self.rig.height, self.rig.width)
+        return self._renderer
+
+    def _render_pair(self, pose, pan, segmentation):
+        pose, pan = self._check(pose, pan)
+        r = self._stereo_renderer()
+        self._set_state(pose, pan)
+        if segmentation:
+            r.enable_segmentation_rendering()
+        try:
+            out = []
+            for cam in self._cameras[:2]:
+                r.update_scene(self._data, camera=cam)
+                out.append(r.render())  # Renderer.render returns a new array each call
+        finally:
+            if segmentation:
+                r.disable_segmentation_rendering()
+        return out[0], out[1]
+
+    # --- rendering ------------------------------------------------------------
+    def render_stereo(self, pose, pan=0.0):
+        """Render both cameras from robot ``pose`` ``[x, y, theta]`` with head pan ``pan``.
+
+        Returns:
+            ``(left, right)``: two new ``uint8`` arrays ``(H, W, 3)``, row 0 at the top.
+        """
+        return self._render_pair(pose, pan, segmentation=False)
+
+    def segment_stereo(self, pose, pan=0.0):
+        """Ground-truth landmark labels from MuJoCo's segmentation rendering.
+
+        Returns:
+            ``(labels_left, labels_right)``: ``int64 (H, W)``, the index of the landmark
+            (order of ``config.landmarks``) whose sphere covers the pixel, else -1.
+        """
+        segs = self._render_pair(pose, pan, segmentation=True)
+        labels = []
+        for seg in segs:
+            is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+            objid = np.where(is_geom, seg[..., 0], 0)
+            labels.append(np.where(is_geom, self._geom_to_landmark[objid], -1))
+        return labels[0], labels[1]
+
+    def landmark_masks(self, pose, pan=0.0):
+        """``dict`` name -> ``(mask_left, mask_right)``, bool ``(H, W)`` each."""
+        left, right = self.segment_stereo(pose, pan)
+        return {name: (left == i, right == i) for i, name in enumerate(self.landmarks)}
+
+    def true_pixels(self, pose, pan=0.0):
+        """Exact projections of the landmarks' feature points.
+
+        Returns:
+            ``dict`` name -> ``(4,)`` ``[u_l, v_l, u_r, v_r]`` (NaN if behind the cameras).
+        """
+        pose, pan = self._check(pose, pan)
+        uv = self.rig.project_world(pose, self._positions, pan)
+        return {name: uv[i] for i, name in enumerate(self.landmarks)}
+
+    def render_topdown(self, pose=None, pan=0.0, size=_TOPDOWN_SIZE):
+        """The field from the fixed overhead camera ``top`` (image right = world +x,
+        image up = world +y).
+
+        Args:
+            pose: optional robot pose ``[x, y, theta]``; default: the ``home`` keyframe.
+            pan: head pan (radians), used with ``pose``.
+            size: ``(H, W)`` of the image, at most the off-screen buffer.
+
+        Returns:
+            a new ``uint8 (H, W, 3)`` array.
+        """
+        if pose is None:
+            pose = self.model.key("home").qpos[self._pose_qpos]
+        pose, pan = self._check(pose, pan)
+        try:
+            h, w = (int(s) for s in size)
+        except (TypeError, ValueError):
+            raise ValueError(f"size must be (height, width), got {size!r}") from None
+        buf = (self.model.vis.global_.offheight, self.model.vis.global_.offwidth)
+        if not (0 < h <= buf[0] and 0 < w <= buf[1]):
+            raise ValueError(f"size={size!r} must be positive and at most the off-screen "
+                             f"buffer (H, W) = {buf}")
+        r = self._top_renderer
+        if r is None or (r.height, r.width) != (h, w):
+            self.close_topdown()
+            r = self._top_renderer = self._make_renderer(h, w)
+        self._set_state(pose, pan)
+        r.update_scene(self._data, camera=self._cameras[2])
+        return r.render()
+
+    def close_topdown(self) -> None:
+        """Free only the overhead renderer."""
+        if self._top_renderer is not None:
+            r, self._top_renderer = self._top_renderer, None
+            r.close()
