@@ -5,9 +5,15 @@ Pure numpy (OpenCV only in :mod:`localization.vision`); usable on a real robot.
 from .geometry import angle_residual, pose_residual, robot_to_world, world_to_robot, wrap_angle
 from .rig import StereoRig
 from .estimate import PoseEstimate
+from .metrics import (average_nees_band, chi2_gate, gate_coverage, mahalanobis2, nees, nis,
+                      sigma_coverage)
+from .propagation import MonteCarloEstimate, monte_carlo, unscented
 from .single import single_landmark_jacobian, single_landmark_pose
 from .triangulation import triangulate, triangulation_jacobian
+from .two import two_landmark_jacobian, two_landmark_pose
 
 __all__ = ["StereoRig", "wrap_angle", "angle_residual", "pose_residual", "world_to_robot",
            "robot_to_world", "PoseEstimate", "triangulate", "triangulation_jacobian",
-           "single_landmark_pose", "single_landmark_jacobian"]
+           "single_landmark_pose", "single_landmark_jacobian", "two_landmark_pose",
+           "two_landmark_jacobian", "unscented", "monte_carlo", "MonteCarloEstimate", "nees", "nis",
+           "mahalanobis2", "chi2_gate", "average_nees_band", "gate_coverage", "sigma_coverage"]

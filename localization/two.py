@@ -1,0 +1,143 @@
+"""Pose from two landmarks (paper eqs. 5-7): intersection of two range circles, with its covariance.
+
+The robot centre lies at range ``r_i = |(X_i, Y_i)|`` (robot frame) from landmark ``i``. The paper's
+eq. (5) solves for x and y in world coordinates and divides by ``y_l2 - y_l1``; here the
+intersection is written along and across the landmarks' baseline instead, which has no such
+singularity. With ``D = |p_l2 - p_l1|``, unit vector ``e`` from landmark 1 to 2 and ``n = e``
+turned by +90 deg,
+
+    a = (r1^2 - r2^2 + D^2) / (2 D),   h = sqrt(r1^2 - a^2),   p = p_l1 + a e + s h n,
+
+and the circles meet only where ``r1^2 - a^2 > 0``. Of the two mirror solutions, ``s = +1`` is
+the one from which landmark 2 appears counter-clockwise of landmark 1: the world cross product
+``(p_l1 - p) x (p_l2 - p) = s h D`` must have the sign of the robot-frame ``X1 Y2 - Y1 X2``
+(rotations keep cross products). The heading is the world bearing of landmark 1 minus its
+robot-frame bearing, ``theta = atan2(y_l1 - y, x_l1 - x) - atan2(Y1, X1)``. Inputs
+``(u_l1, u_r1, u_l2, u_r2, phi)``, ``Sigma_i = diag(sigma_u2 I_4, sigma_pan2)`` (eq. 6, plus the
+pan), ``Sigma = J Sigma_i J^T`` (eq. 7) with the analytic Jacobian below.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .estimate import (NoiseSpec, PoseEstimate, batch_shape, check_rig, finite_array,
+                       invalid_to_nan, point_array, variance_array)
+from .geometry import angle_residual
+from .triangulation import triangulate_planar
+
+
+def _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan, sigma_pan2):
+    """Validate once, vectorised; returns the float arrays and the batch shape."""
+    check_rig(rig)
+    a = dict(ul1=finite_array("ul1", ul1), ur1=finite_array("ur1", ur1),
+             ul2=finite_array("ul2", ul2), ur2=finite_array("ur2", ur2),
+             pan=finite_array("pan", pan), sigma_u2=variance_array("sigma_u2", sigma_u2),
+             sigma_pan2=variance_array("sigma_pan2", sigma_pan2))
+    l1 = point_array("landmark1_xy", landmark1_xy)
+    l2 = point_array("landmark2_xy", landmark2_xy)
+    shape = batch_shape(landmark1_xy=l1[..., 0], landmark2_xy=l2[..., 0], **a)
+    if (np.hypot(*np.moveaxis(l2 - l1, -1, 0)) == 0).any():
+        raise ValueError("landmark1_xy and landmark2_xy coincide: two distinct landmarks are needed")
+    return a, l1, l2, shape
+
+
+def _circle_terms(rig, a, l1, l2, with_jacobian):
+    """Eq. (5) by the baseline formulation, optionally with the Jacobian ``(..., 3, 5)``."""
+    t1 = triangulate_planar(rig, a["ul1"], a["ur1"], a["pan"])
+    t2 = triangulate_planar(rig, a["ul2"], a["ur2"], a["pan"])
+    ex, ey = l2[..., 0] - l1[..., 0], l2[..., 1] - l1[..., 1]
+    D = np.hypot(ex, ey)
+    ex, ey = ex / D, ey / D                     # e; n = (-ey, ex)
+    r1s = t1.X * t1.X + t1.Y * t1.Y
+    r2s = t2.X * t2.X + t2.Y * t2.Y
+    along = (r1s - r2s + D * D) / (2.0 * D)
+    h2 = r1s - along * along
+    h = np.sqrt(np.where(h2 > 0, h2, np.nan))
+    s = np.where(t1.X * t2.Y - t1.Y * t2.X >= 0, 1.0, -1.0)
+    sh = s * h
+    x = l1[..., 0] + along * ex - sh * ey
+    y = l1[..., 1] + along * ey + sh * ex
+    wx, wy = l1[..., 0] - x, l1[..., 1] - y      # robot -> landmark 1, |w|^2 = r1^2
+    theta = angle_residual(np.arctan2(wy, wx), np.arctan2(t1.Y, t1.X))
+    valid = t1.valid & t2.valid & (h2 > 0)
+    if not with_jacobian:
+        return x, y, theta, valid, None
+    # Per input q: d(r1^2)/dq, d(r2^2)/dq and the robot-frame bearing's d(beta1)/dq.
+    z = np.zeros(())
+    dr1s = [2 * (t1.X * t1.dX_dul + t1.Y * t1.dY_dul), 2 * (t1.X * t1.dX_dur + t1.Y * t1.dY_dur),
+            z, z, -2 * rig.xc * t1.Y]
+    dr2s = [z, z, 2 * (t2.X * t2.dX_dul + t2.Y * t2.dY_dul),
+            2 * (t2.X * t2.dX_dur + t2.Y * t2.dY_dur), -2 * rig.xc * t2.Y]
+    dbeta = [(t1.X * t1.dY_dul - t1.Y * t1.dX_dul) / r1s, (t1.X * t1.dY_dur - t1.Y * t1.dX_dur) / r1s,
+             z, z, 1.0 - rig.xc * t1.X / r1s]
+    shape = np.shape(x)
+    J = np.empty(shape + (3, 5))
+    for k in range(5):
+        da = (dr1s[k] - dr2s[k]) / (2.0 * D)
+        dsh = s * (0.5 * dr1s[k] - along * da) / h
+        dx = da * ex - dsh * ey
+        dy = da * ey + dsh * ex
+        J[..., 0, k], J[..., 1, k] = dx, dy
+        J[..., 2, k] = (wy * dx - wx * dy) / r1s - dbeta[k]
+    return x, y, theta, valid, J
+
+
+def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2, pan=0.0,
+                      sigma_pan2=0.0) -> PoseEstimate:
+    """Pose ``[x, y, theta]`` from two landmarks (no heading needed), with its 3x3 covariance.
+
+    Args:
+        rig: StereoRig.
+        ul1, ur1, ul2, ur2: u of landmarks 1 and 2 in the left / right image (pixels), ``(...)``.
+        landmark1_xy, landmark2_xy: world positions ``(..., 2)`` (m); they must differ.
+        sigma_u2: variance of each pixel coordinate (px^2).
+        pan: head pan angle (rad); sigma_pan2 its variance (rad^2).
+
+    Returns a PoseEstimate (``mean (..., 3)``, first-order ``cov (..., 3, 3)``, ``valid (...)``);
+    invalid with NaN where a disparity is at or below ``rig.min_disparity`` or the range
+    circles do not meet.
+    """
+    a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
+                                sigma_pan2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y, theta, valid, J = _circle_terms(rig, a, l1, l2, with_jacobian=True)
+        var = np.stack(np.broadcast_arrays(*([a["sigma_u2"]] * 4), a["sigma_pan2"]), axis=-1)
+        cov = (J * var[..., None, :]) @ np.swapaxes(J, -1, -2)
+    mean = np.stack(np.broadcast_arrays(x, y, theta), axis=-1)
+    cov = np.broadcast_to(cov, shape + (3, 3)).copy()
+    valid = np.broadcast_to(valid, shape).copy()
+    invalid_to_nan(mean, cov, valid)
+    return PoseEstimate(mean, cov, valid)
+
+
+def two_landmark_jacobian(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, pan=0.0):
+    """Eq. (7)'s Jacobian ``(..., 3, 5)`` of ``(x, y, theta)`` with respect to
+    ``(u_l1, u_r1, u_l2, u_r2, phi)``, and ``valid (...)``; NaN where invalid."""
+    a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, 0.0, pan, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _, _, _, valid, J = _circle_terms(rig, a, l1, l2, with_jacobian=True)
+    J = np.broadcast_to(J, shape + (3, 5)).copy()
+    valid = np.broadcast_to(valid, shape).copy()
+    J[~valid] = np.nan
+    return J, valid
+
+
+def two_landmark_mean(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2=0.0,
+                      pan=0.0, sigma_pan2=0.0):
+    """Eq. (5) only: ``(mean (..., 3), valid (...))`` without the covariance (for sampling)."""
+    a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
+                                sigma_pan2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y, theta, valid, _ = _circle_terms(rig, a, l1, l2, with_jacobian=False)
+    mean = np.stack(np.broadcast_arrays(x, y, theta), axis=-1)
+    mean = np.broadcast_to(mean, shape + (3,)).copy()
+    valid = np.broadcast_to(valid, shape).copy()
+    if not valid.all():
+        mean[~valid] = np.nan
+    return mean, valid
+
+
+two_landmark_pose.noise_spec = NoiseSpec(
+    noisy={"ul1": "sigma_u2", "ur1": "sigma_u2", "ul2": "sigma_u2", "ur2": "sigma_u2",
+           "pan": "sigma_pan2"},
+    points=("landmark1_xy", "landmark2_xy"), mean=two_landmark_mean)
