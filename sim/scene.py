@@ -16,10 +16,16 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from ._gl import gl_help
+
+try:
+    import mujoco
+except ModuleNotFoundError:
+    raise
+except Exception as _err:  # mujoco loads its GL backend (MUJOCO_GL) on import
+    raise RuntimeError(gl_help(_err)) from _err
 from .config import SceneConfig
 
 #: Joint names in assets/robot.xml: qpos of the first three is the pose [x, y, theta].
@@ -29,7 +35,7 @@ CAMERAS = ("cam_left", "cam_right")
 TOP_CAMERA = "top"
 _LANDMARK_PREFIX = "landmark_"
 _LINE_HALF_WIDTH = 0.01  # 2 cm field lines, drawn inside the field boundary
-_TOPDOWN_SIZE = (240, 320)  # default (H, W) of render_topdown; the off-screen buffer fits it
+_TOPDOWN_SIZE = (240, 320)  # default (H, W) of render_topdown
 
 
 def assets_dir() -> Path:
@@ -114,8 +120,11 @@ def _place_landmarks(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
                           fromto=[0, 0, -height, 0, 0, 0], material="pole")
 
 
-def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
-    """``assets/scene.xml`` edited for ``cfg`` (not yet compiled)."""
+def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
+    """``assets/scene.xml`` edited for ``cfg`` (not yet compiled).
+
+    The off-screen buffer is ``cfg``'s resolution, or ``buffer_size`` ``(H, W)``.
+    """
     spec = mujoco.MjSpec.from_file(str(assets_dir() / "scene.xml"))
     rig = cfg.make_rig()
     for cam_name, sign in zip(CAMERAS, (1.0, -1.0)):  # left camera at head Y = +b/2
@@ -124,7 +133,8 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
         cam.pos = [0.0, sign * rig.baseline / 2, 0.0]
     spec.body("head").pos = [rig.xc, 0.0, rig.cam_height]
     pan = spec.joint(PAN_JOINT)
-    pan.range = [-math.radians(cfg.pan_limit_deg), math.radians(cfg.pan_limit_deg)]
+    limit = cfg.pan_limit_deg if spec.compiler.degree else math.radians(cfg.pan_limit_deg)
+    pan.range = [-limit, limit]  # in the unit of scene.xml's <compiler angle=...>
     _layout_field(spec, cfg)
     _place_landmarks(spec, cfg)
     k = cfg.light_level
@@ -134,8 +144,7 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     head.ambient = _scale(head.ambient, k)
     head.diffuse = _scale(head.diffuse, k)
     glob = spec.visual.global_
-    glob.offwidth = max(cfg.width, _TOPDOWN_SIZE[1])
-    glob.offheight = max(cfg.height, _TOPDOWN_SIZE[0])
+    glob.offheight, glob.offwidth = buffer_size or (cfg.height, cfg.width)
     return spec
 
 
@@ -180,7 +189,7 @@ class SoccerScene:
             self._cameras.append(cam)
         self._data = mujoco.MjData(m)
         self._renderer = None
-        self._top_renderer = None
+        self._top = None  # (model, data, renderer) of the overhead view, made on demand
         self._palette = None
 
     # --- pickling: drop GL resources and MjData, rebuild from the config ---------
@@ -193,11 +202,10 @@ class SoccerScene:
     # --- lifetime -------------------------------------------------------------
     def close(self) -> None:
         """Free the renderers' GL contexts (safe to call more than once)."""
-        for attr in ("_renderer", "_top_renderer"):
-            r = getattr(self, attr, None)
-            if r is not None:
-                setattr(self, attr, None)
-                r.close()
+        r, self._renderer = getattr(self, "_renderer", None), None
+        if r is not None:
+            r.close()
+        self.close_topdown()
 
     def __enter__(self):
         return self
@@ -227,7 +235,10 @@ class SoccerScene:
 
     # --- validation and state -------------------------------------------------
     def _check(self, pose, pan):
-        p = np.asarray(pose, dtype=float)
+        try:
+            p = np.asarray(pose, dtype=float)
+        except (TypeError, ValueError):
+            p = np.empty(0)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"pose must be 3 finite numbers [x, y, theta], got {pose!r}")
         try:
@@ -241,17 +252,18 @@ class SoccerScene:
                              f"+-{self._pan_limit:.4f} rad (pan_limit_deg={self.config.pan_limit_deg})")
         return p, phi
 
-    def _set_state(self, pose, pan):
-        d = self._data
+    def _set_state(self, pose, pan, model=None, data=None):
+        m, d = (self.model, self._data) if model is None else (model, data)
         d.qpos[self._pose_qpos] = pose
         d.qpos[self._pan_qpos] = pan
         # Positions and camera frames are all a picture needs.
-        mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_camlight(self.model, d)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
 
-    def _make_renderer(self, height, width):
+    def _make_renderer(self, height, width, model=None):
         try:
-            return mujoco.Renderer(self.model, height=height, width=width)
+            return mujoco.Renderer(self.model if model is None else model,
+                                   height=height, width=width)
         except Exception as err:  # no working GL backend on this machine
             raise RuntimeError(gl_help(err)) from err
 
@@ -322,7 +334,9 @@ class SoccerScene:
         Args:
             pose: optional robot pose ``[x, y, theta]``; default: the ``home`` keyframe.
             pan: head pan (radians), used with ``pose``.
-            size: ``(H, W)`` of the image, at most the off-screen buffer.
+            size: ``(H, W)`` of the image (any size: the overhead view has its own
+                model copy whose off-screen buffer fits it, so the stereo model's
+                buffer stays at the camera resolution).
 
         Returns:
             a new ``uint8 (H, W, 3)`` array.
@@ -334,20 +348,19 @@ class SoccerScene:
             h, w = (int(s) for s in size)
         except (TypeError, ValueError):
             raise ValueError(f"size must be (height, width), got {size!r}") from None
-        buf = (self.model.vis.global_.offheight, self.model.vis.global_.offwidth)
-        if not (0 < h <= buf[0] and 0 < w <= buf[1]):
-            raise ValueError(f"size={size!r} must be positive and at most the off-screen "
-                             f"buffer (H, W) = {buf}")
-        r = self._top_renderer
-        if r is None or (r.height, r.width) != (h, w):
+        if not (0 < h <= 4096 and 0 < w <= 4096):
+            raise ValueError(f"size={size!r} must be (height, width) in 1..4096 pixels")
+        if self._top is None or (self._top[2].height, self._top[2].width) != (h, w):
             self.close_topdown()
-            r = self._top_renderer = self._make_renderer(h, w)
-        self._set_state(pose, pan)
-        r.update_scene(self._data, camera=self._cameras[2])
+            model = build_spec(self.config, buffer_size=(h, w)).compile()
+            self._top = (model, mujoco.MjData(model), self._make_renderer(h, w, model))
+        model, data, r = self._top
+        self._set_state(pose, pan, model, data)
+        r.update_scene(data, camera=self._cameras[2])
         return r.render()
 
     def close_topdown(self) -> None:
-        """Free only the overhead renderer."""
-        if self._top_renderer is not None:
-            r, self._top_renderer = self._top_renderer, None
-            r.close()
+        """Free only the overhead view's renderer."""
+        top, self._top = getattr(self, "_top", None), None
+        if top is not None:
+            top[2].close()
