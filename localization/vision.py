@@ -1,0 +1,536 @@
+"""Colour-landmark detection in a rectified stereo pair (the only OpenCV module).
+
+Pipeline, per image (robot-soccer style colour segmentation):
+
+1. *Classify* pixels with one look-up table for all colours: RGB is quantised
+   to ``bits`` bits per channel and indexes a precomputed class table
+   (:class:`Palette`; 0 = background, ``k + 1`` = landmark ``k``).
+2. A *coarse pass* classifies every 2nd pixel of every 2nd row and gives one
+   region of interest (ROI) per colour; only ROIs are classified at full
+   resolution. Any blob containing a 2x2 pixel square is seen by the coarse
+   pass, so nothing the shape gate would accept is missed.
+3. *Clean* each class mask: holes (specular highlights) are filled, specks
+   below ``min_area`` are dropped; then connected components
+   (``cv2.connectedComponentsWithStats``, 8-connected).
+4. *Shape gate* (the landmark is a sphere, so its blob is an ellipse close to
+   a disc): elongation ``sqrt(lambda_max / lambda_min)`` of the second
+   moments at most ``max_elongation`` and, for blobs of at least
+   ``shape_min_area`` pixels, overlap (IoU) with the ellipse of the same
+   moments at least ``min_ellipse_iou``. Lines, bars, rectangles and heavily
+   occluded discs fail it.
+5. *Sub-pixel centroid* from the binary image moments of the cleaned blob.
+6. *Stereo pairing by identity*: for each colour the left/right candidate pair
+   with ``|v_l - v_r| <= max_dv``, disparity ``u_l - u_r > 0`` and area ratio
+   at least ``min_area_ratio`` is kept (largest area wins if several pass).
+
+Documented behaviour for hard cases:
+
+* **Image border**: a blob whose bounding box touches the image border (its
+  centroid would be biased) is *dropped*, never reported.
+* **Partial occlusion**: a blob that still looks like an ellipse and agrees in
+  area with the other image is reported (its centroid may be biased by the
+  occluded part); heavier occlusion fails the shape gate or the left/right
+  area check and the landmark is dropped.
+* **Light level**: classification uses hue and saturation with a low value
+  floor, so a uniformly dimmer or brighter scene gives the same detections.
+* **Distractors** of a landmark's colour: rejected when their blob is not
+  disc-like (see 4). A same-coloured *disc* cannot be told apart by shape.
+
+Pixel convention as in :mod:`localization.rig`: pixel centres at integers,
+u to the right, v down.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, NamedTuple, Sequence
+
+import cv2
+import numpy as np
+
+__all__ = ["ColourClass", "Palette", "Detection", "Blob", "classify", "find_blobs", "segment",
+           "sphere_centre",
+           "detect_landmarks"]
+
+_COARSE_STEP = 2
+
+
+# --------------------------------------------------------------------------- colours
+def rgb_to_hsv(rgb):
+    """Float RGB ``(..., 3)`` in [0, 1] -> ``(hue_deg in [0, 360), saturation, value)``."""
+    rgb = np.asarray(rgb, dtype=float)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    mx = rgb.max(axis=-1)
+    mn = rgb.min(axis=-1)
+    c = mx - mn
+    safe_c = np.where(c > 0, c, 1.0)
+    h = np.where(mx == r, ((g - b) / safe_c) % 6.0,
+                 np.where(mx == g, (b - r) / safe_c + 2.0, (r - g) / safe_c + 4.0))
+    h = np.where(c > 0, h * 60.0, 0.0) % 360.0
+    s = np.where(mx > 0, c / np.where(mx > 0, mx, 1.0), 0.0)
+    return h, s, mx
+
+
+def _hue_distance(h1, h2):
+    """Absolute circular hue difference in degrees, in [0, 180]."""
+    d = np.abs(np.asarray(h1, dtype=float) - np.asarray(h2, dtype=float)) % 360.0
+    return np.minimum(d, 360.0 - d)
+
+
+@dataclass(frozen=True)
+class ColourClass:
+    """One landmark colour as a box in HSV: ``|hue - hue_deg| <= hue_tol_deg``
+    (circular), ``saturation >= min_saturation``, ``value >= min_value``."""
+
+    name: str
+    hue_deg: float
+    hue_tol_deg: float
+    min_saturation: float = 0.45
+    min_value: float = 0.10
+
+    def __post_init__(self):
+        for attr in ("hue_deg", "hue_tol_deg", "min_saturation", "min_value"):
+            v = getattr(self, attr)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise ValueError(f"ColourClass {self.name!r}: {attr} must be finite, got {v!r}")
+        if not 0 < self.hue_tol_deg <= 180:
+            raise ValueError(f"ColourClass {self.name!r}: hue_tol_deg must be in (0, 180]")
+        if not (0 <= self.min_saturation <= 1 and 0 <= self.min_value <= 1):
+            raise ValueError(f"ColourClass {self.name!r}: min_saturation and min_value must "
+                             "be in [0, 1]")
+
+    def contains(self, h, s, v):
+        """Membership of HSV values (arrays broadcast) in this class."""
+        return ((_hue_distance(h, self.hue_deg) <= self.hue_tol_deg)
+                & (s >= self.min_saturation) & (v >= self.min_value))
+
+
+@dataclass(frozen=True, eq=False)
+class Palette:
+    """Landmark colour classes and the RGB class look-up table built from them.
+
+    Attributes:
+        classes: one :class:`ColourClass` per landmark; class index ``k`` (in
+            this order) is stored in the table as ``k + 1``; 0 is background.
+        lut: ``(2 ** (3 * bits),)`` uint8, read-only: class of each quantised
+            RGB cell, indexed by ``(r >> s) << 2b | (g >> s) << b | (b >> s)``
+            with ``s = 8 - bits``.
+        bits: bits per channel of the quantisation.
+    """
+
+    classes: tuple
+    lut: np.ndarray
+    bits: int = 6
+
+    def __post_init__(self):
+        if not 1 <= len(self.classes) <= 254:
+            raise ValueError("Palette.classes: need 1 to 254 colour classes")
+        names = [c.name for c in self.classes]
+        if len(set(names)) != len(names):
+            raise ValueError(f"Palette.classes: names must be unique, got {names}")
+        if not (isinstance(self.bits, int) and 3 <= self.bits <= 8):
+            raise ValueError(f"Palette.bits must be an int in [3, 8], got {self.bits!r}")
+        lut = self.lut
+        if (not isinstance(lut, np.ndarray) or lut.dtype != np.uint8
+                or lut.shape != (1 << (3 * self.bits),)):
+            raise ValueError(f"Palette.lut must be a uint8 array of shape "
+                             f"({1 << (3 * self.bits)},) for bits={self.bits}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.classes)
+
+    # --- construction --------------------------------------------------------------
+    @classmethod
+    def from_classes(cls, classes: Sequence[ColourClass], *, bits: int = 6) -> "Palette":
+        """Build the look-up table for the given HSV classes. A cell that falls in
+        several classes goes to the one whose hue is nearest."""
+        classes = tuple(classes)
+        if not classes or not all(isinstance(c, ColourClass) for c in classes):
+            raise ValueError("classes must be a non-empty sequence of ColourClass")
+        if not (isinstance(bits, int) and 3 <= bits <= 8):
+            raise ValueError(f"bits must be an int in [3, 8], got {bits!r}")
+        n = 1 << bits
+        centres = (np.arange(n) * (1 << (8 - bits)) + ((1 << (8 - bits)) - 1) / 2.0) / 255.0
+        r, g, b = np.meshgrid(centres, centres, centres, indexing="ij")
+        h, s, v = rgb_to_hsv(np.stack([r, g, b], axis=-1).reshape(-1, 3))
+        best = np.full(h.shape, np.inf)
+        lut = np.zeros(h.shape, dtype=np.uint8)
+        for k, c in enumerate(classes):
+            d = _hue_distance(h, c.hue_deg)
+            take = c.contains(h, s, v) & (d < best)
+            lut[take] = k + 1
+            best[take] = d[take]
+        lut.flags.writeable = False
+        return cls(classes=classes, lut=lut, bits=bits)
+
+    @classmethod
+    def from_rgb(cls, colours: Mapping[str, Sequence[float]], *, hue_tol_deg: float | None = None,
+                 min_saturation: float = 0.45, min_value: float = 0.10,
+                 avoid_hues_deg: Sequence[float] = (120.0,), bits: int = 6) -> "Palette":
+        """Palette from nominal landmark colours ``{name: (r, g, b[, a])}`` in [0, 1].
+
+        Each class is centred on its colour's hue. The hue tolerance defaults to
+        half the gap to the nearest other landmark hue or ``avoid_hues_deg``
+        (default: the field's green, 120 deg), at most 25 deg.
+        """
+        if not isinstance(colours, Mapping) or not colours:
+            raise ValueError("colours must be a non-empty mapping name -> (r, g, b)")
+        hues = {}
+        for name, rgb in colours.items():
+            rgb = np.asarray(rgb, dtype=float)
+            if rgb.shape not in ((3,), (4,)) or not np.all(np.isfinite(rgb)) \
+                    or rgb.min() < 0 or rgb.max() > 1:
+                raise ValueError(f"colours[{name!r}] must be 3 (or 4) numbers in [0, 1], "
+                                 f"got {rgb.tolist()}")
+            h, s, v = rgb_to_hsv(rgb[:3])
+            if s < min_saturation or v < min_value:
+                raise ValueError(f"colours[{name!r}] = {rgb[:3].tolist()} is not a saturated "
+                                 f"colour (saturation {float(s):.2f}, value {float(v):.2f})")
+            hues[name] = float(h)
+        classes = []
+        for name, h in hues.items():
+            others = [o for n, o in hues.items() if n != name] + list(avoid_hues_deg)
+            gap = min((float(_hue_distance(h, o)) for o in others), default=360.0)
+            tol = min(25.0, 0.5 * gap) if hue_tol_deg is None else float(hue_tol_deg)
+            if tol <= 0:
+                raise ValueError(f"colour {name!r} has the same hue as another colour")
+            classes.append(ColourClass(name, h, tol, min_saturation, min_value))
+        return cls.from_classes(classes, bits=bits)
+
+    @classmethod
+    def fit(cls, images: Sequence[np.ndarray], masks_by_name: Sequence[Mapping[str, np.ndarray]],
+            *, hue_quantile: float = 0.02, margin_deg: float = 4.0, bits: int = 6) -> "Palette":
+        """Fit HSV classes to labelled images (e.g. a few real-camera frames).
+
+        Args:
+            images: RGB uint8 images ``(H, W, 3)``.
+            masks_by_name: per image, ``{name: bool mask (H, W)}`` of that landmark's pixels.
+            hue_quantile: fraction of labelled pixels allowed outside each class's
+                hue range and below its saturation / value floors (edge pixels).
+            margin_deg: extra hue tolerance on each side.
+        """
+        if len(images) != len(masks_by_name) or not images:
+            raise ValueError("images and masks_by_name must be non-empty and of equal length")
+        pixels: dict[str, list] = {}
+        for img, masks in zip(images, masks_by_name):
+            _check_image(img, "images[i]")
+            for name, m in masks.items():
+                m = np.asarray(m)
+                if m.shape != img.shape[:2]:
+                    raise ValueError(f"mask {name!r} has shape {m.shape}, image {img.shape[:2]}")
+                pixels.setdefault(name, []).append(img[m.astype(bool)])
+        classes = []
+        for name, chunks in pixels.items():
+            px = np.concatenate(chunks).astype(float) / 255.0
+            if len(px) < 10:
+                raise ValueError(f"landmark {name!r}: need at least 10 labelled pixels")
+            h, s, v = rgb_to_hsv(px)
+            # Circular mean hue, then the spread around it.
+            ang = np.radians(h)
+            centre = math.degrees(math.atan2(np.sin(ang).mean(), np.cos(ang).mean())) % 360.0
+            tol = float(np.quantile(_hue_distance(h, centre), 1.0 - hue_quantile)) + margin_deg
+            classes.append(ColourClass(name, centre, min(tol, 180.0),
+                                       float(np.quantile(s, hue_quantile)) * 0.9,
+                                       float(np.quantile(v, hue_quantile)) * 0.8))
+        return cls.from_classes(classes, bits=bits)
+
+    # --- use -----------------------------------------------------------------------
+    def classify(self, image: np.ndarray) -> np.ndarray:
+        """Class image ``(H, W)`` uint8 of an RGB uint8 image ``(H, W, 3)`` (any strides)."""
+        shift = 8 - self.bits
+        q = image >> shift if shift else image
+        idx = q[..., 0].astype(np.intp)
+        idx <<= self.bits
+        idx |= q[..., 1]
+        idx <<= self.bits
+        idx |= q[..., 2]
+        return self.lut.take(idx)
+
+
+# --------------------------------------------------------------------------- blobs
+class Blob(NamedTuple):
+    """One connected component of a colour class in one image.
+
+    ``u, v``: sub-pixel centroid; ``bbox``: ``(x, y, w, h)`` in the image;
+    ``elongation``: ``sqrt(lambda_max / lambda_min)`` of the second moments;
+    ``ellipse_iou``: overlap with the ellipse of the same moments (NaN when the
+    blob is too small to judge); ``at_border``: bounding box touches the image
+    border; ``ok``: passes the shape gate and is not at the border.
+    ``mask``: bool ``(h, w)`` over ``bbox``; ``moments``: central second
+    moments ``(mu20, mu11, mu02) / area`` (pixels^2).
+    """
+
+    u: float
+    v: float
+    area: int
+    bbox: tuple
+    elongation: float
+    ellipse_iou: float
+    at_border: bool
+    ok: bool
+    mask: np.ndarray
+    moments: tuple
+
+
+class Detection(NamedTuple):
+    """A landmark found in both images: sub-pixel centroids (pixels) and blob areas."""
+
+    ul: float
+    vl: float
+    ur: float
+    vr: float
+    area_left: int
+    area_right: int
+
+    @property
+    def disparity(self) -> float:
+        return self.ul - self.ur
+
+
+@dataclass(frozen=True)
+class _Gate:
+    min_area: int
+    max_elongation: float
+    min_ellipse_iou: float
+    shape_min_area: int
+
+
+def _check_image(image, name):
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"{name} must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"{name} must have dtype uint8, got {image.dtype}")
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 4 or image.shape[1] < 4:
+        raise ValueError(f"{name} must have shape (H, W, 3) RGB, got {image.shape}")
+
+
+def _check_palette(palette):
+    if not isinstance(palette, Palette):
+        raise ValueError(f"palette must be a localization.vision.Palette, got "
+                         f"{type(palette).__name__}")
+
+
+def classify(image: np.ndarray, palette: Palette) -> np.ndarray:
+    """Full-resolution class image ``(H, W)`` uint8 (0 background, ``k + 1`` class ``k``)."""
+    _check_image(image, "image")
+    _check_palette(palette)
+    return palette.classify(image)
+
+
+def _coarse_rois(image, palette):
+    """``{class index k: (x0, y0, x1, y1)}`` full-resolution ROIs (exclusive ends)
+    around every coarse pixel of class k."""
+    H, W = image.shape[:2]
+    s = _COARSE_STEP
+    coarse = cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s), interpolation=cv2.INTER_NEAREST)
+    cls = palette.classify(coarse)
+    ys, xs = np.nonzero(cls)  # few pixels: landmarks are small
+    if ys.size == 0:
+        return {}
+    vals = cls[ys, xs]
+    rois = {}
+    for k1 in np.unique(vals):
+        sel = vals == k1
+        yk, xk = ys[sel], xs[sel]
+        # A blob pixel lies within s - 1 pixels of a sampled pixel of its blob
+        # (for blobs of convex-ish shape); one more for safety.
+        rois[int(k1) - 1] = (max(0, int(xk.min()) * s - s), max(0, int(yk.min()) * s - s),
+                             min(W, int(xk.max()) * s + 2 * s), min(H, int(yk.max()) * s + 2 * s))
+    return rois
+
+
+def _fill_holes(mask):
+    """Fill enclosed holes (specular highlights) of a uint8 0/1 mask."""
+    h, w = mask.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = mask
+    flood = pad.copy()
+    cv2.floodFill(flood, None, (0, 0), 2)
+    return (flood[1:-1, 1:-1] != 2).astype(np.uint8)
+
+
+def _eig2(cxx, cxy, cyy):
+    """Eigenvalues ``(lam_min, lam_max)`` of the symmetric 2x2 ``[[cxx, cxy], [cxy, cyy]]``."""
+    mean = 0.5 * (cxx + cyy)
+    rad = math.hypot(0.5 * (cxx - cyy), cxy)
+    return mean - rad, mean + rad
+
+
+def _ellipse_iou(mask, cx, cy, cxx, cxy, cyy):
+    """IoU of a blob mask (in its bbox frame) with the ellipse of its moments
+    (the set ``(p - c)^T C^-1 (p - c) <= 4``, which has the same area as a
+    filled ellipse with covariance ``C``)."""
+    h, w = mask.shape
+    r = 2.0 * math.sqrt(_eig2(cxx, cxy, cyy)[1]) + 1.0
+    x0, y0 = min(int(math.floor(cx - r)), 0), min(int(math.floor(cy - r)), 0)
+    x1, y1 = max(int(math.ceil(cx + r)) + 1, w), max(int(math.ceil(cy + r)) + 1, h)
+    dx = np.arange(x0, x1) - cx
+    dy = (np.arange(y0, y1) - cy)[:, None]
+    det = cxx * cyy - cxy * cxy
+    ell = (cyy * dx * dx - 2 * cxy * dx * dy + cxx * dy * dy) <= 4.0 * det
+    big = np.zeros(ell.shape, bool)
+    big[-y0:-y0 + h, -x0:-x0 + w] = mask
+    inter = np.count_nonzero(ell & big)
+    union = np.count_nonzero(ell | big)
+    return float(inter / union) if union else 0.0
+
+
+def _blobs_in_roi(image, palette, k, roi, gate):
+    """Blobs of class ``k`` inside ``roi``; grows the ROI when a blob reaches its
+    inner edge (a thin shape the coarse pass under-sampled)."""
+    H, W = image.shape[:2]
+    x0, y0, x1, y1 = roi
+    for _ in range(4):
+        mask = (palette.classify(image[y0:y1, x0:x1]) == k + 1).astype(np.uint8)
+        mask = _fill_holes(mask)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        grow = None
+        for i in range(1, n):
+            bx, by, bw, bh, _a = stats[i]
+            if ((bx == 0 and x0 > 0) or (by == 0 and y0 > 0)
+                    or (bx + bw == x1 - x0 and x1 < W) or (by + bh == y1 - y0 and y1 < H)):
+                grow = (max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8))
+        if grow is None:
+            break
+        x0, y0, x1, y1 = grow
+    blobs = []
+    for i in range(1, n):
+        bx, by, bw, bh, area = (int(a) for a in stats[i])
+        if area < gate.min_area:
+            continue
+        m = labels[by:by + bh, bx:bx + bw] == i
+        mo = cv2.moments(m.astype(np.uint8), binaryImage=True)
+        cx, cy = mo["m10"] / mo["m00"], mo["m01"] / mo["m00"]
+        # Central second moments; +1/12 per axis is the variance of a unit pixel
+        # (keeps one-pixel-thick lines from being singular).
+        mxx, mxy, myy = mo["mu20"] / area, mo["mu11"] / area, mo["mu02"] / area
+        cxx, cxy, cyy = mxx + 1 / 12, mxy, myy + 1 / 12
+        lo, hi = _eig2(cxx, cxy, cyy)
+        elong = math.sqrt(hi / lo)
+        e_iou = (_ellipse_iou(m, cx, cy, cxx, cxy, cyy)
+                 if area >= gate.shape_min_area and elong <= gate.max_elongation else math.nan)
+        gx, gy = x0 + bx, y0 + by
+        at_border = gx == 0 or gy == 0 or gx + bw == W or gy + bh == H
+        shape_ok = elong <= gate.max_elongation and not (e_iou < gate.min_ellipse_iou)
+        blobs.append(Blob(float(gx + cx), float(gy + cy), area, (gx, gy, bw, bh), elong, e_iou, at_border,
+                          bool(shape_ok and not at_border), m, (mxx, mxy, myy)))
+    return blobs
+
+
+def sphere_centre(u, v, moments, f, ou, ov):
+    """Image of a sphere's centre from the centroid of its (elliptical) image.
+
+    A sphere seen at angle ``alpha`` off the optical axis, with angular radius
+    ``beta``, images as an ellipse whose major axis is radial and whose ends
+    lie at ``f tan(alpha +- beta)``; its centroid is therefore farther from the
+    principal point than ``f tan(alpha)``, the image of the centre (by about
+    0.3 px at 0.4 m near the image edge here). The edge angles follow from the
+    centroid and the radial semi-axis ``a = 2 sqrt(var_radial)``; ``alpha`` is
+    their mean. Exact for a full silhouette; a small correction otherwise.
+
+    Args:
+        u, v: blob centroid (pixels); moments: ``(mu20, mu11, mu02) / area``.
+        f, ou, ov: focal length and principal point of that camera (pixels).
+    Returns:
+        ``(u, v)`` corrected.
+    """
+    du, dv = u - ou, v - ov
+    rho = math.hypot(du, dv)
+    if rho < 1e-9:
+        return u, v
+    cu, cv = du / rho, dv / rho
+    mxx, mxy, myy = moments
+    a = 2.0 * math.sqrt(max(mxx * cu * cu + 2 * mxy * cu * cv + myy * cv * cv, 0.0))
+    alpha = 0.5 * (math.atan((rho + a) / f) + math.atan((rho - a) / f))
+    rho_c = f * math.tan(alpha)
+    return ou + cu * rho_c, ov + cv * rho_c
+
+
+def find_blobs(image: np.ndarray, palette: Palette, *, min_area: int = 6,
+               max_elongation: float = 1.5, min_ellipse_iou: float = 0.85,
+               shape_min_area: int = 30) -> dict[str, list[Blob]]:
+    """All blobs of every landmark colour in one RGB image, with their shape verdicts.
+
+    Returns ``{name: [Blob, ...]}`` (names with no pixels are absent). See the
+    module docstring for the shape gate.
+    """
+    _check_image(image, "image")
+    _check_palette(palette)
+    gate = _Gate(int(min_area), float(max_elongation), float(min_ellipse_iou),
+                 int(shape_min_area))
+    out = {}
+    for k, roi in _coarse_rois(image, palette).items():
+        blobs = _blobs_in_roi(image, palette, k, roi, gate)
+        if blobs:
+            out[palette.classes[k].name] = blobs
+    return out
+
+
+def _best(blobs):
+    good = [b for b in blobs if b.ok]
+    return max(good, key=lambda b: b.area) if good else None
+
+
+def segment(image: np.ndarray, palette: Palette, **gate) -> dict[str, np.ndarray]:
+    """Per-landmark bool masks ``(H, W)`` of the blob each landmark would be
+    detected from in this one image (largest blob passing the shape gate)."""
+    H, W = image.shape[:2] if isinstance(image, np.ndarray) else (0, 0)
+    out = {}
+    for name, blobs in find_blobs(image, palette, **gate).items():
+        b = _best(blobs)
+        if b is not None:
+            m = np.zeros((H, W), bool)
+            x, y, w, h = b.bbox
+            m[y:y + h, x:x + w] = b.mask
+            out[name] = m
+    return out
+
+
+def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
+                     max_dv: float = 1.5, min_area_ratio: float = 0.6, rig=None,
+                     return_blobs: bool = False, **gate):
+    """Detect the palette's landmarks in a rectified stereo pair.
+
+    Args:
+        left, right: RGB uint8 images ``(H, W, 3)`` of equal shape.
+        palette: the landmark colours.
+        max_dv: epipolar tolerance ``|v_l - v_r|`` (pixels).
+        min_area_ratio: smaller / larger blob area must be at least this.
+        rig: optional camera intrinsics (anything with ``f``, ``ou``, ``ov``, e.g. a
+            :class:`~localization.rig.StereoRig`): if given, centroids are corrected
+            to the image of the sphere's centre (:func:`sphere_centre`).
+        return_blobs: also return the chosen ``{name: (Blob_left, Blob_right)}``.
+        **gate: shape-gate options of :func:`find_blobs`.
+
+    Returns:
+        ``{name: Detection}`` for landmarks found in both images, disc-shaped,
+        away from the border, on the same epipolar line and with positive
+        disparity (and the chosen blobs if ``return_blobs``).
+    """
+    _check_image(left, "left")
+    _check_image(right, "right")
+    if left.shape != right.shape:
+        raise ValueError(f"left and right must have the same shape, got {left.shape} and "
+                         f"{right.shape}")
+    bl = find_blobs(left, palette, **gate)
+    br = find_blobs(right, palette, **gate)
+    dets, chosen = {}, {}
+    for name in palette.names:
+        cands = []
+        for a in bl.get(name, ()):
+            if not a.ok:
+                continue
+            for b in br.get(name, ()):
+                if (b.ok and abs(a.v - b.v) <= max_dv and a.u - b.u > 0
+                        and min(a.area, b.area) >= min_area_ratio * max(a.area, b.area)):
+                    cands.append((a.area + b.area, a, b))
+        if cands:
+            _, a, b = max(cands, key=lambda t: t[0])
+            (ul, vl), (ur, vr) = (a.u, a.v), (b.u, b.v)
+            if rig is not None:
+                ul, vl = sphere_centre(a.u, a.v, a.moments, rig.f, rig.ou, rig.ov)
+                ur, vr = sphere_centre(b.u, b.v, b.moments, rig.f, rig.ou, rig.ov)
+            dets[name] = Detection(float(ul), float(vl), float(ur), float(vr), a.area, b.area)
+            chosen[name] = (a, b)
+    return (dets, chosen) if return_blobs else dets
