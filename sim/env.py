@@ -1,0 +1,339 @@
+"""``StereoSoccer-v0``: the gymnasium environment over scene, sensor, pipeline and task.
+
+Pieces (dm_control style, each replaceable):
+``sim.robot`` (kinematic "physics"), ``sim.sensors`` (rendered or synthetic detections),
+``sim.pipeline`` (detections -> one pose estimate), ``sim.tasks`` (start, reward,
+termination) and ``sim.overlay`` (the ``rgb_array`` frame).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from localization import wrap_angle
+
+from . import overlay
+from .config import SceneConfig
+from .pipeline import Fix, LocalizationPipeline
+from .robot import KinematicRobot, RobotState
+from .sensors import LazyScene, RenderedStereoSensor, SyntheticStereoSensor
+from .tasks import ActiveLocalizationTask, Task
+
+#: Heading-sensor variance (rad^2) of the paper's Fig. 3: "12.25 deg variance", sigma 3.5 deg.
+HEADING_VAR_FIG3 = math.radians(3.5) ** 2
+#: Heading-sensor variance (rad^2) as the paper's text states it, pi/20 (sigma ~ 22.7 deg).
+HEADING_VAR_TEXT = math.pi / 20
+SENSORS = ("rendered", "synthetic")
+OBS_MODES = ("stereo", "features")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """All settings of :class:`StereoSoccerEnv` (each also a keyword argument of the env).
+
+    Attributes:
+        scene: the scene and its stereo rig (image size, landmarks, pan limit, ...).
+        control_hz: control rate (Hz); one step lasts ``1 / control_hz`` s.
+        max_speed: forward speed (m/s) at action[0] = +-1.
+        max_turn_rate: base turn rate (rad/s) at action[1] = +-1.
+        max_pan_rate: head pan rate (rad/s) at action[2] = +-1.
+        field_margin: the robot centre stays this far (m) inside the field boundary.
+        heading_var: heading-sensor noise variance (rad^2); default
+            :data:`HEADING_VAR_FIG3`, the text's value is :data:`HEADING_VAR_TEXT`.
+        pixel_var: sigma_u^2 (px^2) the estimators assume; the synthetic sensor also adds
+            exactly this noise.
+        sensor: ``"rendered"`` (MuJoCo images -> vision -> estimators) or ``"synthetic"``
+            (exact projection + Gaussian pixel noise, no rendering, ignores occlusion).
+        obs_mode: ``"stereo"`` (the images) or ``"features"`` (pixel coordinates + mask).
+        max_episode_steps: the episode is truncated after this many steps.
+        visibility_margin_px: synthetic sensor only: how far inside the image border (px)
+            a landmark's exact projection must be to count as seen.
+    """
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    control_hz: float = 10.0
+    max_speed: float = 0.3
+    max_turn_rate: float = 1.5
+    max_pan_rate: float = 1.5
+    field_margin: float = 0.1
+    heading_var: float = HEADING_VAR_FIG3
+    pixel_var: float = 0.9
+    sensor: str = "rendered"
+    obs_mode: str = "stereo"
+    max_episode_steps: int = 200
+    visibility_margin_px: float = 2.0
+
+    def __post_init__(self):
+        if not isinstance(self.scene, SceneConfig):
+            raise ValueError(f"scene must be a SceneConfig, got {type(self.scene).__name__}")
+        for name in ("control_hz", "max_speed", "max_turn_rate", "max_pan_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        for name in ("field_margin", "heading_var", "pixel_var", "visibility_margin_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.sensor not in SENSORS:
+            raise ValueError(f"sensor must be one of {SENSORS}, got {self.sensor!r}")
+        if self.obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
+        if not (isinstance(self.max_episode_steps, (int, np.integer))
+                and self.max_episode_steps >= 2):
+            raise ValueError(f"max_episode_steps must be an integer >= 2, got "
+                             f"{self.max_episode_steps!r}")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_hz
+
+
+class StereoSoccerEnv(gym.Env):
+    """A soccer robot with a pivoted stereo head localizes itself from landmarks.
+
+    Each step moves the robot, takes a stereo observation, runs the localization pipeline
+    (:mod:`sim.pipeline`: one landmark + measured heading -> ``single_landmark_pose``; two
+    -> ``two_landmark_pose``; of all valid candidates the smallest position-covariance
+    trace wins, pairs win ties; none -> no estimate) and scores it with the task.
+
+    ======================= ==============================================================
+    Action space            ``Box(-1, 1, (3,), float32)``: forward speed, turn rate, pan
+                            rate, scaled by ``max_speed``, ``max_turn_rate``,
+                            ``max_pan_rate``. Out-of-range values are clipped, NaN raises
+                            ``ValueError``. Unicycle kinematics (exact arcs); the robot is
+                            clipped to the field minus ``field_margin``, the head to
+                            ``+-scene.pan_limit_deg``.
+    Observation space       ``obs_mode="stereo"``: ``Dict(left, right: Box(0, 255, (H, W,
+                            3), uint8), pan: Box((1,)), heading: Box((1,)))``.
+                            ``obs_mode="features"``: ``Dict(features: Box((n, 4)) [u_l,
+                            v_l, u_r, v_r] per landmark in config order (0 where unseen),
+                            visible: MultiBinary(n), pan, heading)``. ``pan`` is the
+                            encoder angle (rad), ``heading`` the *noisy* absolute heading
+                            (rad, variance ``heading_var``) that the single-landmark
+                            method uses.
+    Reward                  the sum of the task's terms, each in ``info["reward_<term>"]``.
+                            Default :class:`sim.tasks.ActiveLocalizationTask`: ``error``
+                            (position error / 0.25 m, capped at 1, negated), ``uncertainty``
+                            (sqrt(trace Sigma_p) / 0.25 m, capped, negated), both -1 with
+                            no estimate, and ``motion`` (0.1 x speed / 0.2 m/s, capped).
+    Starting state          the task's: uniform on the field, head pan uniform in
+                            ``+-pan_limit/2``, nearest landmark straight ahead of the head.
+                            ``reset(options={"pose": [x, y, theta], "pan": phi})`` sets it
+                            (either key alone; clipped to the field and pan limits).
+    Episode end             terminated when the task says so (never for the default
+                            task); truncated after ``max_episode_steps`` steps.
+    Arguments               ``render_mode`` (None or ``"rgb_array"``), ``config``
+                            (:class:`EnvConfig`), ``task`` (:class:`sim.tasks.Task`), and
+                            any :class:`EnvConfig` field as a keyword (overrides
+                            ``config``): ``scene``, ``control_hz``, ``max_speed``,
+                            ``max_turn_rate``, ``max_pan_rate``, ``field_margin``,
+                            ``heading_var``, ``pixel_var``, ``sensor``, ``obs_mode``,
+                            ``max_episode_steps``, ``visibility_margin_px``.
+    ======================= ==============================================================
+
+    ``info`` (reset and step): ``pose`` (true ``[x, y, theta]``), ``pan``, ``heading``
+    (the measurement), ``estimate_mean (3,)``, ``estimate_cov (3, 3)`` (NaN when none),
+    ``estimate_method`` in ``{"single", "two", "none"}``, ``estimate_landmarks``,
+    ``position_error`` and ``position_sigma`` (m, NaN when none), ``detections`` (name ->
+    ``localization.vision.Detection``); step adds ``reward_<term>`` for each task term.
+
+    ``sensor="synthetic"`` with ``obs_mode="stereo"`` renders the images for the
+    observation, but the pipeline uses the synthetic detections (images and detections
+    then disagree by the added noise and by occlusion). For fast RL use
+    ``sensor="synthetic", obs_mode="features"``: nothing is rendered until ``render()``.
+
+    ``render_mode="rgb_array"``: top-down view (true robot, estimate with its 2-sigma
+    ellipse, landmarks, field of view) beside the left and right images with detections
+    marked, over a status line; even dimensions; ``metadata["render_fps"] = control_hz``.
+    The renderer is created lazily, so the env pickles (and starts in a vector-env
+    worker) before its first render; ``close()`` frees it.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, *, config: EnvConfig | None = None,
+                 task: Task | None = None, scene: SceneConfig | None = None,
+                 control_hz: float | None = None, max_speed: float | None = None,
+                 max_turn_rate: float | None = None, max_pan_rate: float | None = None,
+                 field_margin: float | None = None, heading_var: float | None = None,
+                 pixel_var: float | None = None, sensor: str | None = None,
+                 obs_mode: str | None = None, max_episode_steps: int | None = None,
+                 visibility_margin_px: float | None = None):
+        if config is None:
+            config = EnvConfig()
+        if not isinstance(config, EnvConfig):
+            raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
+        given = dict(scene=scene, control_hz=control_hz, max_speed=max_speed,
+                     max_turn_rate=max_turn_rate, max_pan_rate=max_pan_rate,
+                     field_margin=field_margin, heading_var=heading_var, pixel_var=pixel_var,
+                     sensor=sensor, obs_mode=obs_mode, max_episode_steps=max_episode_steps,
+                     visibility_margin_px=visibility_margin_px)
+        config = replace(config, **{k: v for k, v in given.items() if v is not None})
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of "
+                             f"{self.metadata['render_modes']}, got {render_mode!r}")
+        if task is None:
+            task = ActiveLocalizationTask()
+        if not isinstance(task, Task):
+            raise ValueError(f"task must be a sim.tasks.Task, got {type(task).__name__}")
+        self.config = config
+        self.task = task
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": config.control_hz}
+
+        sc = config.scene
+        self.rig = sc.make_rig()
+        self.landmark_names = tuple(lm.name for lm in sc.landmarks)
+        self._landmark_xy = sc.landmark_positions()[:, :2]
+        self.robot = KinematicRobot(sc.field_length, sc.field_width, config.field_margin,
+                                    math.radians(sc.pan_limit_deg), config.max_speed,
+                                    config.max_turn_rate, config.max_pan_rate)
+        self._scene = LazyScene(sc)
+        if config.sensor == "rendered":
+            self.sensor = RenderedStereoSensor(self._scene)
+        else:
+            self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.pixel_var,
+                                                config.visibility_margin_px)
+        self.pipeline = LocalizationPipeline(
+            self.rig, {lm.name: lm.position for lm in sc.landmarks},
+            sigma_u2=config.pixel_var, sigma_theta2=config.heading_var)
+
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.observation_space = self._make_observation_space()
+        self._heading_sigma = math.sqrt(config.heading_var)
+        self._state: RobotState | None = None
+        self._fix: Fix | None = None
+        self._reading = None
+        self._images = None
+        self._steps = 0
+
+    # --- spaces ---------------------------------------------------------------
+    def _make_observation_space(self) -> spaces.Dict:
+        sc, rig = self.config.scene, self.rig
+        pan_lim = np.float32(math.radians(sc.pan_limit_deg))
+        common = {"pan": spaces.Box(-pan_lim, pan_lim, (1,), np.float32),
+                  "heading": spaces.Box(-np.float32(math.pi), np.float32(math.pi), (1,),
+                                        np.float32)}
+        if self.config.obs_mode == "stereo":
+            img = spaces.Box(0, 255, (rig.height, rig.width, 3), np.uint8)
+            return spaces.Dict({"left": img, "right": img, **common})
+        n = len(self.landmark_names)
+        self._feat_low = np.tile(np.array([-1, -1, -1, -1], np.float32), (n, 1))
+        self._feat_high = np.tile(np.array([rig.width, rig.height, rig.width, rig.height],
+                                           np.float32), (n, 1))
+        return spaces.Dict({"features": spaces.Box(self._feat_low, self._feat_high,
+                                                   dtype=np.float32),
+                            "visible": spaces.MultiBinary(n), **common})
+
+    # --- gymnasium API --------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"pose", "pan"}
+        if unknown:
+            raise ValueError(f"reset options: unknown keys {sorted(unknown)}; use 'pose', 'pan'")
+        pose, pan = self.task.initial_state(self.robot, self._landmark_xy, self.np_random)
+        if "pose" in options:
+            pose = np.asarray(options["pose"], dtype=float)
+            if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+                raise ValueError(f"options['pose'] must be 3 finite numbers [x, y, theta], "
+                                 f"got {options['pose']!r}")
+        if "pan" in options:
+            pan = float(options["pan"])
+            if not math.isfinite(pan):
+                raise ValueError(f"options['pan'] must be a finite angle, got {options['pan']!r}")
+        self._state = self.robot.reset(pose, pan)
+        self._steps = 0
+        self.pipeline.reset()
+        obs, info = self._observe(None)
+        return obs, info
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        command = self.robot.scale_action(action)  # ValueError for NaN / wrong shape
+        self._state = self.robot.step(self._state, command, self.config.dt)
+        self._steps += 1
+        obs, info = self._observe(command)
+        terms = self.task.reward(self._state, self._fix)
+        for name, value in terms.items():
+            info[f"reward_{name}"] = float(value)
+        reward = float(sum(terms.values()))
+        terminated = bool(self.task.terminated(self._state, self._fix))
+        truncated = self._steps >= self.config.max_episode_steps
+        return obs, reward, terminated, truncated, info
+
+    def _observe(self, command):
+        """Sense at the current state: heading measurement, detections, estimate, obs."""
+        st = self._state
+        heading = float(wrap_angle(st.pose[2]
+                                   + self._heading_sigma * self.np_random.standard_normal()))
+        reading = self.sensor.measure(st.pose, st.pan, self.np_random)
+        fix = self.pipeline.step(reading.detections, heading, st.pan, command, self.config.dt)
+        self._reading, self._fix = reading, fix
+        self._images = None if reading.left is None else (reading.left, reading.right)
+
+        obs = {"pan": np.array([st.pan], np.float32), "heading": np.array([heading], np.float32)}
+        if self.config.obs_mode == "stereo":
+            if self._images is None:  # synthetic sensor: render for the observation only
+                self._images = self._scene.get().render_stereo(st.pose, st.pan)
+            obs["left"], obs["right"] = self._images
+        else:
+            feats = np.zeros(self._feat_low.shape, np.float32)
+            vis = np.zeros(len(self.landmark_names), np.int8)
+            for i, name in enumerate(self.landmark_names):
+                d = reading.detections.get(name)
+                if d is not None:
+                    feats[i] = (d.ul, d.vl, d.ur, d.vr)
+                    vis[i] = 1
+            obs["features"] = np.clip(feats, self._feat_low, self._feat_high)
+            obs["visible"] = vis
+
+        info = {"pose": st.pose.copy(), "pan": float(st.pan), "heading": heading,
+                "estimate_mean": np.array(fix.mean, dtype=float),
+                "estimate_cov": np.array(fix.cov, dtype=float),
+                "estimate_method": fix.method, "estimate_landmarks": fix.landmarks,
+                "position_error": _position_error(fix, st), "position_sigma": fix.position_sigma,
+                "detections": dict(reading.detections)}
+        return obs, info
+
+    # --- rendering ------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass "
+                            "render_mode='rgb_array' to the env to get frames")
+            return None
+        if self._state is None:
+            raise RuntimeError("call reset() before render()")
+        st, fix = self._state, self._fix
+        scene = self._scene.get()
+        if self._images is None:
+            self._images = scene.render_stereo(st.pose, st.pan)
+        left, right = self._images
+        sc = self.config.scene
+        view = overlay.TopdownView.fit(sc.field_length, sc.field_width, self._landmark_xy,
+                                       left.shape[0])
+        top = overlay.draw_topdown(view, sc.field_length, sc.field_width,
+                                   scene.landmarks.values(), st.pose, st.pan, self.rig,
+                                   fix.mean, fix.cov)
+        colors = {n: lm.rgba for n, lm in scene.landmarks.items()}
+        true_uv = scene.true_pixels(st.pose, st.pan)
+        dets = self._reading.detections
+        panels = [top, overlay.draw_detections(left, dets, colors, "left", true_uv),
+                  overlay.draw_detections(right, dets, colors, "right", true_uv)]
+        text = overlay.status_line(self._steps, fix.method, _position_error(fix, st),
+                                   fix.position_sigma)
+        return overlay.compose_frame(panels, text)
+
+    def close(self):
+        self._scene.close()
+        super().close()
+
+
+def _position_error(fix: Fix, state: RobotState) -> float:
+    """Euclidean position error (m) of the estimate; NaN without one."""
+    return float(np.hypot(*(fix.mean[:2] - state.pose[:2]))) if fix.valid else math.nan
