@@ -1,0 +1,202 @@
+"""two_landmark_pose (eqs. 5-7): exact recovery (landmarks at equal y and equal x included), the
+paper's own eq. (5) with a re-derived D and a generic 2-D root finder as independent checks, the
+mirror rejection, analytic Jacobian vs finite differences, invalid geometry and malformed calls."""
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+from test_triangulation import random_head_points, random_rig
+
+from localization import (PoseEstimate, StereoRig, angle_residual, pose_residual, robot_to_world,
+                          triangulate, two_landmark_jacobian, two_landmark_pose)
+from localization.two import two_landmark_mean
+
+RIG = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1)
+
+
+def _subtended(pose, l1, l2):
+    """Angle between the two landmarks as seen from the robot centre."""
+    w1, w2 = l1[..., :2] - pose[..., :2], l2[..., :2] - pose[..., :2]
+    return np.abs(np.arctan2(w1[..., 0] * w2[..., 1] - w1[..., 1] * w2[..., 0],
+                             (w1 * w2).sum(-1)))
+
+
+def two_landmark_scene(rng, rig, n, mode="free", min_angle=0.05):
+    """Poses, pans, landmarks 1 and 2 ``(m, 3)`` (world) and their projections ``(m, 4)``, m <= n.
+
+    ``mode``: "free" (both random in front of the head), "equal_y" / "equal_x" (landmark 2 is
+    landmark 1 shifted along world x / y). Keeps geometries where both disparities exceed
+    ``min_disparity + 0.5`` and the landmarks are at least ``min_angle`` apart as seen.
+    """
+    pose = np.c_[rng.uniform(-3, 3, (n, 2)), rng.uniform(-np.pi, np.pi, n)]
+    pan = rng.uniform(-1.5, 1.5, n)
+    l1 = robot_to_world(pose, rig.head_to_robot(random_head_points(rng, rig, n), pan))
+    if mode == "free":
+        l2 = robot_to_world(pose, rig.head_to_robot(random_head_points(rng, rig, n), pan))
+    else:
+        shift = rng.choice([-1, 1], n) * rng.uniform(0.2, 1.5, n)
+        l2 = l1.copy()
+        l2[:, 0 if mode == "equal_y" else 1] += shift
+    uv1, uv2 = rig.project_world(pose, l1, pan), rig.project_world(pose, l2, pan)
+    keep = ((uv1[:, 0] - uv1[:, 2] > rig.min_disparity + 0.5)
+            & (uv2[:, 0] - uv2[:, 2] > rig.min_disparity + 0.5)
+            & (_subtended(pose, l1, l2) > min_angle))
+    return pose[keep], pan[keep], l1[keep], l2[keep], uv1[keep], uv2[keep]
+
+
+def _estimate(rig, pan, l1, l2, uv1, uv2, **kw):
+    return two_landmark_pose(rig, uv1[:, 0], uv1[:, 2], uv2[:, 0], uv2[:, 2], l1[:, :2],
+                             l2[:, :2], pan=pan, sigma_u2=kw.pop("sigma_u2", 0.9), **kw)
+
+
+@pytest.mark.parametrize("mode", ["free", "equal_y", "equal_x"])
+def test_exact_projections_give_the_pose_back(mode):
+    rng = np.random.default_rng(30)
+    total = 0
+    for _ in range(8):
+        rig = random_rig(rng)
+        pose, pan, l1, l2, uv1, uv2 = two_landmark_scene(rng, rig, 1500, mode)
+        est = _estimate(rig, pan, l1, l2, uv1, uv2, sigma_pan2=1e-4)
+        assert est.valid.all()
+        np.testing.assert_allclose(pose_residual(est.mean, pose), 0.0, atol=1e-7)
+        total += len(pose)
+    assert total > 2000
+
+
+def _paper_eq5(l1, l2, r1, r2):
+    """The paper's eq. (5) with D re-derived: both roots ``(n, 2, 2)`` (needs y_l1 != y_l2).
+
+    Substituting y = A + B x into circle 1 gives C x^2 + D x + E = 0 with C = B^2 + 1,
+    D = 2AB - 2 y_l1 B - 2 x_l1 (the printed "-2 x_l1 A" is a typo), E as printed.
+    """
+    (x1, y1), (x2, y2) = l1[:, :2].T, l2[:, :2].T
+    a = y2 - y1
+    A = (r1 ** 2 - r2 ** 2 + x2 ** 2 - x1 ** 2 + y2 ** 2 - y1 ** 2) / (2 * a)
+    B = (x1 - x2) / a
+    C, D = B ** 2 + 1, 2 * A * B - 2 * y1 * B - 2 * x1
+    E = A ** 2 + x1 ** 2 + y1 ** 2 - 2 * y1 * A - r1 ** 2
+    roots = [(-D + sgn * np.sqrt(D ** 2 - 4 * C * E)) / (2 * C) for sgn in (1, -1)]
+    return np.stack([np.c_[x, A + B * x] for x in roots], axis=1)
+
+
+def test_noisy_inputs_match_the_papers_equation_5_and_a_generic_root_finder():
+    rng = np.random.default_rng(31)
+    rig = RIG
+    pose, pan, l1, l2, uv1, uv2 = two_landmark_scene(rng, rig, 600, min_angle=0.3)
+    uv1 = uv1 + rng.normal(0, 0.3, uv1.shape)
+    uv2 = uv2 + rng.normal(0, 0.3, uv2.shape)
+    est = _estimate(rig, pan, l1, l2, uv1, uv2)
+    P1 = triangulate(rig, uv1[:, 0], uv1[:, 2], pan=pan)
+    P2 = triangulate(rig, uv2[:, 0], uv2[:, 2], pan=pan)
+    r1, r2 = np.hypot(P1[:, 0], P1[:, 1]), np.hypot(P2[:, 0], P2[:, 1])
+    with np.errstate(invalid="ignore"):
+        roots = _paper_eq5(l1, l2, r1, r2)
+    # Noise can pull the circles apart: both formulations then agree that they do not meet.
+    ok = np.isfinite(roots).all(axis=(1, 2))
+    assert np.array_equal(est.valid, ok) and ok.mean() > 0.8
+    # The right root: landmark 2 on the same side of landmark 1 in the world as in the robot frame.
+    w1, w2 = l1[:, None, :2] - roots, l2[:, None, :2] - roots
+    world_cross = w1[..., 0] * w2[..., 1] - w1[..., 1] * w2[..., 0]
+    robot_cross = P1[:, 0] * P2[:, 1] - P1[:, 1] * P2[:, 0]
+    pick = np.argmax(np.sign(world_cross) == np.sign(robot_cross)[:, None], axis=1)
+    paper_xy = roots[np.arange(len(pick)), pick]
+    np.testing.assert_allclose(est.mean[ok, :2], paper_xy[ok], atol=1e-8)
+    theta = np.angle((l1[:, 0] - est.mean[:, 0]) + 1j * (l1[:, 1] - est.mean[:, 1])) \
+        - np.angle(P1[:, 0] + 1j * P1[:, 1])
+    np.testing.assert_allclose(angle_residual(est.mean[ok, 2], theta[ok]), 0.0, atol=1e-10)
+    # A generic nonlinear solver, started at the true position, finds the same intersection.
+    for i in np.flatnonzero(ok)[:60]:
+        sol = least_squares(lambda p: [np.hypot(*(p - l1[i, :2])) - r1[i],
+                                       np.hypot(*(p - l2[i, :2])) - r2[i]],
+                            pose[i, :2], xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        np.testing.assert_allclose(est.mean[i, :2], sol.x, atol=1e-8)
+
+
+def test_mirror_solution_is_rejected_and_landmark_order_does_not_matter():
+    rng = np.random.default_rng(32)
+    pose, pan, l1, l2, uv1, uv2 = two_landmark_scene(rng, RIG, 500, min_angle=0.1)
+    est = _estimate(RIG, pan, l1, l2, uv1, uv2)
+    # The mirror image of the true position across the landmarks' baseline meets both circles.
+    e = (l2[:, :2] - l1[:, :2]) / np.linalg.norm(l2[:, :2] - l1[:, :2], axis=1, keepdims=True)
+    rel = pose[:, :2] - l1[:, :2]
+    mirror = l1[:, :2] + 2 * (rel * e).sum(1, keepdims=True) * e - rel
+    for lm in (l1, l2):
+        np.testing.assert_allclose(np.linalg.norm(mirror - lm[:, :2], axis=1),
+                                   np.linalg.norm(pose[:, :2] - lm[:, :2], axis=1), atol=1e-12)
+    gap = np.linalg.norm(mirror - pose[:, :2], axis=1)
+    assert np.all(np.linalg.norm(est.mean[:, :2] - pose[:, :2], axis=1) < 1e-3 * gap + 1e-9)
+    swapped = _estimate(RIG, pan, l2, l1, uv2, uv1)
+    np.testing.assert_allclose(pose_residual(swapped.mean, est.mean), 0.0, atol=1e-8)
+
+
+def test_analytic_jacobian_matches_central_differences():
+    rng = np.random.default_rng(33)
+    for _ in range(8):
+        rig = random_rig(rng)
+        pose, pan, l1, l2, uv1, uv2 = two_landmark_scene(rng, rig, 400, min_angle=0.1)
+        uv1 = uv1 + rng.normal(0, 0.2, uv1.shape)
+        x0 = np.c_[uv1[:, 0], uv1[:, 2], uv2[:, 0], uv2[:, 2], pan]
+        J, valid = two_landmark_jacobian(rig, *x0[:, :4].T, l1[:, :2], l2[:, :2], pan=pan)
+        assert valid.mean() > 0.9
+        x0, J, a, b = x0[valid], J[valid], l1[valid, :2], l2[valid, :2]
+
+        def f(x):
+            return two_landmark_mean(rig, *x[:, :4].T, a, b, pan=x[:, 4])[0]
+        fd = np.empty_like(J)
+        h = 1e-5
+        for k in range(5):
+            e = np.zeros(5)
+            e[k] = h
+            hi, lo = f(x0 + e), f(x0 - e)
+            fd[:, :, k] = pose_residual(hi, lo) / (2 * h)
+        scale = np.abs(J).max(axis=(1, 2), keepdims=True)
+        assert np.max(np.abs(J - fd) / scale) < 1e-6
+
+
+def test_covariance_is_j_sigma_jt():
+    rng = np.random.default_rng(34)
+    pose, pan, l1, l2, uv1, uv2 = two_landmark_scene(rng, RIG, 200)
+    est = _estimate(RIG, pan, l1, l2, uv1, uv2, sigma_u2=0.7, sigma_pan2=2e-4)
+    J, _ = two_landmark_jacobian(RIG, uv1[:, 0], uv1[:, 2], uv2[:, 0], uv2[:, 2], l1[:, :2],
+                                 l2[:, :2], pan=pan)
+    S = np.diag([0.7, 0.7, 0.7, 0.7, 2e-4])
+    np.testing.assert_allclose(est.cov, J @ S @ J.transpose(0, 2, 1), rtol=1e-12, atol=1e-18)
+    assert np.all(np.linalg.eigvalsh(est.cov) > 0)
+
+
+def test_shapes():
+    est = two_landmark_pose(RIG, 180.0, 170.0, 140.0, 130.0, [1.0, 0.5], [1.0, -0.5],
+                            sigma_u2=0.9)
+    assert isinstance(est, PoseEstimate) and bool(est.valid)
+    assert (est.mean.shape, est.cov.shape, est.valid.shape) == ((3,), (3, 3), ())
+    b = two_landmark_pose(RIG, np.full((6, 1), 180.0), 170.0, np.full((1, 7), 140.0), 130.0,
+                          [1.0, 0.5], np.tile([1.0, -0.5], (7, 1)), sigma_u2=0.9)
+    assert (b.mean.shape, b.cov.shape, b.valid.shape) == ((6, 7, 3), (6, 7, 3, 3), (6, 7))
+    np.testing.assert_allclose(b.mean[2, 3], est.mean)
+
+
+def test_invalid_geometry_is_flagged_with_nan():
+    d_half_m = RIG.f * RIG.baseline / 0.5                  # disparity at 0.5 m depth
+    ul = np.array([170.0, 170.0, 170.0])
+    ur1 = ul - np.array([d_half_m, d_half_m, 1.0])         # third: disparity below the minimum
+    # Landmarks 3 m apart, both seen at about 0.5 m: the range circles cannot meet.
+    est = two_landmark_pose(RIG, ul, ur1, 150.0, 150.0 - d_half_m,
+                            [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+                            [[0.3, 0.2], [3.0, 0.0], [0.3, 0.2]], sigma_u2=0.9)
+    assert est.valid.tolist() == [True, False, False]
+    assert np.isfinite(est.mean[0]).all() and np.isfinite(est.cov[0]).all()
+    assert np.isnan(est.mean[1:]).all() and np.isnan(est.cov[1:]).all()
+
+
+@pytest.mark.parametrize("kw, name", [
+    (dict(rig="not a rig"), "rig"), (dict(ul1=np.nan), "ul1"), (dict(ur2=np.inf), "ur2"),
+    (dict(landmark1_xy=[1.0]), "landmark1_xy"), (dict(landmark2_xy=[[1, 2, 3]]), "landmark2_xy"),
+    (dict(landmark2_xy=[1.0, 0.5]), "coincide"), (dict(sigma_u2=-1.0), "sigma_u2"),
+    (dict(pan=np.nan), "pan"), (dict(sigma_pan2=-1e-3), "sigma_pan2"),
+    (dict(ul1=np.ones(2), ul2=np.ones(3)), "ul1"),
+])
+def test_malformed_calls_raise_naming_the_argument(kw, name):
+    args = dict(rig=RIG, ul1=180.0, ur1=170.0, ul2=140.0, ur2=130.0, landmark1_xy=[1.0, 0.5],
+                landmark2_xy=[1.0, -0.5], sigma_u2=0.9)
+    args.update(kw)
+    with pytest.raises(ValueError, match=name):
+        two_landmark_pose(**args)
