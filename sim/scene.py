@@ -63,6 +63,12 @@ class Landmark:
     rgba: tuple[float, float, float, float]
 
 
+def _frozen(values) -> np.ndarray:
+    a = np.array(values, dtype=float)
+    a.setflags(write=False)  # Landmark is frozen: so is its position
+    return a
+
+
 def _scale(values, k):
     return [float(v) * k for v in values]
 
@@ -169,9 +175,8 @@ class SoccerScene:
         self.config = config
         self.rig = config.make_rig()
         self.model = build_spec(config).compile()
-        self.landmarks = {
-            lm.name: Landmark(lm.name, np.array(lm.position, dtype=float), tuple(lm.rgba))
-            for lm in config.landmarks}
+        self.landmarks = {lm.name: Landmark(lm.name, _frozen(lm.position), tuple(lm.rgba))
+                          for lm in config.landmarks}
         self._positions = config.landmark_positions()
         m = self.model
         self._pose_qpos = np.array([m.jnt_qposadr[m.joint(j).id] for j in POSE_JOINTS])

@@ -146,7 +146,13 @@ def test_landmarks_and_rig_come_from_config(scene):
     assert np.all(rgb.max(1) - rgb.min(1) > 0.5)
     d = np.linalg.norm(rgb[:, None] - rgb[None], axis=-1)
     assert np.all(d[~np.eye(len(rgb), dtype=bool)] > 0.5)
+    with pytest.raises(ValueError):
+        scene.landmarks["red"].position[0] = 0.0  # read-only
     m = scene.model
+    # Goals, lines and poles are white/grey: never a landmark hue.
+    for name in ("line", "goal", "goal_net", "pole"):
+        rgba = m.material(name).rgba
+        assert rgba[:3].max() - rgba[:3].min() < 0.05, name
     head = m.body("head")
     np.testing.assert_allclose(head.pos, [scene.rig.xc, 0, scene.rig.cam_height])
     np.testing.assert_allclose(m.camera("cam_left").pos, [0, scene.rig.baseline / 2, 0])
@@ -267,6 +273,18 @@ def test_other_field_and_landmarks():
         assert np.all(np.isnan(s.true_pixels(pose)["orange"]))  # behind, to the right
         top = s.render_topdown(pose)
         assert top.shape == (240, 320, 3)
+
+
+def test_palette_detects_rendered_landmarks(scene):
+    from localization.vision import detect_landmarks
+    assert scene.palette is scene.palette  # built once, lazily
+    assert tuple(scene.palette.names) == tuple(scene.landmarks)
+    pose, pan = [0.2, 0.0, math.pi], 0.0  # red and yellow in view, about 1.3 m away
+    dets = detect_landmarks(*scene.render_stereo(pose, pan), scene.palette)
+    assert set(dets) == {"red", "yellow"}
+    truth = scene.true_pixels(pose, pan)
+    for name, det in dets.items():
+        np.testing.assert_allclose([det.ul, det.vl, det.ur, det.vr], truth[name], atol=0.5)
 
 
 def test_true_pixels_nan_behind(scene):
