@@ -1,0 +1,68 @@
+#!/usr/bin/env python
+"""Reproduce the experiment of Bais et al. (Section 3): 25 trials x 100 steps, single- and
+two-landmark localization, in synthetic (exact projections + Gaussian pixel noise) and rendered
+(MuJoCo images -> OpenCV vision) modes. Writes DIR/summary.json, the figures and DIR/report.md.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout too
+
+from sim.experiment import MODES, ExperimentConfig, run_experiment  # noqa: E402
+from sim.report import write_outputs  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--out", required=True, type=Path, help="output directory")
+    ap.add_argument("--seed", type=int, default=0, help="root seed (SeedSequence)")
+    ap.add_argument("--trials-scale", type=float, default=1.0,
+                    help="scale in (0, 1]: fewer trials per category and fewer steps")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="steps per trial (default: 100 x trials-scale)")
+    ap.add_argument("--modes", default=",".join(MODES),
+                    help=f"comma-separated subset of {','.join(MODES)} (rendered also runs "
+                         "rendered_calibrated)")
+    ap.add_argument("--workers", type=int, default=1, help="trials in parallel processes")
+    ap.add_argument("--sigma-u2", type=float, default=0.9, help="pixel variance (px^2)")
+    ap.add_argument("--sigma-theta2-deg2", type=float, default=12.25,
+                    help="heading variance (deg^2); the paper's text gives pi/20 rad^2 = "
+                         f"{math.degrees(math.sqrt(math.pi / 20)) ** 2:.0f} deg^2")
+    ap.add_argument("--mc-samples", type=int, default=1000,
+                    help="Monte Carlo samples per estimate for the propagation figure")
+    ap.add_argument("--no-propagation", action="store_true",
+                    help="skip the unscented / Monte Carlo comparison")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
+    try:
+        cfg = ExperimentConfig(sigma_u2=args.sigma_u2,
+                               sigma_theta2=math.radians(math.sqrt(args.sigma_theta2_deg2)) ** 2,
+                               seed=args.seed, trials_scale=args.trials_scale,
+                               n_steps=args.steps, modes=modes)
+        cfg.trials()
+    except ValueError as err:
+        ap.error(str(err))
+    t0 = time.perf_counter()
+    summary, ests = run_experiment(cfg, workers=args.workers, progress=not args.quiet,
+                                   propagation=not args.no_propagation,
+                                   n_mc_samples=args.mc_samples)
+    wall = time.perf_counter() - t0
+    summary["wall_time_s"] = wall
+    command = "python scripts/reproduce_paper.py " + " ".join(
+        shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+    write_outputs(summary, ests, cfg.scene, args.out, wall_time_s=wall, command=command)
+    print(f"wrote {args.out}/summary.json, report.md and figures in {wall:.1f} s",
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
