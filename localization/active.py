@@ -1,0 +1,124 @@
+"""Active pan selection for the pivoted stereo head.
+
+Two policies over a track ``(x (3,), P (3, 3))``:
+
+* :func:`best_pan`: information-driven; among candidate pan angles (within the pan limits)
+  choose the one whose *predicted* posterior covariance, after a hypothetical EKF update
+  with every landmark visible at that pan, has the smallest trace (or determinant) of its
+  position block. Visibility is judged at the track's mean: the landmark projects inside
+  both images and its disparity exceeds the rig's minimum (it is inside the rig's range).
+* :func:`nearest_landmark_pan`: the simple tracker; point the head at the nearest landmark,
+  clipped to the pan limits.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .ekf import DEFAULT_SIGMA_U2, covariance_update, stereo_h
+from .geometry import world_to_robot
+from .rig import StereoRig
+
+
+def _pan_limits(pan_limits):
+    """``(lo, hi)`` from a pair or from a scalar half-range ``L`` (meaning ``(-L, L)``)."""
+    lim = np.asarray(pan_limits, dtype=float)
+    if lim.shape == ():
+        lim = np.array([-abs(float(lim)), abs(float(lim))])
+    if lim.shape != (2,) or not np.all(np.isfinite(lim)) or lim[0] > lim[1]:
+        raise ValueError(f"pan_limits must be a finite (lo, hi) with lo <= hi or a scalar "
+                         f"half-range, got {pan_limits!r}")
+    return float(lim[0]), float(lim[1])
+
+
+def _landmark_array(landmarks_world):
+    lms = np.asarray(landmarks_world, dtype=float)
+    if lms.ndim != 2 or lms.shape[1] != 3 or lms.shape[0] == 0:
+        raise ValueError(f"landmarks_world must have shape (n, 3), n >= 1; got {lms.shape}")
+    if not np.all(np.isfinite(lms)):
+        raise ValueError("landmarks_world must be finite")
+    return lms
+
+
+def visible_landmarks(rig: StereoRig, x, landmarks_world, pan=0.0, margin=0.0):
+    """``(n,)`` bool: landmarks ``(n, 3)`` seen in both images from pose ``x (3,)`` at
+    ``pan``, at least ``margin`` px inside the border, with disparity above the rig's
+    minimum."""
+    lms = _landmark_array(landmarks_world)
+    uv = rig.project_world(np.asarray(x, dtype=float), lms, pan)
+    with np.errstate(invalid="ignore"):
+        in_range = (uv[:, 0] - uv[:, 2]) > rig.min_disparity
+    return rig.in_image(uv, margin) & in_range
+
+
+def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
+                         sigma_u2=DEFAULT_SIGMA_U2):
+    """Predicted EKF posterior ``P+ (3, 3)`` after fusing every landmark visible at ``pan``.
+
+    The covariance of an EKF update does not depend on the measured values, so this is
+    exact for the linearised filter: sequential Joseph updates with ``H`` of
+    :func:`~localization.ekf.stereo_h` at ``x`` and ``R = sigma_u2 I_2``.
+    """
+    lms = _landmark_array(landmarks_world)
+    P_post = np.asarray(P, dtype=float).copy()
+    if P_post.shape != (3, 3):
+        raise ValueError(f"P must have shape (3, 3), got {P_post.shape}")
+    R = sigma_u2 * np.eye(2)
+    for lm in lms[visible_landmarks(rig, x, lms, pan)]:
+        _, H = stereo_h(x, rig, lm, pan)
+        P_post, _, _ = covariance_update(P_post, H, R)
+    return P_post
+
+
+def pan_scores(x, P, rig: StereoRig, landmarks_world, candidates, *,
+               sigma_u2=DEFAULT_SIGMA_U2, criterion="trace"):
+    """``(k,)`` score of each candidate pan: ``trace`` or ``det`` of the position block
+    ``P+[:2, :2]`` of :func:`posterior_covariance` (smaller is better)."""
+    if criterion not in ("trace", "det"):
+        raise ValueError(f"criterion must be 'trace' or 'det', got {criterion!r}")
+    cands = np.atleast_1d(np.asarray(candidates, dtype=float))
+    if cands.ndim != 1 or cands.size == 0 or not np.all(np.isfinite(cands)):
+        raise ValueError("candidates must be a non-empty 1-D array of finite pan angles")
+    score = np.trace if criterion == "trace" else np.linalg.det
+    return np.array([score(posterior_covariance(x, P, rig, landmarks_world, c,
+                                                sigma_u2=sigma_u2)[:2, :2]) for c in cands])
+
+
+def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, candidates=None,
+             *, sigma_u2=DEFAULT_SIGMA_U2, criterion="trace"):
+    """The pan angle (rad) that most reduces the predicted position covariance.
+
+    Args:
+        x, P: the track, ``(3,)`` and ``(3, 3)``.
+        rig: the stereo rig; landmarks_world: ``(n, 3)`` known landmark positions.
+        current_pan: the head's pan now (rad); always a candidate, and ties go to the
+            candidate closest to it (no needless head motion, e.g. when nothing is visible).
+        pan_limits: ``(lo, hi)`` or a scalar half-range (rad); candidates are clipped to it.
+        candidates: ``(k,)`` pan angles; default 61 evenly spaced over the limits.
+        criterion: ``"trace"`` or ``"det"`` of the posterior position block.
+    """
+    lo, hi = _pan_limits(pan_limits)
+    current_pan = float(current_pan)
+    if not math.isfinite(current_pan):
+        raise ValueError(f"current_pan must be finite, got {current_pan}")
+    cands = np.linspace(lo, hi, 61) if candidates is None else np.asarray(candidates, float)
+    cands = np.clip(np.append(np.atleast_1d(cands), current_pan), lo, hi)
+    scores = pan_scores(x, P, rig, landmarks_world, cands, sigma_u2=sigma_u2,
+                        criterion=criterion)
+    best = scores.min()
+    ties = np.flatnonzero(scores <= best + 1e-12 * abs(best))
+    return float(cands[ties[np.argmin(np.abs(cands[ties] - current_pan))]])
+
+
+def nearest_landmark_pan(x, rig: StereoRig, landmarks_world, pan_limits):
+    """Pan (rad) that centres the nearest landmark (planar distance from the pan axis)
+    in the images, clipped to ``pan_limits`` (``(lo, hi)`` or a scalar half-range)."""
+    lo, hi = _pan_limits(pan_limits)
+    x = np.asarray(x, dtype=float)
+    if x.shape != (3,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"x must be a finite (3,) pose, got shape {x.shape}")
+    lms = _landmark_array(landmarks_world)
+    head = rig.robot_to_head(world_to_robot(x, lms), 0.0)
+    i = int(np.argmin(np.hypot(head[:, 0], head[:, 1])))
+    return float(np.clip(math.atan2(head[i, 1], head[i, 0]), lo, hi))

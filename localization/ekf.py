@@ -1,0 +1,482 @@
+"""Extended Kalman filter that tracks the robot pose ``[x, y, theta]`` after a global fix.
+
+The paper ends with "Global position estimate and its covariance matrix is required to
+initialize extended Kalman filter for tracking robot position"; this module is that filter.
+
+Textbook (filterpy-style) names: state ``x (3,)``, covariance ``P (3, 3)``, motion Jacobian
+``F (3, 3)``, input Jacobian ``G (3, 2)``, process noise ``Q (3, 3)``, measurement Jacobian
+``H (m, 3)``, measurement noise ``R (m, m)``, innovation covariance ``S (m, m)``.
+
+Models
+------
+* Motion: odometry input ``u = [v, omega]`` (forward speed m/s, turn rate rad/s), held
+  constant over ``dt``; *exact arc integration* (:func:`motion_model`), written with
+  ``sinc`` so that it has no singularity at ``omega = 0``.
+* Process noise (:func:`odometry_Q`): the odometry's mean velocities over one interval have
+  independent errors ``N(0, sigma_v^2)`` and ``N(0, sigma_omega^2)``; they are mapped through
+  the input Jacobian, ``Q = G diag(sigma_v^2, sigma_omega^2) G^T``, plus a small random-walk
+  floor ``floor_rate * dt`` on every state component (keeps ``Q`` positive definite when
+  the robot stands still and absorbs the integration model's own error).
+* Landmark measurement (:func:`stereo_h`): the landmark's stereo pixels ``z = [u_l, u_r]``
+  *directly*, ``h(x) = StereoRig.project_world(x, landmark, pan)`` with the analytic
+  Jacobian, ``R = sigma_u^2 I_2``. Filtering in image coordinates avoids the range bias of
+  triangulated points (Sibley, Matthies & Sukhatme 2005).
+* Heading sensor (:func:`heading_h`): ``z = theta_meas``, ``R = sigma_theta^2``; its residual
+  is wrapped with :func:`localization.geometry.angle_residual`.
+
+Every covariance update is in Joseph form; every innovation can be gated with a chi-square
+test on the normalised innovation squared (NIS) (:func:`chi2_gate`).
+
+:class:`EKFTracker` is a thin stateful layer for a per-step loop: initialisation from a
+:class:`~localization.PoseEstimate` (a global fix), gating counters and the kidnapped-robot
+re-initialisation rule (see :meth:`EKFTracker.maybe_reinitialize`).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from .geometry import angle_residual, pose_residual, world_to_robot, wrap_angle
+from .rig import StereoRig
+from .single import single_landmark_pose
+
+DEFAULT_SIGMA_U2 = 0.9  # px^2, the paper's image noise
+DEFAULT_SIGMA_THETA2 = math.radians(3.5) ** 2  # rad^2, the paper's "12.25 deg variance"
+
+
+# --- small validation helpers ----------------------------------------------------------
+def _vec(a, n, name):
+    a = np.asarray(a, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+def _mat(a, n, name):
+    a = np.asarray(a, dtype=float)
+    if a.shape != (n, n):
+        raise ValueError(f"{name} must have shape ({n}, {n}), got {a.shape}")
+    return a
+
+
+def _finite_state(x, P):
+    x = _vec(x, 3, "x")
+    P = _mat(P, 3, "P")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        raise ValueError("x and P must be finite")
+    return x, P
+
+
+def chi2_gate(dof, prob=0.99):
+    """NIS threshold of a chi-square gate: ``chi2.ppf(prob, dof)`` (e.g. 9.21 for dof 2)."""
+    if not 0.0 < prob < 1.0:
+        raise ValueError(f"gate prob must be in (0, 1), got {prob}")
+    return float(chi2.ppf(prob, dof))
+
+
+# --- motion ----------------------------------------------------------------------------
+def _sinc_and_derivative(a):
+    """``s(a) = sin(a)/a`` and ``s'(a)``, accurate near ``a = 0`` (series there)."""
+    if abs(a) < 1e-2:
+        a2 = a * a
+        return 1.0 - a2 / 6.0 + a2 * a2 / 120.0, -a / 3.0 + a * a2 / 30.0 - a * a2 * a2 / 840.0
+    return math.sin(a) / a, (a * math.cos(a) - math.sin(a)) / (a * a)
+
+
+def motion_model(x, u, dt):
+    """Exact arc integration of the unicycle over ``dt`` with constant ``u = [v, omega]``.
+
+    With ``a = omega dt / 2`` the chord is ``v dt sin(a)/a`` long and points along the
+    mid-heading ``theta + a``; this equals ``x + v/omega (sin theta' - sin theta)`` etc.
+    without the division by ``omega``.
+
+    Args:
+        x: ``(3,)`` pose ``[x, y, theta]``.
+        u: ``(2,)`` odometry ``[v, omega]``.
+        dt: interval (s), ``>= 0``.
+
+    Returns:
+        ``(x_new (3,), F (3, 3), G (3, 2))``: the predicted pose (heading wrapped), and the
+        Jacobians with respect to the state and to the input.
+    """
+    x = _vec(x, 3, "x")
+    v, omega = _vec(u, 2, "u")
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt >= 0):
+        raise ValueError(f"dt must be a finite number >= 0, got {dt}")
+    a = 0.5 * omega * dt
+    s, ds = _sinc_and_derivative(a)
+    m = x[2] + a
+    cm, sm = math.cos(m), math.sin(m)
+    L = v * dt * s
+    x_new = np.array([x[0] + L * cm, x[1] + L * sm, float(wrap_angle(x[2] + omega * dt))])
+    F = np.array([[1.0, 0.0, -L * sm], [0.0, 1.0, L * cm], [0.0, 0.0, 1.0]])
+    dL_domega = v * dt * ds * 0.5 * dt
+    G = np.array([[dt * s * cm, dL_domega * cm - L * sm * 0.5 * dt],
+                  [dt * s * sm, dL_domega * sm + L * cm * 0.5 * dt],
+                  [0.0, dt]])
+    return x_new, F, G
+
+
+def odometry_Q(x, u, dt, sigma_v, sigma_omega, floor_rate=1e-6):
+    """Process noise ``Q (3, 3)`` of one prediction step from the odometry noise model.
+
+    ``Q = G diag(sigma_v^2, sigma_omega^2) G^T + floor_rate * dt * I_3`` with ``G`` the input
+    Jacobian of :func:`motion_model` at ``(x, u, dt)``. ``sigma_v`` (m/s) and ``sigma_omega``
+    (rad/s) are the standard deviations of the odometry's *mean* velocities over the
+    interval (independent between intervals); ``floor_rate`` (units^2 per second) is a
+    small random walk on each of x, y, theta.
+    """
+    for name, val in (("sigma_v", sigma_v), ("sigma_omega", sigma_omega),
+                      ("floor_rate", floor_rate)):
+        if not (math.isfinite(val) and val >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {val}")
+    _, _, G = motion_model(x, u, dt)
+    return G @ np.diag([sigma_v ** 2, sigma_omega ** 2]) @ G.T + floor_rate * dt * np.eye(3)
+
+
+def predict(x, P, u, dt, Q):
+    """EKF prediction: ``x' = f(x, u, dt)``, ``P' = F P F^T + Q``.
+
+    Args: ``x (3,)``, ``P (3, 3)``, ``u (2,) = [v, omega]``, ``dt`` (s), ``Q (3, 3)``
+    (e.g. from :func:`odometry_Q`). Returns ``(x (3,), P (3, 3))``.
+    """
+    x, P = _finite_state(x, P)
+    Q = _mat(Q, 3, "Q")
+    x_new, F, _ = motion_model(x, u, dt)
+    P_new = F @ P @ F.T + Q
+    return x_new, 0.5 * (P_new + P_new.T)
+
+
+# --- measurements ----------------------------------------------------------------------
+def stereo_h(x, rig: StereoRig, landmark_world, pan=0.0):
+    """Predicted stereo pixels of a known landmark and their Jacobian.
+
+    Args:
+        x: ``(3,)`` robot pose.
+        rig: the stereo rig.
+        landmark_world: ``(3,)`` landmark feature point in the world (m).
+        pan: head pan angle (rad), taken as exactly known.
+
+    Returns:
+        ``(z_pred (2,) = [u_l, u_r], H (2, 3))``. Both are NaN where the landmark lies at or
+        behind the head's image plane (no projection exists).
+    """
+    x = _vec(x, 3, "x")
+    lm = _vec(landmark_world, 3, "landmark_world")
+    uv = rig.project_world(x, lm, pan)
+    z_pred = uv[[0, 2]]
+    X, Y, _ = world_to_robot(x, lm)
+    c, s = math.cos(x[2]), math.sin(x[2])
+    # d[X, Y]/d[x, y, theta] of the robot-frame point.
+    dXY = np.array([[-c, -s, Y], [s, -c, -X]])
+    cp, sp = math.cos(pan), math.sin(pan)
+    hx = cp * (X - rig.xc) + sp * Y
+    hy = -sp * (X - rig.xc) + cp * Y
+    dhead = np.array([[cp, sp], [-sp, cp]]) @ dXY  # d[hx, hy]/d state
+    if not hx > 0:
+        nan = np.full((2, 3), np.nan)
+        return np.full(2, np.nan), nan
+    half_b = 0.5 * rig.baseline
+    # u = ou - f (hy -+ b/2) / hx  for the left (-) and right (+) camera.
+    du = np.array([[rig.f * (hy - half_b) / hx ** 2, -rig.f / hx],
+                   [rig.f * (hy + half_b) / hx ** 2, -rig.f / hx]])
+    return z_pred, du @ dhead
+
+
+def heading_h(x):
+    """Heading sensor model: ``(z_pred (1,) = [theta], H (1, 3) = [[0, 0, 1]])``."""
+    x = _vec(x, 3, "x")
+    return x[2:3].copy(), np.array([[0.0, 0.0, 1.0]])
+
+
+def covariance_update(P, H, R):
+    """Joseph-form posterior covariance with the optimal gain.
+
+    ``K = P H^T S^-1``, ``P+ = (I - K H) P (I - K H)^T + K R K^T``: stays symmetric positive
+    semi-definite under rounding. Args ``P (3, 3)``, ``H (m, 3)``, ``R (m, m)``; returns
+    ``(P+ (3, 3), K (3, m), S (m, m))``.
+    """
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T  # P H^T S^-1, with S and P symmetric
+    IKH = np.eye(P.shape[0]) - K @ H
+    P_new = IKH @ P @ IKH.T + K @ R @ K.T
+    return 0.5 * (P_new + P_new.T), K, S
+
+
+def update(x, P, z, z_pred, H, R, *, angular=None, gate=None):
+    """EKF measurement update with optional chi-square gating.
+
+    Args:
+        x: ``(3,)`` prior state; ``P (3, 3)`` its covariance.
+        z: ``(m,)`` measurement; ``z_pred (m,)`` its prediction ``h(x)``; ``H (m, 3)`` the
+            Jacobian of ``h`` at ``x``; ``R (m, m)`` the measurement noise.
+        angular: optional ``(m,)`` bool, components whose residual is an angle (wrapped
+            with :func:`angle_residual`).
+        gate: NIS threshold (e.g. :func:`chi2_gate`); a measurement with a larger NIS is
+            rejected and ``x, P`` come back unchanged.
+
+    Returns:
+        ``(x (3,), P (3, 3), nis)``; accepted iff ``nis <= gate`` (always when no gate).
+        ``nis`` is NaN, and nothing changes, when ``z`` is not finite (an invalid
+        observation); it is ``inf`` when ``z_pred`` is not finite (the state predicts no
+        observation, e.g. the landmark behind the camera): that is a rejection.
+    """
+    x, P = _finite_state(x, P)
+    z = np.atleast_1d(np.asarray(z, dtype=float))
+    m = z.shape[0]
+    z_pred = _vec(np.atleast_1d(z_pred), m, "z_pred")
+    H = np.asarray(H, dtype=float)
+    if H.shape != (m, 3):
+        raise ValueError(f"H must have shape ({m}, 3), got {H.shape}")
+    R = _mat(np.atleast_2d(R), m, "R")
+    if not np.all(np.isfinite(z)):
+        return x.copy(), P.copy(), math.nan
+    if not (np.all(np.isfinite(z_pred)) and np.all(np.isfinite(H))):
+        return x.copy(), P.copy(), math.inf
+    y = z - z_pred
+    if angular is not None:
+        ang = np.asarray(angular, dtype=bool)
+        y[ang] = angle_residual(z[ang], z_pred[ang])
+    P_new, K, S = covariance_update(P, H, R)
+    nis = float(y @ np.linalg.solve(S, y))
+    if gate is not None and nis > gate:
+        return x.copy(), P.copy(), nis
+    x_new = x + K @ y
+    x_new[2] = wrap_angle(x_new[2])
+    return x_new, P_new, nis
+
+
+def nees(x_true, x, P):
+    """Normalised estimation error squared ``e^T P^-1 e``, ``e = pose_residual(x_true, x)``."""
+    e = pose_residual(np.asarray(x_true, dtype=float), np.asarray(x, dtype=float))
+    return float(e @ np.linalg.solve(np.asarray(P, dtype=float), e))
+
+
+# --- the stateful tracker --------------------------------------------------------------
+def _landmark_table(landmarks) -> dict[str, np.ndarray]:
+    """``name -> (3,)`` world position from a mapping of positions or of objects with
+    ``.position`` (e.g. ``sim`` landmarks)."""
+    if not isinstance(landmarks, Mapping) or len(landmarks) == 0:
+        raise ValueError("landmarks must be a non-empty mapping name -> world position (3,)")
+    table = {}
+    for name, val in landmarks.items():
+        pos = np.asarray(getattr(val, "position", val), dtype=float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"landmarks[{name!r}] must be a finite (3,) world position")
+        table[name] = pos
+    return table
+
+
+def _pixels(det):
+    """``(u_l, u_r)`` from a Detection-like object or a ``(u_l, u_r)`` pair."""
+    if hasattr(det, "ul") and hasattr(det, "ur"):
+        return float(det.ul), float(det.ur)
+    ul, ur = det
+    return float(ul), float(ur)
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one :meth:`EKFTracker.step` did: landmark names whose update was accepted or
+    gated out, whether the heading was accepted (None: no heading given), and whether the
+    track was (re-)initialised from a global fix."""
+
+    accepted: tuple[str, ...]
+    rejected: tuple[str, ...]
+    heading_accepted: bool | None
+    initialized: bool
+    reinitialized: bool
+
+
+class EKFTracker:
+    """EKF pose tracker: initialised from a global fix, fed odometry, stereo pixels and heading.
+
+    Attributes:
+        x: ``(3,)`` pose estimate, ``P``: ``(3, 3)`` covariance (None before initialisation).
+        n_landmark_accepted, n_landmark_rejected: landmark updates passed / gated out.
+        n_heading_accepted, n_heading_rejected: the same for the heading sensor.
+        n_reinit: kidnapped-robot re-initialisations.
+        consecutive_rejected: gated-out landmark updates since the last accepted one.
+
+    Re-initialisation rule (:meth:`maybe_reinitialize`): when at least ``reinit_after``
+    consecutive landmark updates were gated out (no accepted one in between) *and* a valid
+    global fix disagrees with the track, ``d^T (P + P_fix)^-1 d > chi2.ppf(reinit_prob, 3)``
+    with ``d = pose_residual(fix, x)``, the track is replaced by the fix.
+    """
+
+    def __init__(self, rig: StereoRig, landmarks, *, sigma_u2=DEFAULT_SIGMA_U2,
+                 sigma_theta2=DEFAULT_SIGMA_THETA2, sigma_v=0.02, sigma_omega=0.05,
+                 floor_rate=1e-6, gate_prob=0.99, reinit_after=5, reinit_prob=0.999):
+        if not isinstance(rig, StereoRig):
+            raise ValueError(f"rig must be a StereoRig, got {type(rig).__name__}")
+        for name, val in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2)):
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f"{name} must be a finite variance > 0, got {val}")
+        if not (isinstance(reinit_after, (int, np.integer)) and reinit_after >= 1):
+            raise ValueError(f"reinit_after must be an integer >= 1, got {reinit_after!r}")
+        self.rig = rig
+        self.landmarks = _landmark_table(landmarks)
+        self.sigma_u2 = float(sigma_u2)
+        self.sigma_theta2 = float(sigma_theta2)
+        self.sigma_v = float(sigma_v)
+        self.sigma_omega = float(sigma_omega)
+        self.floor_rate = float(floor_rate)
+        self.gate_stereo = chi2_gate(2, gate_prob)
+        self.gate_heading = chi2_gate(1, gate_prob)
+        self.gate_reinit = chi2_gate(3, reinit_prob)
+        self.reinit_after = int(reinit_after)
+        self.x = None
+        self.P = None
+        self.n_landmark_accepted = 0
+        self.n_landmark_rejected = 0
+        self.n_heading_accepted = 0
+        self.n_heading_rejected = 0
+        self.n_reinit = 0
+        self.consecutive_rejected = 0
+        self.last_nis: dict[str, float] = {}
+
+    @property
+    def initialized(self) -> bool:
+        return self.x is not None
+
+    def initialize(self, estimate=None, *, mean=None, cov=None):
+        """Start (or restart) the track from a valid :class:`PoseEstimate` (a global fix),
+        or from explicit ``mean (3,)`` and ``cov (3, 3)``."""
+        if estimate is not None:
+            if not bool(np.all(estimate.valid)):
+                raise ValueError("estimate: cannot initialise from an invalid PoseEstimate")
+            mean, cov = estimate.mean, estimate.cov
+        if mean is None or cov is None:
+            raise ValueError("initialize needs a PoseEstimate or both mean and cov")
+        x, P = _finite_state(mean, cov)
+        if np.any(np.linalg.eigvalsh(0.5 * (P + P.T)) <= 0):
+            raise ValueError("cov must be symmetric positive definite")
+        self.x = x.copy()
+        self.x[2] = wrap_angle(self.x[2])
+        self.P = 0.5 * (P + P.T)
+        self.consecutive_rejected = 0
+
+    def _require_init(self):
+        if self.x is None:
+            raise ValueError("tracker is not initialised: call initialize(fix) first")
+
+    def predict(self, u, dt):
+        """Propagate with odometry ``u = [v, omega] (2,)`` over ``dt`` seconds."""
+        self._require_init()
+        Q = odometry_Q(self.x, u, dt, self.sigma_v, self.sigma_omega, self.floor_rate)
+        self.x, self.P = predict(self.x, self.P, u, dt, Q)
+
+    def update_landmark(self, name, ul, ur, pan=0.0) -> bool:
+        """Fuse landmark ``name``'s stereo pixels; False (and counted) if gated out.
+
+        A non-finite pixel pair is ignored (returns False, not counted)."""
+        self._require_init()
+        if name not in self.landmarks:
+            raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
+        z_pred, H = stereo_h(self.x, self.rig, self.landmarks[name], pan)
+        self.x, self.P, nis = update(self.x, self.P, [ul, ur], z_pred, H,
+                                     self.sigma_u2 * np.eye(2), gate=self.gate_stereo)
+        self.last_nis[name] = nis
+        if math.isnan(nis):
+            return False
+        if nis <= self.gate_stereo:
+            self.n_landmark_accepted += 1
+            self.consecutive_rejected = 0
+            return True
+        self.n_landmark_rejected += 1
+        self.consecutive_rejected += 1
+        return False
+
+    def update_heading(self, theta_meas) -> bool:
+        """Fuse an absolute heading measurement (rad); False (and counted) if gated out."""
+        self._require_init()
+        z_pred, H = heading_h(self.x)
+        self.x, self.P, nis = update(self.x, self.P, [theta_meas], z_pred, H,
+                                     [[self.sigma_theta2]], angular=[True],
+                                     gate=self.gate_heading)
+        self.last_nis["heading"] = nis
+        if math.isnan(nis):
+            return False
+        ok = nis <= self.gate_heading
+        if ok:
+            self.n_heading_accepted += 1
+        else:
+            self.n_heading_rejected += 1
+        return ok
+
+    def fix_disagrees(self, fix) -> bool:
+        """True when a valid fix's pose is outside the track's chi-square gate (3 dof)."""
+        self._require_init()
+        if fix is None or not bool(np.all(fix.valid)):
+            return False
+        d = pose_residual(np.asarray(fix.mean, dtype=float), self.x)
+        S = self.P + np.asarray(fix.cov, dtype=float)
+        return float(d @ np.linalg.solve(S, d)) > self.gate_reinit
+
+    def maybe_reinitialize(self, fix) -> bool:
+        """Apply the kidnapped-robot rule (see the class docstring); True if re-initialised."""
+        if self.consecutive_rejected >= self.reinit_after and self.fix_disagrees(fix):
+            self.initialize(fix)
+            self.n_reinit += 1
+            return True
+        return False
+
+    def single_fix(self, detections, heading, pan=0.0):
+        """The most precise single-landmark global fix (paper eqs. 2-4) of this step.
+
+        Returns the valid :class:`PoseEstimate` with the smallest position-covariance trace
+        among the ``detections`` (see :meth:`step`), or None if there is none or no heading.
+        """
+        if heading is None or len(detections) == 0:
+            return None
+        names = list(detections)
+        for name in names:
+            if name not in self.landmarks:
+                raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
+        px = np.array([_pixels(detections[n]) for n in names])
+        lm_xy = np.array([self.landmarks[n][:2] for n in names])
+        est = single_landmark_pose(self.rig, px[:, 0], px[:, 1], heading, lm_xy,
+                                   sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2,
+                                   pan=pan)
+        if not est.valid.any():
+            return None
+        tr = np.where(est.valid, np.trace(est.cov[:, :2, :2], axis1=-2, axis2=-1), np.inf)
+        return est[int(np.argmin(tr))]
+
+    def step(self, u, dt, detections, pan=0.0, heading=None, fix=None) -> StepReport:
+        """One loop iteration: initialise if needed, predict, update, maybe re-initialise.
+
+        Args:
+            u: ``(2,)`` odometry ``[v, omega]`` over the interval that just ended; ``dt`` (s).
+            detections: mapping landmark name -> Detection (``.ul``, ``.ur``) or ``(u_l, u_r)``
+                pair, taken with head pan ``pan`` at the end of the interval.
+            heading: absolute heading measurement (rad) or None.
+            fix: a :class:`PoseEstimate` computed from this step's observations (e.g. a
+                two-landmark fix); None: :meth:`single_fix` of this step. It initialises an
+                uninitialised tracker and drives re-initialisation; the observations
+                themselves are *not* fused again after a (re-)initialisation.
+        """
+        if fix is None:
+            fix = self.single_fix(detections, heading, pan)
+        if not self.initialized:
+            if fix is not None and bool(np.all(fix.valid)):
+                self.initialize(fix)
+                return StepReport((), (), None, True, False)
+            return StepReport((), (), None, False, False)
+        self.predict(u, dt)
+        accepted, rejected = [], []
+        for name, det in detections.items():
+            ul, ur = _pixels(det)
+            ok = self.update_landmark(name, ul, ur, pan)
+            if ok:
+                accepted.append(name)
+            elif not math.isnan(self.last_nis[name]):
+                rejected.append(name)
+        heading_ok = None if heading is None else self.update_heading(heading)
+        reinit = self.maybe_reinitialize(fix)
+        return StepReport(tuple(accepted), tuple(rejected), heading_ok, False, reinit)

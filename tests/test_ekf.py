@@ -1,0 +1,323 @@
+"""EKF tracker: Jacobians against finite differences, Monte Carlo consistency (NEES), gating,
+kidnapped-robot re-initialisation and accuracy against the paper's global fixes."""
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import binom, chi2
+from scipy.stats import t as t_dist
+
+from localization import PoseEstimate, StereoRig, pose_residual, single_landmark_pose
+from localization.active import nearest_landmark_pan, visible_landmarks
+from localization.ekf import (EKFTracker, chi2_gate, covariance_update, heading_h,
+                              motion_model, nees, odometry_Q, predict, stereo_h, update)
+
+# sim/config.py defaults, copied so that this test stays free of sim: 45 deg fovy, b = 3 cm,
+# xc = 3 cm, camera 10 cm high, 320x240, min disparity 2 px; four beacons 5 cm behind the
+# goal lines of a 2.2 m x 1.8 m field, 0.35 m in from the side lines, 15 cm high.
+RIG = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.10, 320, 240, min_disparity=2.0)
+LANDMARKS = {"red": (-1.15, 0.55, 0.15), "yellow": (-1.15, -0.55, 0.15),
+             "blue": (1.15, 0.55, 0.15), "magenta": (1.15, -0.55, 0.15)}
+LM = np.array(list(LANDMARKS.values()))
+NAMES = list(LANDMARKS)
+SIGMA_U2 = 0.9
+SIGMA_THETA = math.radians(3.5)
+SIGMA_V, SIGMA_OMEGA, FLOOR = 0.02, 0.05, 1e-6
+PAN_LIMITS = math.radians(120.0)
+DT = 0.1
+
+
+def central_diff(fun, x, eps=1e-6):
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d[i] = eps
+        cols.append((np.asarray(fun(x + d)) - np.asarray(fun(x - d))) / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+def rel_err(a, b):
+    return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-12)
+
+
+# --- Jacobians ---------------------------------------------------------------------------
+@pytest.mark.parametrize("u", [(0.3, 0.8), (0.25, 0.0), (0.2, 1e-5), (-0.1, -2.5), (0.0, 0.4)])
+def test_motion_jacobians_match_finite_differences(u):
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-3, 3)])
+        _, F, G = motion_model(x, u, 0.3)
+        # Differentiate the unwrapped increment so a heading crossing +-pi cannot spoil FD.
+        F_fd = central_diff(lambda s: motion_model(s, u, 0.3)[0] - np.r_[0, 0, s[2]], x)
+        F_fd[2, 2] += 1.0
+        G_fd = central_diff(lambda w: pose_residual(motion_model(x, w, 0.3)[0], x), u)
+        assert rel_err(F, F_fd) <= 1e-6
+        assert rel_err(G, G_fd) <= 1e-6
+
+
+def test_motion_model_is_the_exact_arc():
+    # Integrate the unicycle ODE finely and compare with the closed form.
+    x0, (v, w), dt = np.array([0.2, -0.1, 2.9]), (0.4, 1.7), 0.8
+    x = x0.copy()
+    n = 20000
+    for _ in range(n):
+        x = x + dt / n * np.array([v * math.cos(x[2] + w * dt / n / 2),
+                                   v * math.sin(x[2] + w * dt / n / 2), w])
+    np.testing.assert_allclose(pose_residual(motion_model(x0, (v, w), dt)[0], x), 0, atol=1e-9)
+
+
+def test_stereo_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    checked = 0
+    for _ in range(50):
+        x = np.array([*rng.uniform(-0.9, 0.9, 2), rng.uniform(-math.pi, math.pi)])
+        lm = LM[rng.integers(4)]
+        pan = rng.uniform(-2, 2)
+        z, H = stereo_h(x, RIG, lm, pan)
+        np.testing.assert_allclose(z, RIG.project_world(x, lm, pan)[[0, 2]])
+        if not np.all(np.isfinite(z)):
+            assert np.all(np.isnan(H))
+            continue
+        H_fd = central_diff(lambda s: RIG.project_world(s, lm, pan)[[0, 2]], x)
+        assert rel_err(H, H_fd) <= 1e-6
+        checked += 1
+    assert checked >= 20
+
+
+def test_heading_model_and_wrapped_residual():
+    z, H = heading_h([0.0, 0.0, 3.1])
+    assert z[0] == 3.1 and np.array_equal(H, [[0, 0, 1]])
+    # Measured heading just across -pi from the state: the correction is small, not ~2 pi.
+    x, P = np.array([0.0, 0.0, math.pi - 0.02]), np.diag([0.01, 0.01, 0.01])
+    x_new, _, nis = update(x, P, [-math.pi + 0.02], [x[2]], H, [[0.01]], angular=[True])
+    assert abs(pose_residual(x_new, x)[2] - 0.02) < 1e-12  # half-way to +0.04
+    assert nis == pytest.approx(0.04 ** 2 / 0.02)
+
+
+def test_update_is_the_information_form_and_joseph_is_symmetric():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 3))
+    P = A @ A.T + 0.1 * np.eye(3)
+    H = rng.normal(size=(2, 3))
+    R = np.diag([0.5, 0.9])
+    P_new, K, S = covariance_update(P, H, R)
+    np.testing.assert_allclose(P_new, np.linalg.inv(np.linalg.inv(P) + H.T @ np.linalg.inv(R) @ H),
+                               rtol=1e-10, atol=1e-12)
+    assert np.array_equal(P_new, P_new.T)
+    # Gating: a measurement beyond the gate leaves x, P untouched.
+    x = np.zeros(3)
+    z_far = H @ x + 10 * np.sqrt(np.diag(S))
+    x2, P2, nis = update(x, P, z_far, H @ x, H, R, gate=chi2_gate(2))
+    assert nis > chi2_gate(2) and np.array_equal(x2, x) and np.array_equal(P2, P)
+    # Invalid observation (NaN) is ignored: NaN NIS, nothing changes.
+    x3, P3, nis3 = update(x, P, [np.nan, 1.0], H @ x, H, R)
+    assert math.isnan(nis3) and np.array_equal(P3, P)
+
+
+def test_odometry_Q_matches_sampled_motion_noise():
+    rng = np.random.default_rng(4)
+    x, u = np.array([0.1, 0.2, 0.7]), np.array([0.3, 0.9])
+    Q = odometry_Q(x, u, 0.5, SIGMA_V, SIGMA_OMEGA, floor_rate=0.0)
+    du = rng.normal(size=(20000, 2)) * [SIGMA_V, SIGMA_OMEGA]
+    x_true = motion_model(x, u, 0.5)[0]
+    samples = np.array([pose_residual(motion_model(x, u + d, 0.5)[0], x_true) for d in du])
+    C = np.cov(samples.T)
+    # Compare on the correlation scale: sampling error ~ 1/sqrt(20000) = 0.007 there.
+    scale = np.sqrt(np.outer(np.diag(Q), np.diag(Q)))
+    assert np.max(np.abs(C - Q) / scale) < 0.04
+    assert np.all(np.linalg.eigvalsh(odometry_Q(x, (0, 0), 0.5, SIGMA_V, SIGMA_OMEGA)) > 0)
+
+
+def test_bad_input_raises_value_error():
+    with pytest.raises(ValueError, match="u"):
+        motion_model(np.zeros(3), (1.0,), 0.1)
+    with pytest.raises(ValueError, match="dt"):
+        motion_model(np.zeros(3), (1.0, 0.0), -0.1)
+    with pytest.raises(ValueError, match="Q"):
+        predict(np.zeros(3), np.eye(3), (1, 0), 0.1, np.eye(2))
+    with pytest.raises(ValueError, match="sigma_v"):
+        odometry_Q(np.zeros(3), (1, 0), 0.1, -1.0, 0.1)
+    tr = EKFTracker(RIG, LANDMARKS)
+    with pytest.raises(ValueError, match="not initialised"):
+        tr.predict((0.1, 0.0), 0.1)
+    with pytest.raises(ValueError, match="invalid"):
+        tr.initialize(PoseEstimate(np.full(3, np.nan), np.full((3, 3), np.nan), np.array(False)))
+    tr.initialize(mean=np.zeros(3), cov=np.eye(3))
+    with pytest.raises(ValueError, match="unknown landmark"):
+        tr.update_landmark("green", 100.0, 90.0)
+
+
+# --- synthetic driving ---------------------------------------------------------------------
+def control(k):
+    """Laps of radius 0.6 m around the centre of the field at a varying speed."""
+    v = 0.25 * (1.0 + 0.4 * math.sin(0.8 * k * DT))
+    return np.array([v, v / 0.6])
+
+
+def observe(rng, truth, pan):
+    """Stereo pixels of the landmarks truly in view (exact projection + N(0, 0.9 px^2)) and a
+    noisy heading."""
+    vis = visible_landmarks(RIG, truth, LM, pan)
+    uv = RIG.project_world(truth, LM, pan)[:, [0, 2]]
+    uv = uv + rng.normal(scale=math.sqrt(SIGMA_U2), size=uv.shape)
+    dets = {NAMES[i]: (uv[i, 0], uv[i, 1]) for i in np.flatnonzero(vis)}
+    return dets, truth[2] + rng.normal(scale=SIGMA_THETA)
+
+
+def simulate(seed, n_steps=200, init="truth", pan_policy="track", kidnap_at=None,
+             kidnap_to=None):
+    """One seeded run through ``EKFTracker.step``. Returns a dict: ``truth``, ``track`` (n, 3)
+    and ``nees`` (n,) for the steps with an initialised track, the ``tracker``, the step
+    ``reports`` and ``fixes``: (truth, single-landmark fix mean) for every valid detection."""
+    rng = np.random.default_rng(seed)
+    truth = np.array([0.6, 0.0, math.pi / 2])
+    tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA ** 2,
+                    sigma_v=SIGMA_V, sigma_omega=SIGMA_OMEGA, floor_rate=FLOOR)
+    if init == "truth":
+        P0 = np.diag([0.03, 0.03, 0.05]) ** 2
+        tr.initialize(mean=truth + rng.multivariate_normal(np.zeros(3), P0), cov=P0)
+    out = dict(truth=[], track=[], nees=[], reports=[], fixes=[], tracker=tr)
+    for k in range(n_steps):
+        u = control(k)
+        truth = motion_model(truth, u, DT)[0] + rng.normal(scale=math.sqrt(FLOOR * DT), size=3)
+        if k == kidnap_at:
+            truth = np.asarray(kidnap_to, dtype=float)
+        u_odo = u + rng.normal(size=2) * [SIGMA_V, SIGMA_OMEGA]
+        if pan_policy == "scan" or not tr.initialized:
+            pan = math.radians([-60.0, 0.0, 60.0][k % 3])
+        else:  # where the track says the head must look (after this step's motion)
+            pan = nearest_landmark_pan(motion_model(tr.x, u_odo, DT)[0], RIG, LM, PAN_LIMITS)
+        dets, heading = observe(rng, truth, pan)
+        for name, (ul, ur) in dets.items():
+            f = single_landmark_pose(RIG, ul, ur, heading, LANDMARKS[name][:2],
+                                     sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA ** 2, pan=pan)
+            if f.valid:
+                out["fixes"].append((truth.copy(), f.mean))
+        out["reports"].append(tr.step(u_odo, DT, dets, pan=pan, heading=heading))
+        if tr.initialized:
+            out["truth"].append(truth.copy())
+            out["track"].append(tr.x.copy())
+            out["nees"].append(nees(truth, tr.x, tr.P))
+    for key in ("truth", "track", "nees"):
+        out[key] = np.array(out[key])
+    return out
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    return [simulate(seed) for seed in range(30)]
+
+
+def test_synthetic_drive_stays_on_the_field(monte_carlo):
+    truth = monte_carlo[0]["truth"]
+    assert np.all(np.abs(truth[:, 0]) < 1.1) and np.all(np.abs(truth[:, 1]) < 0.9)
+
+
+def test_filter_is_consistent_nees_inside_monte_carlo_band(monte_carlo):
+    N = np.stack([r["nees"] for r in monte_carlo])  # (M, steps)
+    M, n = N.shape
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * M) / M
+    avg = N.mean(axis=0)
+    inside = np.mean((avg >= lo) & (avg <= hi))
+    assert inside >= 0.90, f"only {inside:.0%} of steps inside [{lo:.2f}, {hi:.2f}]"
+    # Time-averaged NEES. The chi2(3 M n) / (M n) band assumes NEES independent over time,
+    # but a track's errors are correlated over ~2-3 s (lag-1 autocorrelation ~0.7 here), which
+    # makes that band ~4x too narrow. The per-trial time averages *are* independent across
+    # the seeded trials, so their Student-t 95 % band about the expected value 3 is exact.
+    per_trial = N.mean(axis=1)
+    half = t_dist.ppf(0.975, M - 1) * per_trial.std(ddof=1) / math.sqrt(M)
+    print(f"time-averaged NEES {N.mean():.3f}, 95 % band 3 +- {half:.3f}; "
+          f"{inside:.0%} of per-step averages inside [{lo:.2f}, {hi:.2f}]")
+    assert abs(N.mean() - 3.0) <= half, f"time-averaged NEES {N.mean():.3f} not in 3 +- {half:.3f}"
+
+
+def test_correct_detections_pass_the_gate_at_its_rate(monte_carlo):
+    acc = sum(r["tracker"].n_landmark_accepted for r in monte_carlo)
+    rej = sum(r["tracker"].n_landmark_rejected for r in monte_carlo)
+    n = acc + rej
+    assert n > 3000  # landmarks were actually seen and fused
+    # A consistent filter rejects ~1 % of correct measurements at the 99 % gate.
+    lo, hi = binom.ppf([0.001, 0.999], n, 0.01)
+    assert lo <= rej <= hi, f"{rej} of {n} correct updates gated out"
+    assert all(r["tracker"].n_reinit == 0 for r in monte_carlo)
+
+
+def test_tracking_beats_single_landmark_global_fixes():
+    # Initialised from the first global fix (the paper's single-landmark estimate).
+    runs = [simulate(100 + s, init="fix") for s in range(10)]
+    assert all(r["reports"][0].initialized for r in runs)
+    err_track = np.concatenate([np.hypot(*(r["truth"] - r["track"])[:, :2].T) for r in runs])
+    fixes = [f for r in runs for f in r["fixes"]]
+    err_fix = np.array([np.hypot(*(t[:2] - m[:2])) for t, m in fixes])
+    rmse_track = math.sqrt(np.mean(err_track ** 2))
+    rmse_fix = math.sqrt(np.mean(err_fix ** 2))
+    print(f"position RMSE: track {rmse_track * 100:.2f} cm over {err_track.size} steps, "
+          f"single-landmark fixes {rmse_fix * 100:.2f} cm over {err_fix.size} fixes; "
+          f"medians {np.median(err_track) * 100:.2f} / {np.median(err_fix) * 100:.2f} cm")
+    assert rmse_track <= 0.5 * rmse_fix
+
+
+# --- wrong detections and the kidnapped robot ---------------------------------------------
+def _tracker_at_origin():
+    """A settled track at the true pose (0, 0, 0): blue and magenta both in view at pan 0.
+
+    Settled by ten steps standing still with exact pixels and heading; returns the tracker
+    (counters reset) and every landmark's exact pixels."""
+    tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA ** 2)
+    tr.initialize(mean=[0.01, -0.01, 0.02], cov=np.diag([0.02, 0.02, 0.03]) ** 2)
+    uv = RIG.project_world(np.zeros(3), LM, 0.0)[:, [0, 2]]
+    assert list(visible_landmarks(RIG, np.zeros(3), LM, 0.0)) == [False, False, True, True]
+    px = {name: tuple(uv[i]) for i, name in enumerate(NAMES)}
+    for _ in range(10):
+        tr.step((0.0, 0.0), DT, {"blue": px["blue"], "magenta": px["magenta"]}, heading=0.0)
+    assert tr.n_landmark_accepted == 20 and np.max(np.abs(tr.x)) < 0.01
+    tr.n_landmark_accepted = 0
+    return tr, px
+
+
+@pytest.mark.parametrize("kind", ["swapped", "offset"])
+def test_planted_wrong_detection_is_gated_out_and_counted(kind):
+    tr, px = _tracker_at_origin()
+    if kind == "swapped":  # blue's blob labelled magenta and vice versa
+        dets = {"blue": px["magenta"], "magenta": px["blue"]}
+    else:  # a mis-segmented blob 15 px off
+        dets = {"blue": (px["blue"][0] + 15.0, px["blue"][1] + 15.0)}
+    x_before, P_before = tr.x.copy(), tr.P.copy()
+    report = tr.step((0.0, 0.0), 0.0, dets, pan=0.0)
+    print(f"{kind}: NIS", {n: round(tr.last_nis[n], 1) for n in dets})
+    assert report.rejected == tuple(dets) and report.accepted == ()
+    assert tr.n_landmark_rejected == len(dets) and tr.n_landmark_accepted == 0
+    assert all(tr.last_nis[name] > chi2_gate(2) for name in dets)
+    np.testing.assert_allclose(tr.x, x_before, atol=1e-9)
+    np.testing.assert_allclose(tr.P, P_before, atol=1e-9)
+    assert not report.reinitialized  # no global fix was given: nothing to re-initialise to
+    # The correct pixels are accepted.
+    report = tr.step((0.0, 0.0), 0.0, {"blue": px["blue"], "magenta": px["magenta"]}, pan=0.0)
+    assert report.accepted == ("blue", "magenta") and tr.n_landmark_accepted == 2
+
+
+def test_one_wrong_detection_does_not_reinitialise():
+    tr, px = _tracker_at_origin()
+    fix = PoseEstimate(np.array([0.5, 0.2, 1.0]), np.diag([0.01, 0.01, 0.01]), np.array(True))
+    for _ in range(tr.reinit_after - 1):
+        tr.step((0.0, 0.0), 0.0, {"blue": px["magenta"]}, fix=fix)
+    assert tr.n_reinit == 0 and tr.consecutive_rejected == tr.reinit_after - 1
+    # A fix that agrees with the track never re-initialises, however many rejections.
+    agree = PoseEstimate(tr.x + 0.001, tr.P.copy(), np.array(True))
+    for _ in range(5):
+        tr.step((0.0, 0.0), 0.0, {"blue": px["magenta"]}, fix=agree)
+    assert tr.n_reinit == 0
+
+
+def test_kidnapped_robot_is_reinitialised():
+    k0 = 60
+    run = simulate(11, n_steps=120, pan_policy="scan", kidnap_at=k0, kidnap_to=(-0.6, 0.0, -math.pi / 2))
+    tr, reports = run["tracker"], run["reports"]
+    reinit_steps = [k for k, r in enumerate(reports) if r.reinitialized]
+    assert tr.n_reinit == 1 and len(reinit_steps) == 1
+    assert k0 <= reinit_steps[0] <= k0 + 10
+    err = np.hypot(*(run["truth"] - run["track"])[:, :2].T)
+    assert np.max(err[k0 - 10:k0]) < 0.05  # tracking before the kidnap
+    assert np.max(err[reinit_steps[0] + 10:]) < 0.05  # and again after re-initialisation
+    assert tr.n_heading_rejected >= 1  # the heading sensor disagreed too
