@@ -513,6 +513,8 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     if left.shape != right.shape:
         raise ValueError(f"left and right must have the same shape, got {left.shape} and "
                          f"{right.shape}")
+    if rig is not None and not all(hasattr(rig, a) for a in ("f", "ou", "ov")):
+        raise ValueError(f"rig must have f, ou and ov (e.g. a StereoRig), got {type(rig).__name__}")
     bl = find_blobs(left, palette, **gate)
     br = find_blobs(right, palette, **gate)
     dets, chosen = {}, {}

@@ -1,0 +1,329 @@
+"""localization.vision: synthetic images with known truth, then the rendered scene
+against the rig projection (scene.true_pixels) and MuJoCo's segmentation."""
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from localization.vision import (Detection, Palette, classify, detect_landmarks, find_blobs,
+                                 segment, sphere_centre)
+from sim.config import SceneConfig, default_landmarks
+
+COLOURS = {lm.name: lm.rgba[:3] for lm in default_landmarks()}
+RGB8 = {n: tuple(int(round(255 * c)) for c in rgb) for n, rgb in COLOURS.items()}
+FIELD = (33, 115, 41)
+SUB = 256  # cv2 drawing with shift=8: 1/256 px resolution
+
+
+@pytest.fixture(scope="module")
+def palette():
+    return Palette.from_rgb(COLOURS)
+
+
+def field_image(h=240, w=320):
+    """Green field with white lines (a side line, a centre line and a circle)."""
+    img = np.full((h, w, 3), FIELD, np.uint8)
+    cv2.line(img, (0, 200), (w - 1, 170), (235, 235, 235), 3)
+    cv2.line(img, (160, 130), (150, h - 1), (235, 235, 235), 2)
+    cv2.ellipse(img, (160, 200), (80, 20), 0, 0, 360, (235, 235, 235), 2)
+    return img
+
+
+def draw_disc(img, u, v, r, rgb):
+    cv2.circle(img, (round(u * SUB), round(v * SUB)), round(r * SUB), rgb, -1, cv2.LINE_AA, 8)
+    return img
+
+
+def stereo_discs(discs, disparity=9.0):
+    """``discs``: list of (name, u_left, v, radius); the right image is shifted by ``disparity``."""
+    left, right = field_image(), field_image()
+    for name, u, v, r in discs:
+        draw_disc(left, u, v, r, RGB8[name])
+        draw_disc(right, u - disparity, v, r, RGB8[name])
+    return left, right
+
+
+# --------------------------------------------------------------------------- palette
+def test_palette_classifies_landmark_colours_across_brightness_not_field_or_lines(palette):
+    assert palette.names == tuple(COLOURS)
+    for k, (name, rgb) in enumerate(COLOURS.items()):
+        for gain in (0.35, 0.7, 1.0, 1.1):
+            px = np.clip(np.array(rgb) * gain * 255, 0, 255).astype(np.uint8)
+            assert classify(px.reshape(1, 1, 3).repeat(4, 0).repeat(4, 1), palette)[0, 0] == k + 1, \
+                (name, gain)
+    others = np.array([[FIELD, (235, 235, 235), (140, 140, 140), (10, 10, 10)]], np.uint8)
+    assert not classify(others.repeat(4, 0).repeat(1, 1).reshape(4, 4, 3), palette).any()
+
+
+def test_palette_rejects_bad_colours():
+    with pytest.raises(ValueError, match="saturated"):
+        Palette.from_rgb({"grey": (0.5, 0.5, 0.5)})
+    with pytest.raises(ValueError, match="colours"):
+        Palette.from_rgb({"bad": (1.2, 0.0, 0.0)})
+    with pytest.raises(ValueError, match="colours"):
+        Palette.from_rgb({})
+
+
+def test_palette_fit_from_labelled_images(palette):
+    rng = np.random.default_rng(3)
+    images, masks = [], []
+    for _ in range(3):
+        img, lab = field_image(), {}
+        for i, n in enumerate(COLOURS):  # one column of the image each: no overlaps
+            u, v, r = rng.uniform(25 + 70 * i, 75 + 70 * i), rng.uniform(30, 150), rng.uniform(4, 9)
+            draw_disc(img, u, v, r, RGB8[n])
+            yy, xx = np.mgrid[:240, :320]
+            lab[n] = (xx - u) ** 2 + (yy - v) ** 2 <= (r - 0.5) ** 2  # interior, no edge pixels
+        images.append(img)
+        masks.append(lab)
+    fitted = Palette.fit(images, masks)
+    assert fitted.names == palette.names
+    for c_fit, c_nom in zip(fitted.classes, palette.classes):
+        assert abs((c_fit.hue_deg - c_nom.hue_deg + 180) % 360 - 180) < 3.0
+    left, right = stereo_discs([("red", 60.3, 80.7, 6), ("blue", 220.6, 90.2, 5)])
+    dets = detect_landmarks(left, right, fitted)
+    assert dets.keys() == {"red", "blue"}
+    assert dets["red"][:4] == pytest.approx((60.3, 80.7, 51.3, 80.7), abs=0.2)
+    assert dets["blue"][:4] == pytest.approx((220.6, 90.2, 211.6, 90.2), abs=0.2)
+    assert not classify(field_image(), fitted).any()
+
+
+# --------------------------------------------------------------------------- synthetic detection
+@pytest.mark.parametrize("radius", [2.5, 4.0, 8.0])
+def test_subpixel_centroids_of_antialiased_discs(palette, radius):
+    rng = np.random.default_rng(int(radius * 10))
+    errs = []
+    for _ in range(15):
+        discs = [(n, rng.uniform(25 + 70 * i, 75 + 70 * i), rng.uniform(25, 150), radius)
+                 for i, n in enumerate(COLOURS)]
+        d = rng.uniform(3, 20)
+        left, right = stereo_discs(discs, disparity=d)
+        dets = detect_landmarks(left, right, palette)
+        assert dets.keys() == set(COLOURS)
+        for name, u, v, _ in discs:
+            det = dets[name]
+            assert isinstance(det, Detection)
+            assert det.disparity == pytest.approx(det.ul - det.ur)
+            errs.append([det.ul - u, det.vl - v, det.ur - (u - d), det.vr - v, det.disparity - d])
+    errs = np.abs(errs)
+    assert np.median(errs) < 0.12
+    assert errs.max() < 0.35
+
+
+def test_field_lines_alone_give_nothing(palette):
+    left, right = field_image(), field_image()
+    assert detect_landmarks(left, right, palette) == {}
+    assert find_blobs(left, palette) == {}
+
+
+def test_same_colour_non_disc_distractors_are_rejected(palette):
+    left, right = stereo_discs([("red", 200.4, 60.6, 6)])
+    for img, du in ((left, 0), (right, -9)):
+        cv2.rectangle(img, (40 + du, 40), (60 + du, 60), RGB8["red"], -1)  # a square
+        cv2.line(img, (90 + du, 120), (150 + du, 110), RGB8["red"], 4)  # a bar
+        cv2.rectangle(img, (250 + du, 150), (262 + du, 190), RGB8["red"], -1)  # a post
+    dets = detect_landmarks(left, right, palette)
+    assert set(dets) == {"red"}
+    assert dets["red"].ul == pytest.approx(200.4, abs=0.2)
+    verdicts = sorted((b.ok, round(b.u)) for b in find_blobs(left, palette)["red"])
+    assert verdicts == [(False, 50), (False, 120), (False, 256), (True, 200)]
+
+
+def test_border_blobs_are_dropped(palette):
+    # Cut by the left border of the left image (and the top of the right one).
+    left, right = stereo_discs([("yellow", 3.0, 100.0, 6), ("blue", 120.0, 2.0, 5),
+                                ("red", 200.0, 100.0, 6)], disparity=0.0)
+    right = field_image()
+    draw_disc(right, 0.5 + 3.0, 100.0, 6, RGB8["yellow"])
+    draw_disc(right, 120.0 - 5, 2.0, 5, RGB8["blue"])
+    draw_disc(right, 190.0, 100.0, 6, RGB8["red"])
+    blobs = find_blobs(left, palette)
+    assert blobs["yellow"][0].at_border and not blobs["yellow"][0].ok
+    assert blobs["blue"][0].at_border and not blobs["blue"][0].ok
+    assert set(detect_landmarks(left, right, palette)) == {"red"}
+
+
+def test_epipolar_and_disparity_checks(palette):
+    left = draw_disc(field_image(), 100.0, 100.0, 6, RGB8["magenta"])
+    off_line = draw_disc(field_image(), 92.0, 104.0, 6, RGB8["magenta"])
+    negative = draw_disc(field_image(), 106.0, 100.0, 6, RGB8["magenta"])
+    ok = draw_disc(field_image(), 92.0, 100.6, 6, RGB8["magenta"])
+    assert detect_landmarks(left, off_line, palette) == {}
+    assert detect_landmarks(left, negative, palette) == {}
+    assert set(detect_landmarks(left, ok, palette)) == {"magenta"}
+    assert set(detect_landmarks(left, off_line, palette, max_dv=5.0)) == {"magenta"}
+
+
+def test_input_validation(palette):
+    left, right = stereo_discs([("red", 100, 100, 5)])
+    with pytest.raises(ValueError, match="left.*uint8"):
+        detect_landmarks(left.astype(float), right, palette)
+    with pytest.raises(ValueError, match=r"right.*\(H, W, 3\)"):
+        detect_landmarks(left, right[..., 0], palette)
+    with pytest.raises(ValueError, match="same shape"):
+        detect_landmarks(left, right[:200], palette)
+    with pytest.raises(ValueError, match="palette"):
+        detect_landmarks(left, right, {"red": (1, 0, 0)})
+    with pytest.raises(ValueError, match="rig"):
+        detect_landmarks(left, right, palette, rig=(290.0, 159.5, 119.5))
+    with pytest.raises(ValueError, match="numpy array"):
+        detect_landmarks(left.tolist(), right, palette)
+
+
+def test_sphere_centre_inverts_the_exact_sphere_image():
+    f, ou, ov = 290.0, 159.5, 119.5
+    for alpha, beta, psi in [(0.3, 0.06, 2.0), (0.45, 0.03, -0.7), (0.1, 0.1, 0.3)]:
+        # Ellipse ends along the radial direction at f tan(alpha +- beta).
+        lo, hi = f * math.tan(alpha - beta), f * math.tan(alpha + beta)
+        rho_c, a = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        b = 0.8 * a  # the minor axis does not enter
+        c, s = math.cos(psi), math.sin(psi)
+        rot = np.array([[c, -s], [s, c]])
+        cov = rot @ np.diag([a * a / 4, b * b / 4]) @ rot.T
+        u, v = sphere_centre(ou + c * rho_c, ov + s * rho_c, (cov[0, 0], cov[0, 1], cov[1, 1]),
+                             f, ou, ov)
+        assert u == pytest.approx(ou + c * f * math.tan(alpha), abs=1e-9)
+        assert v == pytest.approx(ov + s * f * math.tan(alpha), abs=1e-9)
+
+
+# --------------------------------------------------------------------------- rendered scene
+def pose_seeing(scene, name, dist, bearing, pan=0.0, approach=None):
+    """Robot pose from which landmark ``name`` is at horizontal distance ``dist`` from
+    the stereo centre and at head-frame bearing ``bearing`` (rad, left positive)."""
+    lm = scene.landmarks[name].position
+    if approach is None:  # come from the field side
+        approach = math.atan2(-lm[1], -lm[0])
+    head = lm[:2] + dist * np.array([math.cos(approach), math.sin(approach)])
+    head_heading = approach + math.pi - bearing
+    theta = head_heading - pan
+    centre = head - scene.rig.xc * np.array([math.cos(theta), math.sin(theta)])
+    return np.array([centre[0], centre[1], theta])
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from sim.scene import SoccerScene
+    with SoccerScene() as s:
+        yield s
+
+
+def ground_truth_run(scene, n_poses, seed):
+    """Detections vs truth for landmarks fully in view within 2 m."""
+    from sim.pixel_error import fully_in_view, random_pose
+    rng = np.random.default_rng(seed)
+    errs, ious, hits, n_vis, spurious = [], [], 0, 0, 0
+    for _ in range(n_poses):
+        pose, pan = random_pose(scene, rng)
+        left, right = scene.render_stereo(pose, pan)
+        dets = detect_landmarks(left, right, scene.palette, rig=scene.rig)
+        truth = scene.true_pixels(pose, pan)
+        in_view, rng_m = fully_in_view(scene, pose, pan)
+        masks = scene.landmark_masks(pose, pan)
+        ours = segment(left, scene.palette)
+        for i, name in enumerate(scene.landmarks):
+            det = dets.get(name)
+            if det is not None and not (in_view[i] and
+                                        np.all(np.abs(np.array(det[:4]) - truth[name]) < 3)):
+                spurious += 1
+            if not (in_view[i] and rng_m[i] <= 2.0):
+                continue
+            n_vis += 1
+            mine, true_mask = ours.get(name), masks[name][0]
+            ious.append(0.0 if mine is None else
+                        np.count_nonzero(mine & true_mask) / np.count_nonzero(mine | true_mask))
+            if det is not None:
+                hits += 1
+                e = np.array(det[:4]) - truth[name]
+                errs.append([e[0], e[2], e[0] - e[2], e[1]])
+    return np.array(errs), np.array(ious), hits, n_vis, spurious
+
+
+def check_accuracy(errs, ious, hits, n_vis, spurious):
+    assert n_vis >= 40
+    assert hits / n_vis >= 0.95
+    assert spurious == 0
+    abs_u = np.abs(errs[:, :2]).ravel()
+    assert np.median(abs_u) <= 0.3
+    assert np.percentile(abs_u, 95) <= 1.0
+    assert np.median(np.abs(errs[:, 2])) <= 0.3
+    assert np.median(np.abs(errs[:, 3])) <= 0.3
+    assert ious.min() >= 0.9
+
+
+def test_scene_ground_truth_recall_accuracy_and_masks(scene):
+    check_accuracy(*ground_truth_run(scene, 80, seed=11))
+
+
+@pytest.mark.parametrize("light", [0.5, 1.5])
+def test_scene_dim_and_bright_light(light):
+    from sim.scene import SoccerScene
+    with SoccerScene(SceneConfig(light_level=light)) as s:
+        check_accuracy(*ground_truth_run(s, 50, seed=12))
+
+
+def test_scene_sphere_correction_removes_close_range_bias(scene):
+    raw, corrected = [], []
+    for name in scene.landmarks:
+        for bearing in (0.35, -0.35):
+            pose = pose_seeing(scene, name, 0.35, bearing)
+            left, right = scene.render_stereo(pose)
+            t = scene.true_pixels(pose)[name]
+            a = detect_landmarks(left, right, scene.palette)[name]
+            b = detect_landmarks(left, right, scene.palette, rig=scene.rig)[name]
+            raw.append(abs(a.ul - t[0]))
+            corrected.append(abs(b.ul - t[0]))
+    assert np.mean(raw) > 0.2  # the perspective bias is real at 35 cm, 20 deg off-axis
+    assert np.mean(corrected) < 0.5 * np.mean(raw)
+
+
+def test_scene_landmark_at_border_is_dropped(scene):
+    rig = scene.rig
+    # Bearing that puts the sphere centre 2 px inside the left image's left edge.
+    dist = 0.6
+    bearing = math.atan((rig.ou - 2.0) / rig.f) + math.atan(0.5 * rig.baseline / dist)
+    pose = pose_seeing(scene, "blue", dist, bearing)
+    left, right = scene.render_stereo(pose)
+    t = scene.true_pixels(pose)["blue"]
+    assert 0 < t[0] < 4 and t[2] < 0  # cut in the left image, outside the right
+    masks = scene.landmark_masks(pose)["blue"]
+    assert masks[0][:, 0].any()  # MuJoCo agrees it touches the border
+    blob = find_blobs(left, scene.palette)["blue"][0]
+    assert blob.at_border and not blob.ok
+    assert "blue" not in detect_landmarks(left, right, scene.palette)
+
+
+def test_scene_partial_occlusion(scene):
+    pose = pose_seeing(scene, "red", 0.7, 0.05)
+    left, right = scene.render_stereo(pose)
+    mask = scene.landmark_masks(pose)["red"][0]
+    t = scene.true_pixels(pose)["red"]
+    ys, xs = np.nonzero(mask)
+    grey = (140, 140, 140)
+
+    def occlude(frac):
+        # A grey post in front of the sphere, covering its leftmost `frac` of width
+        # in the left image only (the right camera sees past it).
+        img = left.copy()
+        cut = int(round(xs.min() + frac * (xs.max() - xs.min() + 1)))
+        img[:, :cut][mask[:, :cut]] = grey
+        return img
+
+    slight = detect_landmarks(occlude(0.1), right, scene.palette)
+    assert "red" in slight  # still disc-like and of similar area: reported
+    assert abs(slight["red"].ul - t[0]) < 1.0  # biased away from the occluder, boundedly
+    assert slight["red"].ul > detect_landmarks(left, right, scene.palette)["red"].ul
+    assert "red" not in detect_landmarks(occlude(0.5), right, scene.palette)  # half: dropped
+
+
+def test_scene_red_distractors_drawn_into_the_image(scene):
+    pose = pose_seeing(scene, "red", 0.9, 0.0)
+    left, right = scene.render_stereo(pose)
+    t = scene.true_pixels(pose)["red"]
+    red = RGB8["red"]
+    for img, du in ((left, 0), (right, -6)):
+        cv2.rectangle(img, (30 + du, 150), (48 + du, 168), red, -1)  # a red box on the field
+        cv2.line(img, (200 + du, 40), (280 + du, 60), red, 3)  # a red stripe
+    dets = detect_landmarks(left, right, scene.palette, rig=scene.rig)
+    assert set(dets) == {"red"}
+    assert np.allclose(np.array(dets["red"][:4]), t, atol=0.5)
