@@ -323,7 +323,8 @@ def _coarse_rois(image, palette):
     around every coarse pixel of class k."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
-    coarse = cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s), interpolation=cv2.INTER_NEAREST)
+    coarse = cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s),
+                        interpolation=cv2.INTER_NEAREST)
     cls = palette.classify(coarse)
     ys, xs = np.nonzero(cls)  # few pixels: landmarks are small
     if ys.size == 0:
@@ -413,7 +414,8 @@ def _blobs_in_roi(image, palette, k, roi, gate):
         gx, gy = x0 + bx, y0 + by
         at_border = gx == 0 or gy == 0 or gx + bw == W or gy + bh == H
         shape_ok = elong <= gate.max_elongation and not (e_iou < gate.min_ellipse_iou)
-        blobs.append(Blob(float(gx + cx), float(gy + cy), area, (gx, gy, bw, bh), elong, e_iou, at_border,
+        blobs.append(Blob(float(gx + cx), float(gy + cy), area, (gx, gy, bw, bh), elong, e_iou,
+                          at_border,
                           bool(shape_ok and not at_border), m, (mxx, mxy, myy)))
     return blobs
 

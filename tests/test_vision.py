@@ -50,8 +50,8 @@ def test_palette_classifies_landmark_colours_across_brightness_not_field_or_line
     for k, (name, rgb) in enumerate(COLOURS.items()):
         for gain in (0.35, 0.7, 1.0, 1.1):
             px = np.clip(np.array(rgb) * gain * 255, 0, 255).astype(np.uint8)
-            assert classify(px.reshape(1, 1, 3).repeat(4, 0).repeat(4, 1), palette)[0, 0] == k + 1, \
-                (name, gain)
+            img = np.broadcast_to(px, (4, 4, 3)).copy()
+            assert classify(img, palette)[0, 0] == k + 1, (name, gain)
     others = np.array([[FIELD, (235, 235, 235), (140, 140, 140), (10, 10, 10)]], np.uint8)
     assert not classify(others.repeat(4, 0).repeat(1, 1).reshape(4, 4, 3), palette).any()
 
