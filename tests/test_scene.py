@@ -53,7 +53,7 @@ def centroid_errors(scene, views, min_range=0.5, max_range=2.5, margin=4.0):
     mask area within 25 % of the sphere's disc), plus the number of candidates."""
     rig = scene.rig
     radii = {lm.name: lm.radius for lm in scene.config.landmarks}
-    errors, candidates = [], 0
+    errors, candidates, points = [], 0, []
     for pose, pan in views:
         truth = scene.true_pixels(pose, pan)
         masks = scene.landmark_masks(pose, pan)
@@ -76,7 +76,17 @@ def centroid_errors(scene, views, min_range=0.5, max_range=2.5, margin=4.0):
                 err += [us.mean() - u, vs.mean() - v]
             else:
                 errors.append(err)
-    return np.array(errors).reshape(-1, 4), candidates
+                points.append(uv)
+    return np.array(errors).reshape(-1, 4), candidates, np.array(points).reshape(-1, 4)
+
+
+def scale_error(rig, err, points):
+    """Least-squares slope of the u centroid error against ``u - ou``: about
+    ``-(relative error of f)``. (u has the lever arm; pixels are square. A sphere's
+    image is centred slightly outward of its centre's image, by ~(r/X)^2, ~0.1 %.)"""
+    du = np.r_[points[:, 0], points[:, 2]] - rig.ou
+    eu = np.r_[err[:, 0], err[:, 2]]
+    return du @ eu / (du @ du)
 
 
 # --- the model --------------------------------------------------------------
@@ -129,6 +139,12 @@ def test_assets_standalone_match_default_config():
             np.testing.assert_allclose(raw.mat_rgba[i], built.material(name).rgba)
             assert raw.mat_specular[i] == 0  # no highlights that wash colours out
         assert raw.key("home").qpos.tolist() == [0, 0, 0, 0]
+
+
+@pytest.mark.parametrize("name", ["field.xml", "robot.xml"])
+def test_each_asset_loads_on_its_own(name):
+    m = mujoco.MjModel.from_xml_path(str(assets_dir() / name))
+    assert m.ngeom > 0
 
 
 def test_landmarks_and_rig_come_from_config(scene):
@@ -222,13 +238,15 @@ def test_mask_centroids_match_rig_projection(scene):
     """Pins f, the principal point (pixel-centre convention), the baseline sign and
     the pan direction to within a fraction of a pixel."""
     views = sample_views(scene, np.random.default_rng(0), 120)
-    err, candidates = centroid_errors(scene, views)
+    err, candidates, points = centroid_errors(scene, views)
     assert len(err) >= 80 and len(err) >= 0.8 * candidates
     dist = np.hypot(np.r_[err[:, 0], err[:, 2]], np.r_[err[:, 1], err[:, 3]])
     assert np.median(dist) <= 0.35
     assert np.percentile(dist, 95) <= 1.0
-    # No systematic offset in either axis (a half-pixel convention error would show).
+    # No systematic offset in either axis (a half-pixel convention error would show)
+    # and no scale error: f is right to 0.2 % (0.3 px at the image edge).
     assert np.all(np.abs(np.median(err, axis=0)) <= 0.15)
+    assert abs(scale_error(scene.rig, err, points)) <= 0.002
 
 
 def test_config_change_changes_render_and_rig():
@@ -243,7 +261,7 @@ def test_config_change_changes_render_and_rig():
         np.testing.assert_allclose(s.model.camera("cam_left").pos[1], 0.03)
         assert s.model.cam_fovy[s.model.camera("cam_left").id] == pytest.approx(60.0)
         views = sample_views(s, np.random.default_rng(1), 40)
-        err, candidates = centroid_errors(s, views, margin=2.0)
+        err, candidates, _ = centroid_errors(s, views, margin=2.0)
         assert len(err) >= 20 and len(err) >= 0.8 * candidates
         dist = np.hypot(np.r_[err[:, 0], err[:, 2]], np.r_[err[:, 1], err[:, 3]])
         assert np.median(dist) <= 0.35
