@@ -1,0 +1,211 @@
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.config import SceneConfig
+from sim.experiment import (CATEGORIES, ExperimentConfig, Observations, calibrated_sigma_u2,
+                            choose_landmarks, error_stats, observe_all, pan_for_single,
+                            pan_for_two, run_experiment)
+
+ROOT = Path(__file__).resolve().parents[1]
+STATS_KEYS = {"steps", "estimates", "within_1sigma", "within_2sigma", "median_nees", "mean_nees",
+              "nees_dof", "rmse", "median_abs_error", "by_range"}
+
+
+def _check_stats(s, k, nested=True):
+    assert STATS_KEYS - ({"by_range"} if not nested else set()) <= set(s)
+    assert s["nees_dof"] == k
+    for key in ("within_1sigma", "within_2sigma", "rmse", "median_abs_error"):
+        assert len(s[key]) == k
+    if nested:
+        assert sum(b["steps"] for b in s["by_range"].values()) <= s["steps"]
+        for b in s["by_range"].values():
+            _check_stats(b, k, nested=False)
+
+
+def _check_run(run, k):
+    _check_stats(run["all"], k)
+    assert set(run["categories"]) == set(CATEGORIES)
+    for c in run["categories"].values():
+        _check_stats(c, k)
+    assert sum(c["steps"] for c in run["categories"].values()) == run["all"]["steps"]
+
+
+@pytest.fixture(scope="module")
+def synthetic_full():
+    """The paper's full trial set in synthetic mode (cheap: vectorised projections)."""
+    return run_experiment(ExperimentConfig(modes=("synthetic",)), progress=False,
+                          propagation=False)
+
+
+def test_synthetic_summary_shape_and_consistency(synthetic_full):
+    summary, _ = synthetic_full
+    json.dumps(summary, allow_nan=False)
+    runs = summary["runs"]
+    assert set(runs) == {"synthetic/single", "synthetic/two"}
+    _check_run(runs["synthetic/single"], 2)
+    _check_run(runs["synthetic/two"], 3)
+    single = runs["synthetic/single"]
+    assert single["all"]["steps"] == 2500
+    # Exact projections + the noise the estimator assumes: at short range the first-order
+    # covariance is right, so the 1-D coverage is ~68 % / ~95 % and the NEES ~ chi2(2).
+    near = single["all"]["by_range"]["0.0-1.0"]
+    assert near["estimates"] > 500
+    for c1, c2 in zip(near["within_1sigma"], near["within_2sigma"]):
+        assert 0.63 <= c1 <= 0.74
+        assert 0.92 <= c2 <= 0.98
+    assert 1.1 <= near["median_nees"] <= 1.7  # chi2(2) median 1.386
+    # error grows with range, and so does the predicted sigma
+    far = single["all"]["by_range"]["1.5-2.0"]
+    assert math.hypot(*far["rmse"]) > 2 * math.hypot(*near["rmse"])
+    assert math.hypot(*far["median_sigma"]) > 2 * math.hypot(*near["median_sigma"])
+    # the two-landmark method needs both landmarks in view: fewer estimates (paper, Fig. 4)
+    assert 0 < runs["synthetic/two"]["all"]["estimates"] < single["all"]["estimates"]
+
+
+def test_noise_free_synthetic_recovers_the_true_poses():
+    cfg = ExperimentConfig(modes=("synthetic",), sigma_u2=0.0, sigma_theta2=0.0,
+                           trials_scale=0.5)
+    summary, ests = run_experiment(cfg, progress=False, propagation=False)
+    json.dumps(summary, allow_nan=False)
+    for name, e in ests.items():
+        assert e.valid.sum() > 0.3 * len(e.valid), name
+        assert np.max(np.abs(e.err[e.valid])) < 1e-9, name
+        assert np.all(np.isnan(e.mean[~e.valid]))
+
+
+def test_head_pointing_centres_the_targets():
+    cfg = SceneConfig()
+    rig = cfg.make_rig()
+    lm = cfg.landmark_positions()
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(-0.9, 0.9, 400), rng.uniform(-0.7, 0.7, 400),
+                             rng.uniform(-math.pi, math.pi, 400)])
+    limit = math.radians(cfg.pan_limit_deg)
+    pan, target = pan_for_single(rig, poses, lm[:, :2], limit)
+    assert np.all(np.abs(pan) <= limit) and np.all(target[:, 1] == -1)
+    uv = rig.project_world(poses, lm[target[:, 0]], pan)
+    dist = np.linalg.norm(poses[:, None, :2] - lm[None, :, :2], axis=-1)
+    reachable = np.abs(np.abs(pan) - limit) > 1e-9
+    # the target sits on the image's centre column (the head points at it)...
+    assert np.allclose((uv[reachable, 0] + uv[reachable, 2]) / 2, rig.ou, atol=1e-6)
+    # ...and it is the nearest landmark whenever the nearest is within the pan limits
+    nearest = np.argmin(dist, axis=1)
+    assert np.mean(target[:, 0] == nearest) > 0.6
+    pan2, target2 = pan_for_two(rig, poses, lm[:, :2], limit, math.radians(5))
+    pair = target2[:, 1] >= 0
+    assert pair.any() and np.all(np.abs(pan2) <= limit + 1e-12)
+    both = rig.project_world(poses[pair, None, :], lm[target2[pair]], pan2[pair, None])
+    assert np.all(rig.in_image(both, margin=5))
+
+
+def test_choose_landmarks_by_disparity():
+    px = np.full((3, 4, 4), np.nan)
+    px[0, 1] = [100, 0, 90, 0]     # disparity 10
+    px[0, 2] = [100, 0, 95, 0]     # disparity 5
+    px[1, 3] = [10, 0, 7, 0]
+    idx, ok = choose_landmarks(px, 2)
+    assert ok.tolist() == [True, False, False]
+    assert idx[0].tolist() == [1, 2]
+    idx1, ok1 = choose_landmarks(px, 1)
+    assert ok1.tolist() == [True, True, False] and idx1[1, 0] == 3
+
+
+def test_error_stats_against_seeded_gaussian():
+    rng = np.random.default_rng(0)
+    C = np.array([[0.04, 0.01], [0.01, 0.02]])
+    e = rng.multivariate_normal([0, 0], C, 20000)
+    s = error_stats(e, np.broadcast_to(C, (len(e), 2, 2)), np.ones(len(e), bool))
+    assert np.allclose(s["within_1sigma"], 0.683, atol=0.015)
+    assert np.allclose(s["within_2sigma"], 0.954, atol=0.01)
+    assert abs(s["mean_nees"] - 2) < 0.06 and abs(s["median_nees"] - 1.386) < 0.06
+    assert np.allclose(s["rmse"], np.sqrt(np.diag(C)), rtol=0.03)
+    empty = error_stats(e[:0], np.zeros((0, 2, 2)), np.zeros(0, bool))
+    assert empty["estimates"] == 0 and empty["median_nees"] is None
+    json.dumps(empty, allow_nan=False)
+
+
+def test_calibrated_sigma_u2_covers_the_disparity():
+    # u errors anti-correlated: u variance 0.01, disparity variance 0.036 -> 0.018
+    assert calibrated_sigma_u2({"sigma_u2": 0.01, "disparity_std": 0.18,
+                                "disparity_mean": 0.06}) == pytest.approx(0.018)
+    assert calibrated_sigma_u2({"sigma_u2": 0.5, "disparity_std": 0.1,
+                                "disparity_mean": 0.0}) == 0.5
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="modes"):
+        ExperimentConfig(modes=("bogus",))
+    with pytest.raises(ValueError, match="sigma_u2"):
+        ExperimentConfig(sigma_u2=-1)
+    with pytest.raises(ValueError, match="range_edges"):
+        ExperimentConfig(range_edges=(1.0, 0.5))
+    with pytest.raises(ValueError, match="workers"):
+        observe_all(ExperimentConfig(modes=("synthetic",), trials_scale=0.1), workers=0,
+                    progress=False)
+
+
+@pytest.fixture(scope="module")
+def rendered_small():
+    cfg = ExperimentConfig(trials_scale=0.1, n_steps=12)
+    return cfg, run_experiment(cfg, progress=False, n_mc_samples=200)
+
+
+def test_rendered_small_run(rendered_small):
+    cfg, (summary, ests) = rendered_small
+    json.dumps(summary, allow_nan=False)
+    runs = summary["runs"]
+    for mode in ("synthetic", "rendered", "rendered_calibrated"):
+        _check_run(runs[f"{mode}/single"], 2)
+        _check_run(runs[f"{mode}/two"], 3)
+    for m in ("single", "two"):
+        pe = runs[f"rendered/{m}"]["pixel_error"]
+        assert pe["n"] > 0 and len(pe["mean"]) == 4
+    # the rendered pipeline finds the landmark the head points at
+    assert runs["rendered/single"]["all"]["estimates"] >= 0.9 * runs["rendered/single"]["all"]["steps"]
+    pe = summary["pixel_error"]
+    assert 0 < pe["sigma_u2"] < 1.0          # sub-pixel centroids of a clean render
+    assert runs["rendered_calibrated/single"]["sigma_u2"] == summary["calibrated_sigma_u2"]
+    # detections vs the exact projections: recompute from the stored observations
+    o = ests["rendered/single"].obs
+    seen = np.all(np.isfinite(o.pixels), axis=-1)
+    err = (o.pixels - o.true_pixels)[seen]
+    assert runs["rendered/single"]["pixel_error"]["n"] == len(err)
+    assert np.isclose(runs["rendered/single"]["pixel_error"]["rms"][0],
+                      np.sqrt(np.mean(err[:, 0] ** 2)))
+    prop = summary["propagation"]
+    assert {"first_order", "unscented", "monte_carlo"} <= set(prop["synthetic/single"])
+
+
+def test_workers_give_identical_results():
+    cfg = ExperimentConfig(trials_scale=0.1, n_steps=6)
+    s1, _ = run_experiment(cfg, workers=1, progress=False, propagation=False)
+    s2, _ = run_experiment(cfg, workers=2, progress=False, propagation=False)
+    assert s1["runs"] == s2["runs"]
+    assert s1["pixel_error"] == s2["pixel_error"]
+
+
+def test_script_help_and_small_run(tmp_path):
+    script = ROOT / "scripts" / "reproduce_paper.py"
+    h = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True,
+                       timeout=60)
+    assert h.returncode == 0 and "--trials-scale" in h.stdout and "--workers" in h.stdout
+    r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
+                        "synthetic", "--trials-scale", "0.1", "--mc-samples", "100"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary["runs"]) == {"synthetic/single", "synthetic/two"}
+    for f in ("fig3_synthetic.png", "fig4_synthetic.png", "fig_propagation_coverage.png",
+              "report.md"):
+        assert (tmp_path / f).stat().st_size > 1000
+    report = (tmp_path / "report.md").read_text()
+    assert "well bounded" in report and "synthetic/single" in report
+    bad = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
+                          "nope"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and "modes" in bad.stderr
