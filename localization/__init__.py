@@ -17,3 +17,8 @@ __all__ = ["StereoRig", "wrap_angle", "angle_residual", "pose_residual", "world_
            "single_landmark_pose", "single_landmark_jacobian", "two_landmark_pose",
            "two_landmark_jacobian", "unscented", "monte_carlo", "MonteCarloEstimate", "nees", "nis",
            "mahalanobis2", "chi2_gate", "average_nees_band", "gate_coverage", "sigma_coverage"]
+
+from .ekf import EKFTracker  # noqa: E402
+from .active import best_pan, nearest_landmark_pan  # noqa: E402
+
+__all__ += ["EKFTracker", "best_pan", "nearest_landmark_pan"]

@@ -38,11 +38,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
-
+from .estimate import PoseEstimate
 from .geometry import angle_residual, pose_residual, world_to_robot, wrap_angle
+from .metrics import chi2_gate, mahalanobis2
 from .rig import StereoRig
 from .single import single_landmark_pose
+from .two import two_landmark_pose
 
 DEFAULT_SIGMA_U2 = 0.9  # px^2, the paper's image noise
 DEFAULT_SIGMA_THETA2 = math.radians(3.5) ** 2  # rad^2, the paper's "12.25 deg variance"
@@ -69,13 +70,6 @@ def _finite_state(x, P):
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
         raise ValueError("x and P must be finite")
     return x, P
-
-
-def chi2_gate(dof, prob=0.99):
-    """NIS threshold of a chi-square gate: ``chi2.ppf(prob, dof)`` (e.g. 9.21 for dof 2)."""
-    if not 0.0 < prob < 1.0:
-        raise ValueError(f"gate prob must be in (0, 1), got {prob}")
-    return float(chi2.ppf(prob, dof))
 
 
 # --- motion ----------------------------------------------------------------------------
@@ -217,8 +211,8 @@ def update(x, P, z, z_pred, H, R, *, angular=None, gate=None):
             Jacobian of ``h`` at ``x``; ``R (m, m)`` the measurement noise.
         angular: optional ``(m,)`` bool, components whose residual is an angle (wrapped
             with :func:`angle_residual`).
-        gate: NIS threshold (e.g. :func:`chi2_gate`); a measurement with a larger NIS is
-            rejected and ``x, P`` come back unchanged.
+        gate: NIS threshold (e.g. ``metrics.chi2_gate(m, 0.99)``); a measurement with a
+            larger NIS is rejected and ``x, P`` come back unchanged.
 
     Returns:
         ``(x (3,), P (3, 3), nis)``; accepted iff ``nis <= gate`` (always when no gate).
@@ -243,18 +237,12 @@ def update(x, P, z, z_pred, H, R, *, angular=None, gate=None):
         ang = np.asarray(angular, dtype=bool)
         y[ang] = angle_residual(z[ang], z_pred[ang])
     P_new, K, S = covariance_update(P, H, R)
-    nis = float(y @ np.linalg.solve(S, y))
+    nis = float(mahalanobis2(y, S))
     if gate is not None and nis > gate:
         return x.copy(), P.copy(), nis
     x_new = x + K @ y
     x_new[2] = wrap_angle(x_new[2])
     return x_new, P_new, nis
-
-
-def nees(x_true, x, P):
-    """Normalised estimation error squared ``e^T P^-1 e``, ``e = pose_residual(x_true, x)``."""
-    e = pose_residual(np.asarray(x_true, dtype=float), np.asarray(x, dtype=float))
-    return float(e @ np.linalg.solve(np.asarray(P, dtype=float), e))
 
 
 # --- the stateful tracker --------------------------------------------------------------
@@ -344,6 +332,14 @@ class EKFTracker:
     def initialized(self) -> bool:
         return self.x is not None
 
+    @property
+    def estimate(self) -> PoseEstimate:
+        """The track as a PoseEstimate (``mean (3,)``, ``cov (3, 3)``; invalid before
+        initialisation), e.g. for :func:`localization.metrics.nees`."""
+        if self.x is None:
+            return PoseEstimate(np.full(3, np.nan), np.full((3, 3), np.nan), np.array(False))
+        return PoseEstimate(self.x.copy(), self.P.copy(), np.array(True))
+
     def initialize(self, estimate=None, *, mean=None, cov=None):
         """Start (or restart) the track from a valid :class:`PoseEstimate` (a global fix),
         or from explicit ``mean (3,)`` and ``cov (3, 3)``."""
@@ -415,8 +411,7 @@ class EKFTracker:
         if fix is None or not bool(np.all(fix.valid)):
             return False
         d = pose_residual(np.asarray(fix.mean, dtype=float), self.x)
-        S = self.P + np.asarray(fix.cov, dtype=float)
-        return float(d @ np.linalg.solve(S, d)) > self.gate_reinit
+        return float(mahalanobis2(d, self.P + np.asarray(fix.cov, dtype=float))) > self.gate_reinit
 
     def maybe_reinitialize(self, fix) -> bool:
         """Apply the kidnapped-robot rule (see the class docstring); True if re-initialised."""
@@ -426,27 +421,38 @@ class EKFTracker:
             return True
         return False
 
-    def single_fix(self, detections, heading, pan=0.0):
-        """The most precise single-landmark global fix (paper eqs. 2-4) of this step.
+    def global_fix(self, detections, heading=None, pan=0.0):
+        """The most precise global fix of this step from its observations alone.
 
-        Returns the valid :class:`PoseEstimate` with the smallest position-covariance trace
-        among the ``detections`` (see :meth:`step`), or None if there is none or no heading.
+        Candidates: the single-landmark pose (paper eqs. 2-4) of every detection when a
+        ``heading`` is given, and the two-landmark pose (eqs. 5-7) of every pair of
+        detections. Returns the valid :class:`PoseEstimate` with the smallest trace of its
+        position covariance, or None if there is no valid candidate.
         """
-        if heading is None or len(detections) == 0:
-            return None
         names = list(detections)
         for name in names:
             if name not in self.landmarks:
                 raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
+        if not names:
+            return None
         px = np.array([_pixels(detections[n]) for n in names])
         lm_xy = np.array([self.landmarks[n][:2] for n in names])
-        est = single_landmark_pose(self.rig, px[:, 0], px[:, 1], heading, lm_xy,
-                                   sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2,
-                                   pan=pan)
-        if not est.valid.any():
-            return None
-        tr = np.where(est.valid, np.trace(est.cov[:, :2, :2], axis1=-2, axis2=-1), np.inf)
-        return est[int(np.argmin(tr))]
+        cands = []
+        if heading is not None:
+            cands.append(single_landmark_pose(self.rig, px[:, 0], px[:, 1], heading, lm_xy,
+                                              sigma_u2=self.sigma_u2,
+                                              sigma_theta2=self.sigma_theta2, pan=pan))
+        if len(names) >= 2:
+            i, j = np.triu_indices(len(names), k=1)
+            cands.append(two_landmark_pose(self.rig, px[i, 0], px[i, 1], px[j, 0], px[j, 1],
+                                           lm_xy[i], lm_xy[j], sigma_u2=self.sigma_u2, pan=pan))
+        best, best_tr = None, math.inf
+        for est in cands:
+            tr = np.where(est.valid, np.trace(est.cov[:, :2, :2], axis1=-2, axis2=-1), np.inf)
+            k = int(np.argmin(tr))
+            if tr[k] < best_tr:
+                best, best_tr = est[k], tr[k]
+        return best
 
     def step(self, u, dt, detections, pan=0.0, heading=None, fix=None) -> StepReport:
         """One loop iteration: initialise if needed, predict, update, maybe re-initialise.
@@ -456,14 +462,13 @@ class EKFTracker:
             detections: mapping landmark name -> Detection (``.ul``, ``.ur``) or ``(u_l, u_r)``
                 pair, taken with head pan ``pan`` at the end of the interval.
             heading: absolute heading measurement (rad) or None.
-            fix: a :class:`PoseEstimate` computed from this step's observations (e.g. a
-                two-landmark fix); None: :meth:`single_fix` of this step. It initialises an
-                uninitialised tracker and drives re-initialisation; the observations
-                themselves are *not* fused again after a (re-)initialisation.
+            fix: a :class:`PoseEstimate` from this step's observations (any estimator's);
+                None: :meth:`global_fix` of this step, computed only when needed. It
+                initialises an uninitialised tracker and drives re-initialisation; the
+                observations themselves are *not* fused again after a (re-)initialisation.
         """
-        if fix is None:
-            fix = self.single_fix(detections, heading, pan)
         if not self.initialized:
+            fix = self.global_fix(detections, heading, pan) if fix is None else fix
             if fix is not None and bool(np.all(fix.valid)):
                 self.initialize(fix)
                 return StepReport((), (), None, True, False)
@@ -478,5 +483,8 @@ class EKFTracker:
             elif not math.isnan(self.last_nis[name]):
                 rejected.append(name)
         heading_ok = None if heading is None else self.update_heading(heading)
-        reinit = self.maybe_reinitialize(fix)
+        reinit = False
+        if self.consecutive_rejected >= self.reinit_after:
+            fix = self.global_fix(detections, heading, pan) if fix is None else fix
+            reinit = self.maybe_reinitialize(fix)
         return StepReport(tuple(accepted), tuple(rejected), heading_ok, False, reinit)

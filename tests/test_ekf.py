@@ -4,13 +4,14 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import binom, chi2
+from scipy.stats import binom
 from scipy.stats import t as t_dist
 
-from localization import PoseEstimate, StereoRig, pose_residual, single_landmark_pose
-from localization.active import nearest_landmark_pan, visible_landmarks
-from localization.ekf import (EKFTracker, chi2_gate, covariance_update, heading_h,
-                              motion_model, nees, odometry_Q, predict, stereo_h, update)
+from localization import (PoseEstimate, StereoRig, average_nees_band, chi2_gate, nees,
+                          pose_residual, single_landmark_pose, two_landmark_pose)
+from localization.active import best_pan, nearest_landmark_pan, visible_landmarks
+from localization.ekf import (EKFTracker, covariance_update, heading_h, motion_model,
+                              odometry_Q, predict, stereo_h, update)
 
 # sim/config.py defaults, copied so that this test stays free of sim: 45 deg fovy, b = 3 cm,
 # xc = 3 cm, camera 10 cm high, 320x240, min disparity 2 px; four beacons 5 cm behind the
@@ -108,8 +109,8 @@ def test_update_is_the_information_form_and_joseph_is_symmetric():
     # Gating: a measurement beyond the gate leaves x, P untouched.
     x = np.zeros(3)
     z_far = H @ x + 10 * np.sqrt(np.diag(S))
-    x2, P2, nis = update(x, P, z_far, H @ x, H, R, gate=chi2_gate(2))
-    assert nis > chi2_gate(2) and np.array_equal(x2, x) and np.array_equal(P2, P)
+    x2, P2, nis = update(x, P, z_far, H @ x, H, R, gate=chi2_gate(2, 0.99))
+    assert nis > chi2_gate(2, 0.99) and np.array_equal(x2, x) and np.array_equal(P2, P)
     # Invalid observation (NaN) is ignored: NaN NIS, nothing changes.
     x3, P3, nis3 = update(x, P, [np.nan, 1.0], H @ x, H, R)
     assert math.isnan(nis3) and np.array_equal(P3, P)
@@ -178,6 +179,7 @@ def simulate(seed, n_steps=200, init="truth", pan_policy="track", kidnap_at=None
         P0 = np.diag([0.03, 0.03, 0.05]) ** 2
         tr.initialize(mean=truth + rng.multivariate_normal(np.zeros(3), P0), cov=P0)
     out = dict(truth=[], track=[], nees=[], reports=[], fixes=[], tracker=tr)
+    pan = 0.0
     for k in range(n_steps):
         u = control(k)
         truth = motion_model(truth, u, DT)[0] + rng.normal(scale=math.sqrt(FLOOR * DT), size=3)
@@ -186,8 +188,11 @@ def simulate(seed, n_steps=200, init="truth", pan_policy="track", kidnap_at=None
         u_odo = u + rng.normal(size=2) * [SIGMA_V, SIGMA_OMEGA]
         if pan_policy == "scan" or not tr.initialized:
             pan = math.radians([-60.0, 0.0, 60.0][k % 3])
-        else:  # where the track says the head must look (after this step's motion)
+        elif pan_policy == "track":  # at the nearest landmark, by the predicted track
             pan = nearest_landmark_pan(motion_model(tr.x, u_odo, DT)[0], RIG, LM, PAN_LIMITS)
+        else:  # "active": where the predicted posterior position covariance is smallest
+            pan = best_pan(motion_model(tr.x, u_odo, DT)[0], tr.P, RIG, LM, pan, PAN_LIMITS,
+                           np.radians(np.arange(-120.0, 121.0, 10.0)), sigma_u2=SIGMA_U2)
         dets, heading = observe(rng, truth, pan)
         for name, (ul, ur) in dets.items():
             f = single_landmark_pose(RIG, ul, ur, heading, LANDMARKS[name][:2],
@@ -198,7 +203,7 @@ def simulate(seed, n_steps=200, init="truth", pan_policy="track", kidnap_at=None
         if tr.initialized:
             out["truth"].append(truth.copy())
             out["track"].append(tr.x.copy())
-            out["nees"].append(nees(truth, tr.x, tr.P))
+            out["nees"].append(float(nees(tr.estimate, truth)))
     for key in ("truth", "track", "nees"):
         out[key] = np.array(out[key])
     return out
@@ -217,7 +222,7 @@ def test_synthetic_drive_stays_on_the_field(monte_carlo):
 def test_filter_is_consistent_nees_inside_monte_carlo_band(monte_carlo):
     N = np.stack([r["nees"] for r in monte_carlo])  # (M, steps)
     M, n = N.shape
-    lo, hi = chi2.ppf([0.025, 0.975], 3 * M) / M
+    lo, hi = average_nees_band(M, 3)
     avg = N.mean(axis=0)
     inside = np.mean((avg >= lo) & (avg <= hi))
     assert inside >= 0.90, f"only {inside:.0%} of steps inside [{lo:.2f}, {hi:.2f}]"
@@ -258,6 +263,17 @@ def test_tracking_beats_single_landmark_global_fixes():
     assert rmse_track <= 0.5 * rmse_fix
 
 
+def test_active_pan_tracks_better_than_nearest_landmark_pan():
+    def rmse(policy):
+        runs = [simulate(300 + s, n_steps=120, pan_policy=policy) for s in range(4)]
+        err = np.concatenate([np.hypot(*(r["truth"] - r["track"])[:, :2].T) for r in runs])
+        return math.sqrt(np.mean(err ** 2))
+    nearest, active = rmse("track"), rmse("active")
+    print(f"position RMSE: nearest-landmark pan {nearest * 100:.2f} cm, "
+          f"best_pan {active * 100:.2f} cm")
+    assert active < 0.75 * nearest
+
+
 # --- wrong detections and the kidnapped robot ---------------------------------------------
 def _tracker_at_origin():
     """A settled track at the true pose (0, 0, 0): blue and magenta both in view at pan 0.
@@ -288,7 +304,7 @@ def test_planted_wrong_detection_is_gated_out_and_counted(kind):
     print(f"{kind}: NIS", {n: round(tr.last_nis[n], 1) for n in dets})
     assert report.rejected == tuple(dets) and report.accepted == ()
     assert tr.n_landmark_rejected == len(dets) and tr.n_landmark_accepted == 0
-    assert all(tr.last_nis[name] > chi2_gate(2) for name in dets)
+    assert all(tr.last_nis[name] > chi2_gate(2, 0.99) for name in dets)
     np.testing.assert_allclose(tr.x, x_before, atol=1e-9)
     np.testing.assert_allclose(tr.P, P_before, atol=1e-9)
     assert not report.reinitialized  # no global fix was given: nothing to re-initialise to
@@ -312,7 +328,8 @@ def test_one_wrong_detection_does_not_reinitialise():
 
 def test_kidnapped_robot_is_reinitialised():
     k0 = 60
-    run = simulate(11, n_steps=120, pan_policy="scan", kidnap_at=k0, kidnap_to=(-0.6, 0.0, -math.pi / 2))
+    run = simulate(11, n_steps=120, pan_policy="scan", kidnap_at=k0,
+                   kidnap_to=(-0.6, 0.0, -math.pi / 2))
     tr, reports = run["tracker"], run["reports"]
     reinit_steps = [k for k, r in enumerate(reports) if r.reinitialized]
     assert tr.n_reinit == 1 and len(reinit_steps) == 1
@@ -321,3 +338,29 @@ def test_kidnapped_robot_is_reinitialised():
     assert np.max(err[k0 - 10:k0]) < 0.05  # tracking before the kidnap
     assert np.max(err[reinit_steps[0] + 10:]) < 0.05  # and again after re-initialisation
     assert tr.n_heading_rejected >= 1  # the heading sensor disagreed too
+
+
+def test_global_fix_is_the_most_precise_estimate_and_initialises_the_track():
+    truth = np.array([0.1, -0.2, 0.15])
+    pan = 0.0
+    uv = RIG.project_world(truth, LM, pan)[:, [0, 2]]
+    dets = {"blue": tuple(uv[2]), "magenta": tuple(uv[3])}
+    tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA ** 2)
+    singles = [single_landmark_pose(RIG, *dets[n], truth[2], LANDMARKS[n][:2], sigma_u2=SIGMA_U2,
+                                    sigma_theta2=SIGMA_THETA ** 2, pan=pan) for n in dets]
+    pair = two_landmark_pose(RIG, *dets["blue"], *dets["magenta"], LANDMARKS["blue"][:2],
+                             LANDMARKS["magenta"][:2], sigma_u2=SIGMA_U2, pan=pan)
+    cands = singles + [pair]
+    best = cands[int(np.argmin([np.trace(c.cov[:2, :2]) for c in cands]))]
+    fix = tr.global_fix(dets, truth[2], pan)
+    np.testing.assert_allclose(fix.mean, best.mean)
+    np.testing.assert_allclose(fix.cov, best.cov)
+    # Without a heading only the two-landmark fix is possible; it initialises the track.
+    fix2 = tr.global_fix(dets, None, pan)
+    np.testing.assert_allclose(fix2.mean, pair.mean)
+    np.testing.assert_allclose(pair.mean, truth, atol=1e-9)  # exact pixels: exact pose
+    report = tr.step((0.0, 0.0), DT, dets, pan=pan)
+    assert report.initialized and tr.initialized
+    np.testing.assert_allclose(tr.P, pair.cov)
+    assert tr.global_fix({}, 0.0) is None
+    assert tr.global_fix({"blue": (100.0, 100.0)}, 0.0) is None  # zero disparity: invalid
