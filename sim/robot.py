@@ -84,13 +84,14 @@ class KinematicRobot:
 
     def clip_pose(self, pose) -> np.ndarray:
         """``pose (3,)`` with the position clipped to :attr:`bounds` and theta wrapped."""
-        b = self.bounds
-        p = np.asarray(pose, dtype=float)
-        return np.array([np.clip(p[0], b[0, 0], b[0, 1]), np.clip(p[1], b[1, 0], b[1, 1]),
-                         float(wrap_angle(p[2]))])
+        hx = self.field_length / 2 - self.margin
+        hy = self.field_width / 2 - self.margin
+        x, y, th = (float(v) for v in np.asarray(pose, dtype=float))
+        # Scalar min/max: np.clip on scalars costs more than the whole kinematics.
+        return np.array([min(max(x, -hx), hx), min(max(y, -hy), hy), float(wrap_angle(th))])
 
     def clip_pan(self, pan) -> float:
-        return float(np.clip(pan, -self.pan_limit, self.pan_limit))
+        return min(max(float(pan), -self.pan_limit), self.pan_limit)
 
     def reset(self, pose, pan=0.0) -> RobotState:
         """A state at ``pose``/``pan`` (clipped to the field and the pan limits)."""

@@ -359,3 +359,20 @@ def test_fresh_interpreter_make_async_vector_and_clean_close():
     assert p.stdout.strip().endswith("OK")
     for bad in ("GL", "EGL", "Error", "Traceback", "Exception"):
         assert bad not in p.stderr, p.stderr
+
+
+def test_overlay_geometry():
+    from sim import overlay
+    cov = np.array([[0.04, 0.01], [0.01, 0.02]])
+    pts = overlay.ellipse_points([0.3, -0.2], cov, k=2.0)
+    d = pts - [0.3, -0.2]
+    np.testing.assert_allclose(np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d), 4.0)
+    sc = SceneConfig()
+    xy = sc.landmark_positions()[:, :2]
+    view = overlay.TopdownView.fit(sc.field_length, sc.field_width, xy, 240)
+    px = view.to_px(xy)
+    assert view.height == 240 and view.width % 2 == 0
+    assert (px >= 0).all() and (px[:, 0] < view.width).all() and (px[:, 1] < view.height).all()
+    # +x to the right, +y up.
+    a, b = view.to_px([[0.0, 0.0], [0.5, 0.5]])
+    assert b[0] > a[0] and b[1] < a[1]
