@@ -1,0 +1,241 @@
+#!/usr/bin/env python
+"""Benchmark every stage against its limit, as ratios measured in one run.
+
+Everything runs in one process (the vector env spawns its workers), with warm-up
+and the median of repeats. Ratios (env step vs bare render, batch vs loop) are what
+to compare across machines: absolute rates on a shared machine are noisy.
+
+    python scripts/benchmark.py --quick --json bench.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+
+import numpy as np
+
+import sim  # noqa: F401  (chooses the GL backend before mujoco is imported)
+import gymnasium as gym
+import mujoco
+
+from localization import single_landmark_pose
+from localization.vision import detect_landmarks
+from sim.scene import SoccerScene
+
+GOALS = {"env_over_render": (">=", 0.8), "batch_estimates_per_s": (">=", 1e6),
+         "batch_over_loop": (">=", 100.0)}
+
+
+def rate(fn, n, repeats):
+    """Median calls per second of ``fn`` over ``repeats`` timed blocks of ``n`` calls."""
+    fn()  # warm-up
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        rates.append(n / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def poses_seeing_landmarks(scene, rng, n):
+    """Random poses on the field with the head turned toward a random landmark."""
+    cfg = scene.config
+    pos = cfg.landmark_positions()
+    out = []
+    for _ in range(n):
+        x = rng.uniform(-0.8, 0.8) * cfg.field_length / 2
+        y = rng.uniform(-0.8, 0.8) * cfg.field_width / 2
+        lm = pos[rng.integers(len(pos))]
+        th = np.arctan2(lm[1] - y, lm[0] - x) + rng.uniform(-0.3, 0.3)
+        out.append((np.array([x, y, th]), 0.0))
+    return out
+
+
+def bench_render(scene, n, repeats, rng):
+    poses = poses_seeing_landmarks(scene, rng, 16)
+    m = scene.model
+    d = mujoco.MjData(m)
+    r = mujoco.Renderer(m, height=scene.rig.height, width=scene.rig.width)
+    cams = [m.camera(name).id for name in ("cam_left", "cam_right")]
+    qx = [m.jnt_qposadr[m.joint(j).id] for j in ("robot_x", "robot_y", "robot_yaw")]
+    it = iter(range(10**12))
+
+    def bare():
+        pose, pan = poses[next(it) % len(poses)]
+        d.qpos[qx] = pose
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+        for c in cams:
+            r.update_scene(d, camera=c)
+            r.render()
+
+    def ours():
+        pose, pan = poses[next(it) % len(poses)]
+        scene.render_stereo(pose, pan)
+
+    out = {"bare_render_pair_per_s": rate(bare, n, repeats),
+           "render_pair_per_s": rate(ours, n, repeats)}
+    r.close()
+    pairs = [scene.render_stereo(p, a) for p, a in poses]
+    pal = scene.palette
+
+    def detect():
+        left, right = pairs[next(it) % len(pairs)]
+        detect_landmarks(left, right, pal)
+
+    out["detect_pair_ms"] = 1e3 / rate(detect, n, repeats)
+    return out
+
+
+def bench_env(sensor, n, repeats, seed=0):
+    env = gym.make("sim:StereoSoccer-v0", sensor=sensor)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    acts = rng.uniform(-1, 1, size=(256, 3)).astype(np.float32)
+    it = iter(range(10**12))
+
+    def step():
+        _, _, term, trunc, _ = env.step(acts[next(it) % len(acts)])
+        if term or trunc:
+            env.reset()
+
+    r = rate(step, n, repeats)
+    env.close()
+    return r
+
+
+def bench_batch(scene, n_batch, n_loop, repeats, rng):
+    rig = scene.rig
+    lm = scene.config.landmark_positions()[0]
+    poses = np.column_stack([rng.uniform(-0.5, 0.5, n_batch), rng.uniform(-0.5, 0.5, n_batch),
+                             rng.uniform(-np.pi, np.pi, n_batch)])
+    pan = np.arctan2(lm[1] - poses[:, 1], lm[0] - poses[:, 0]) - poses[:, 2]
+    pan = (pan + np.pi) % (2 * np.pi) - np.pi
+    pan = np.clip(pan, -2.0, 2.0)
+    uv = rig.project_world(poses, lm, pan)
+    ul, ur, th = uv[:, 0], uv[:, 2], poses[:, 2]
+    kw = dict(sigma_u2=0.9, sigma_theta2=np.radians(3.5) ** 2)
+
+    def batch():
+        single_landmark_pose(rig, ul, ur, th, lm[:2], pan=pan, **kw)
+
+    batch_rate = rate(batch, 1, repeats) * n_batch
+    idx = iter(range(10**12))
+
+    def scalar():
+        i = next(idx) % n_loop
+        single_landmark_pose(rig, float(ul[i]), float(ur[i]), float(th[i]), lm[:2],
+                             pan=float(pan[i]), **kw)
+
+    loop_rate = rate(scalar, n_loop, repeats)
+    return {"batch_estimates_per_s": batch_rate, "loop_estimates_per_s": loop_rate,
+            "batch_over_loop": batch_rate / loop_rate}
+
+
+def bench_vector(n, repeats):
+    single = bench_env("rendered", n, repeats)
+    envs = gym.make_vec("sim:StereoSoccer-v0", num_envs=2, vectorization_mode="async",
+                        sensor="rendered")
+    envs.reset(seed=0)
+    rng = np.random.default_rng(1)
+    acts = rng.uniform(-1, 1, size=(64, 2, 3)).astype(np.float32)
+    it = iter(range(10**12))
+    vec = rate(lambda: envs.step(acts[next(it) % len(acts)]), n, repeats) * 2
+    envs.close()
+    return {"vector_env_steps_per_s": vec, "vector_env_speedup": vec / single}
+
+
+def rss_mb():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def bench_rss(steps, seed=0):
+    env = gym.make("sim:StereoSoccer-v0", sensor="rendered")
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(200):  # warm-up: allocator pools and GL buffers settle
+        env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+    before = rss_mb()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        if term or trunc:
+            env.reset()
+    after = rss_mb()
+    env.close()
+    return after - before
+
+
+def bench_reproduce():
+    import subprocess
+    import tempfile
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "reproduce_paper.py"),
+                        "--out", out], check=True, stderr=subprocess.DEVNULL)
+        return time.perf_counter() - t
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, skip the reproduction (< 1 min)")
+    ap.add_argument("--json", metavar="FILE", help="write the results to FILE as JSON")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    q = args.quick
+    n, reps = (50, 3) if q else (200, 5)
+    rng = np.random.default_rng(args.seed)
+    res = {}
+    stages = ["render + detect", "env (rendered)", "env (synthetic)", "batch estimation",
+              "vector env", "memory"] + ([] if q else ["reproduction"])
+    from tqdm import tqdm
+    bar = tqdm(stages, desc="benchmark", file=sys.stderr)
+    with SoccerScene() as scene:
+        for stage in bar:
+            bar.set_postfix_str(stage)
+            if stage == "render + detect":
+                res.update(bench_render(scene, n, reps, rng))
+            elif stage == "env (rendered)":
+                res["env_step_per_s"] = bench_env("rendered", n, reps)
+                res["env_over_render"] = res["env_step_per_s"] / res["bare_render_pair_per_s"]
+            elif stage == "env (synthetic)":
+                res["env_step_synthetic_per_s"] = bench_env("synthetic", 4 * n, reps)
+            elif stage == "batch estimation":
+                res.update(bench_batch(scene, 10**5 if q else 10**6, 200 if q else 1000, reps, rng))
+            elif stage == "vector env":
+                res.update(bench_vector(n, reps))
+            elif stage == "memory":
+                res["rss_growth_mb"] = bench_rss(1000 if q else 5000, args.seed)
+                res["rss_steps"] = 1000 if q else 5000
+            elif stage == "reproduction":
+                res["reproduce_s"] = bench_reproduce()
+    res["machine"] = (f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+                      f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}, mujoco {mujoco.__version__}")
+    width = max(map(len, res))
+    for k, v in res.items():
+        goal = GOALS.get(k)
+        mark = ""
+        if goal:
+            mark = "  goal " + " ".join(map(str, (goal[0], f"{goal[1]:g}")))
+            mark += "  OK" if v >= goal[1] else "  MISSED"
+        val = f"{v:,.3f}" if isinstance(v, float) else str(v)
+        print(f"{k:<{width}}  {val:>16}{mark}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

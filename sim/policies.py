@@ -1,0 +1,156 @@
+"""Policies worth filming: random, the paper's four trajectory categories, and head control.
+
+A policy is ``policy(obs, info) -> action`` (``Box(-1, 1, (3,))``: forward speed, turn
+rate, pan rate). ``reset(env)`` is called after every ``env.reset``; a policy with a
+``reset_options`` attribute asks :func:`sim.video.record` to start there.
+
+The trajectory policies are *demonstrations*: they steer the true robot (``info["pose"]``,
+ground truth) along the paper's paths. The env's robot is a unicycle, so where a path
+asks for sideways motion at a fixed heading (the ``rect`` category) it turns, drives the
+side and turns back, rather than strafing. The head, in contrast, is steered the way a
+real robot would steer it: from the robot's own *estimate*, never from ground truth.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from localization import angle_residual, wrap_angle
+from localization.active import nearest_landmark_pan
+
+from .trajectories import CATEGORIES, paper_trials
+
+POLICIES = ("random", "track") + CATEGORIES
+
+
+def _env_parts(env):
+    u = env.unwrapped
+    return u.robot, u.rig, u.config.scene.landmark_positions(), u.config.dt
+
+
+class PanTracker:
+    """Turn the head toward the nearest landmark, as seen from the robot's own estimate.
+
+    Without any estimate yet, the head sweeps back and forth across its range to find a
+    landmark; afterwards it aims from the latest valid estimate (stale while no landmark
+    is seen, which is what a robot without tracking has).
+    """
+
+    def __init__(self, sweep_rate: float = 0.6):
+        self.sweep_rate = float(sweep_rate)  # fraction of the max pan rate while searching
+        self._last = None
+        self._dir = 1.0
+
+    def reset(self, env):
+        self.robot, self.rig, self.landmarks, self.dt = _env_parts(env)
+        self._last = None
+        self._dir = 1.0
+
+    def __call__(self, info) -> float:
+        """Pan action in ``[-1, 1]`` for this step."""
+        pan = float(info["pan"])
+        mean = np.asarray(info["estimate_mean"], dtype=float)
+        if np.all(np.isfinite(mean)):
+            self._last = mean
+        if self._last is None:
+            lim = self.robot.pan_limit * 0.95
+            if abs(pan) >= lim:
+                self._dir = -math.copysign(1.0, pan)
+            return self._dir * self.sweep_rate
+        target = nearest_landmark_pan(self._last, self.rig, self.landmarks, self.robot.pan_limit)
+        step = self.robot.max_pan_rate * self.dt
+        return float(np.clip((target - pan) / step, -1.0, 1.0))
+
+
+class RandomPolicy:
+    """Uniform random actions from its own seeded Generator (seed fixed at construction)."""
+
+    def __init__(self, seed: int | None = 0):
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, env):
+        self._rng = np.random.default_rng(self.seed)
+
+    def __call__(self, obs, info):
+        return self._rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+
+
+class WaypointPolicy:
+    """Steer the base through the poses ``(n, 3)`` of a path, one waypoint per step,
+    looping when it ends, with the head from a :class:`PanTracker` (or fixed at 0)."""
+
+    def __init__(self, poses, track_pan: bool = True, tolerance: float = 0.02):
+        poses = np.asarray(poses, dtype=float)
+        if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) < 2:
+            raise ValueError(f"poses must be an (n >= 2, 3) array, got shape {poses.shape}")
+        self.poses = poses
+        self.tolerance = float(tolerance)
+        self.pan = PanTracker() if track_pan else None
+        self.reset_options = {"pose": poses[0].tolist(), "pan": 0.0}
+        self._k = 0
+
+    def reset(self, env):
+        self.robot, _, _, self.dt = _env_parts(env)
+        self._k = 0
+        if self.pan is not None:
+            self.pan.reset(env)
+
+    def _base(self, pose):
+        target = self.poses[self._k % len(self.poses)]
+        d = target[:2] - pose[:2]
+        dist = float(np.hypot(*d))
+        if dist > self.tolerance:
+            bearing = math.atan2(d[1], d[0])
+            err = float(angle_residual(bearing, pose[2]))
+            if abs(err) > math.pi / 2:  # target behind: back up instead of turning around
+                err = float(wrap_angle(err + math.pi))
+                dist = -dist
+            v = dist / (self.robot.max_speed * self.dt) * max(0.0, math.cos(err))
+        else:
+            err, v = float(angle_residual(target[2], pose[2])), 0.0
+        w = err / (self.robot.max_turn_rate * self.dt)
+        # Move on once the waypoint is (nearly) reachable in this step.
+        if dist <= self.tolerance + self.robot.max_speed * self.dt and abs(err) < 0.2:
+            self._k += 1
+        return float(np.clip(v, -1, 1)), float(np.clip(w, -1, 1))
+
+    def __call__(self, obs, info):
+        v, w = self._base(np.asarray(info["pose"], dtype=float))
+        if self.pan is None:  # hold the head straight ahead
+            p = float(np.clip(-info["pan"] / (self.robot.max_pan_rate * self.dt), -1, 1))
+        else:
+            p = self.pan(info)
+        return np.array([v, w, p], dtype=np.float32)
+
+
+class TrackingWander:
+    """Drive a slow, seeded random walk while the head tracks the nearest landmark."""
+
+    def __init__(self, seed: int | None = 0):
+        self.seed = seed
+        self.pan = PanTracker()
+
+    def reset(self, env):
+        self._rng = np.random.default_rng(self.seed)
+        self._vw = np.zeros(2)
+        self.pan.reset(env)
+
+    def __call__(self, obs, info):
+        # A smoothed random command: an Ornstein-Uhlenbeck-like drift around slow forward motion.
+        self._vw = 0.9 * self._vw + 0.1 * self._rng.uniform([-0.2, -1.0], [1.0, 1.0])
+        return np.array([self._vw[0], self._vw[1], self.pan(info)], dtype=np.float32)
+
+
+def make_policy(name: str, *, seed: int | None = 0, trial: int = 0):
+    """A policy by name: one of :data:`POLICIES`. For a trajectory category, ``trial``
+    picks which of the paper's trials of that category to follow."""
+    if name == "random":
+        return RandomPolicy(seed)
+    if name == "track":
+        return TrackingWander(seed)
+    if name in CATEGORIES:
+        trials = [t for t in paper_trials() if t.category == name]
+        return WaypointPolicy(trials[trial % len(trials)].poses)
+    raise ValueError(f"unknown policy {name!r}; choose one of {POLICIES}")
