@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .estimate import PoseEstimate
+from .estimate import PoseEstimate, invalid_to_nan
 from .geometry import pose_residual, wrap_angle
 
 
@@ -93,7 +93,7 @@ def weighted_pose_mean(poses, weights):
 
 
 def weighted_pose_cov(poses, mean, weights):
-    """``sum_m w_m r_m r_m^T`` with ``r_m = pose_residual(poses[..., m, :], mean)``: ``(..., 3, 3)``."""
+    """``sum_m w_m r_m r_m^T`` ``(..., 3, 3)``, ``r_m = pose_residual(poses[..., m, :], mean)``."""
     r = pose_residual(poses, mean[..., None, :])
     return np.einsum("...m,...mi,...mj->...ij", weights, r, r)
 
@@ -103,7 +103,8 @@ def unscented(estimator, *args, alpha=1.0, beta=2.0, kappa=0.0, **kwargs) -> Pos
 
     Sigma points ``x +- sqrt((k + lambda) sigma_j^2) e_j`` for the ``k`` noisy inputs (their
     covariance is diagonal), ``lambda = alpha^2 (k + kappa) - k``; weights
-    ``Wm0 = lambda / (k + lambda)``, ``Wc0 = Wm0 + 1 - alpha^2 + beta``, ``Wi = 1 / (2 (k + lambda))``.
+    ``Wm0 = lambda / (k + lambda)``, ``Wc0 = Wm0 + 1 - alpha^2 + beta``,
+    ``Wi = 1 / (2 (k + lambda))``.
     The defaults (``alpha = 1, beta = 2, kappa = 0``) give non-negative covariance weights.
     Invalid where the first-order estimate or any sigma point is invalid.
     """
@@ -126,8 +127,7 @@ def unscented(estimator, *args, alpha=1.0, beta=2.0, kappa=0.0, **kwargs) -> Pos
         mean = weighted_pose_mean(poses, np.broadcast_to(wm, ok.shape))
         cov = weighted_pose_cov(poses, mean, np.broadcast_to(wc, ok.shape))
     valid = nominal.valid & ok.all(axis=-1)
-    mean[~valid] = np.nan
-    cov[~valid] = np.nan
+    invalid_to_nan(mean, cov, valid)
     return PoseEstimate(mean, cov, valid)
 
 

@@ -1,4 +1,4 @@
-"""Pose from one landmark and the measured heading (paper eqs. 2-4), with its first-order covariance.
+"""Pose from one landmark and the measured heading (paper eqs. 2-4), with its covariance.
 
 Eq. (2): the landmark seen at robot-frame ``(X, Y)`` (range ``r``, bearing ``atan2(Y, X)``)
 lies at ``p_l = p + R(theta) [X, Y]``, so ``p = p_l - R(theta) [X, Y]``, which is the paper's

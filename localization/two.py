@@ -37,7 +37,8 @@ def _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
     l2 = point_array("landmark2_xy", landmark2_xy)
     shape = batch_shape(landmark1_xy=l1[..., 0], landmark2_xy=l2[..., 0], **a)
     if (np.hypot(*np.moveaxis(l2 - l1, -1, 0)) == 0).any():
-        raise ValueError("landmark1_xy and landmark2_xy coincide: two distinct landmarks are needed")
+        raise ValueError("landmark1_xy and landmark2_xy coincide: two distinct landmarks "
+                         "are needed")
     return a, l1, l2, shape
 
 
@@ -68,8 +69,11 @@ def _circle_terms(rig, a, l1, l2, with_jacobian):
             z, z, -2 * rig.xc * t1.Y]
     dr2s = [z, z, 2 * (t2.X * t2.dX_dul + t2.Y * t2.dY_dul),
             2 * (t2.X * t2.dX_dur + t2.Y * t2.dY_dur), -2 * rig.xc * t2.Y]
-    dbeta = [(t1.X * t1.dY_dul - t1.Y * t1.dX_dul) / r1s, (t1.X * t1.dY_dur - t1.Y * t1.dX_dur) / r1s,
+    dbeta = [(t1.X * t1.dY_dul - t1.Y * t1.dX_dul) / r1s,
+             (t1.X * t1.dY_dur - t1.Y * t1.dX_dur) / r1s,
              z, z, 1.0 - rig.xc * t1.X / r1s]
+    # Chain rule: da = d(r1^2 - r2^2) / (2 D), dh = (d(r1^2) / 2 - a da) / h, dp = da e + s dh n,
+    # dtheta = (w_y dx - w_x dy) / r1^2 - dbeta1 (|w| = r1 at the intersection).
     shape = np.shape(x)
     J = np.empty(shape + (3, 5))
     for k in range(5):

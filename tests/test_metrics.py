@@ -1,4 +1,4 @@
-"""Consistency metrics against seeded Gaussian samples with known covariance and chi-square truth."""
+"""Consistency metrics against seeded Gaussian samples of known covariance, and chi-square."""
 import numpy as np
 import pytest
 from scipy.stats import chi2
