@@ -39,6 +39,8 @@ def main(argv=None):
                     help="Monte Carlo samples per estimate for the propagation figure")
     ap.add_argument("--no-propagation", action="store_true",
                     help="skip the unscented / Monte Carlo comparison")
+    ap.add_argument("--docs", type=Path, default=None,
+                    help="also copy the figures to DOCS/figures/ and write DOCS/report.md")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
@@ -58,7 +60,8 @@ def main(argv=None):
     summary["wall_time_s"] = wall
     command = "python scripts/reproduce_paper.py " + " ".join(
         shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
-    write_outputs(summary, ests, cfg.scene, args.out, wall_time_s=wall, command=command)
+    write_outputs(summary, ests, cfg.scene, args.out, wall_time_s=wall, command=command,
+                  docs_dir=args.docs)
     print(f"wrote {args.out}/summary.json, report.md and figures in {wall:.1f} s",
           file=sys.stderr)
     return 0

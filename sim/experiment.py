@@ -542,41 +542,47 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
     covariance is computed by first-order propagation (the estimator's own), the unscented
     transform and Monte Carlo (``n_samples`` draws), each centred on the first-order
     estimate; coverage is the fraction of steps whose position NEES is within the 95 %
-    chi-square gate (2 dof), overall and by range. Returns
-    ``{propagation: {"all": frac, "by_range": {label: frac}, "n": {label: count}}}``.
+    chi-square gate (2 dof), overall and by range; for the two-landmark method also of the
+    full pose (3 dof) under ``"pose"``. Returns
+    ``{propagation: {"all": frac, "by_range": {label: frac}, "n": {label: count}[, "pose":
+    {...}]}}``.
     """
     from localization.propagation import monte_carlo, unscented
 
     est = estimate(obs, method, rig, landmarks, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2)
     rows, _, fn, args, kwargs = estimator_call(obs, method, rig, landmarks, sigma_u2=sigma_u2,
                                                sigma_theta2=sigma_theta2)
-    covs = {p: np.full((len(rows), 2, 2), np.nan) for p in PROPAGATIONS}
-    covs["first_order"] = est.cov[rows, :2, :2]
+    ax = len(AXES[method])
+    covs = {p: np.full((len(rows), ax, ax), np.nan) for p in PROPAGATIONS}
+    covs["first_order"] = est.err_cov[rows]
     for a in range(0, len(rows), chunk):
         sl = slice(a, a + chunk)
         cargs = [x if isinstance(x, type(rig)) else x[sl] for x in args]
         ckw = {k: (v[sl] if np.ndim(v) else v) for k, v in kwargs.items()}
-        covs["unscented"][sl] = unscented(fn, *cargs, **ckw).cov[:, :2, :2]
+        covs["unscented"][sl] = unscented(fn, *cargs, **ckw).cov[:, :ax, :ax]
         covs["monte_carlo"][sl] = monte_carlo(fn, *cargs, rng=rng, n_samples=n_samples,
-                                              **ckw).cov[:, :2, :2]
-    err = est.err[rows, :2]
+                                              **ckw).cov[:, :ax, :ax]
+    err = est.err[rows]
     ok = est.valid[rows]
     bins = _by_range(est.range[rows], edges)
-    gate = chi2_gate(2)
-    out = {}
-    for p, c in covs.items():
-        q = mahalanobis2(err, c)
-        inside = np.where(np.isfinite(q), q <= gate, False)
+    labels = range_labels(edges)
+
+    def coverage(q, dof):
+        inside = np.where(np.isfinite(q), q <= chi2_gate(dof), False)
         good = ok & np.isfinite(q)
 
         def frac(m):
             return _nan_to_none(inside[m].mean()) if m.any() else None
 
-        out[p] = {"all": frac(good),
-                  "by_range": {lab: frac(good & (bins == i))
-                               for i, lab in enumerate(range_labels(edges))},
-                  "n": {lab: int((good & (bins == i)).sum())
-                        for i, lab in enumerate(range_labels(edges))}}
+        return {"all": frac(good),
+                "by_range": {lab: frac(good & (bins == i)) for i, lab in enumerate(labels)},
+                "n": {lab: int((good & (bins == i)).sum()) for i, lab in enumerate(labels)}}
+
+    out = {}
+    for p, c in covs.items():
+        out[p] = coverage(mahalanobis2(err[:, :2], c[:, :2, :2]), 2)
+        if ax > 2:  # the full pose, heading included
+            out[p]["pose"] = coverage(mahalanobis2(err, c), ax)
     return out
 
 

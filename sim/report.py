@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -131,27 +132,35 @@ def _bin_x(labels):
 def fig_propagation(summary: dict, path):
     plt = _plt()
     prop = summary.get("propagation", {})
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5), sharey=True)
+    fig, axes = plt.subplots(1, 3, figsize=(17, 5))
     styles = {"first_order": ("tab:red", "o"), "unscented": ("tab:green", "s"),
               "monte_carlo": ("tab:blue", "^")}
-    for ax, method in zip(axes, ("single", "two")):
+    panels = (("single", None, "single-landmark: position (x, y), 2 dof"),
+              ("two", None, "two-landmark: position (x, y), 2 dof"),
+              ("two", "pose", "two-landmark: full pose (x, y, θ), 3 dof"))
+    for ax, (method, sub, title) in zip(axes, panels):
+        lowest = 0.85
         for run, res in prop.items():
             if not run.endswith("/" + method):
                 continue
             ls = "-" if run.startswith("synthetic") else "--"
             for p, (col, mk) in styles.items():
-                labs = list(res[p]["by_range"])
-                y = np.array([np.nan if res[p]["by_range"][b] is None or res[p]["n"][b] < 5
-                              else res[p]["by_range"][b] for b in labs])
+                r = res[p] if sub is None else res[p][sub]
+                labs = list(r["by_range"])
+                y = np.array([np.nan if r["by_range"][b] is None or r["n"][b] < 5
+                              else r["by_range"][b] for b in labs])
+                if np.isfinite(y).any():
+                    lowest = min(lowest, np.nanmin(y))
                 ax.plot(_bin_x(labs), y, ls, color=col, marker=mk,
                         label=f"{p.replace('_', ' ')} ({run.split('/')[0]})")
         ax.axhline(0.95, color="k", lw=0.8, ls=":")
-        ax.set_title(f"{method}-landmark method: position error within the 95 % gate")
+        ax.set_title(title)
         ax.set_xlabel("range to the (farther) landmark used (m)")
-        ax.set_ylim(0, 1.02)
+        ax.set_ylim(max(lowest - 0.05, 0), 1.01)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="lower left")
-    axes[0].set_ylabel(r"fraction with NEES$_{xy} \leq \chi^2_2(0.95)$")
+    axes[0].set_ylabel("fraction of estimates inside the 95 % χ² gate")
+    fig.suptitle("Coverage against range: first-order, unscented and Monte Carlo propagation")
     fig.tight_layout()
     fig.savefig(path, dpi=72)
     plt.close(fig)
@@ -172,7 +181,7 @@ def fig_error_vs_range(summary: dict, path):
             rmse = [math.hypot(*br[b]["rmse"][:2]) for b in labs]
             sig = [math.hypot(*br[b]["median_sigma"][:2]) for b in labs]
             col = f"C{i}"
-            ax.plot(x, rmse, "-o", color=col, label=f"{run}: RMSE")
+            ax.plot(x, rmse, "-", marker="os^"[i % 3], color=col, label=f"{run}: RMSE")
             ax.plot(x, sig, "--", color=col, label=f"{run}: median predicted $\\sigma$")
         ax.set_yscale("log")
         ax.set_xlabel("range to the (farther) landmark used (m)")
@@ -185,7 +194,7 @@ def fig_error_vs_range(summary: dict, path):
     plt.close(fig)
 
 
-def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path):
+def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path, calibrated_sigma_u2=None):
     plt = _plt()
     rig = scene_cfg.make_rig()
     lm = scene_cfg.landmark_positions()
@@ -197,9 +206,14 @@ def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path):
                                    ("disparity u_l - u_r", err[:, 0] - err[:, 2]))):
         ax.plot(rng, e, ".", ms=2, alpha=0.5)
         ax.axhline(0, color="k", lw=0.5)
+        k = 2 if "disp" in lab else 1
         for s in (1, -1):
-            ax.axhline(s * math.sqrt(0.9 * (2 if "disp" in lab else 1)), color="r", ls="--",
+            ax.axhline(s * math.sqrt(0.9 * k), color="r", ls="--",
                        lw=1, label=r"paper's $\pm\sigma$ (0.9 px$^2$)" if s > 0 else None)
+            if calibrated_sigma_u2:
+                ax.axhline(s * math.sqrt(calibrated_sigma_u2 * k), color="g", ls="-", lw=1,
+                           label=rf"calibrated $\pm\sigma$ ({calibrated_sigma_u2:.4f} px$^2$)"
+                           if s > 0 else None)
         ax.set_title(f"{lab}: detected - true, rms {np.sqrt(np.mean(e ** 2)):.3f} px")
         ax.set_xlabel("range (m)")
         ax.set_ylabel("pixels")
@@ -221,16 +235,23 @@ def _fmt(v, pct=False):
 
 
 def coverage_verdict(stats: dict) -> str:
-    """``consistent``, ``conservative`` or ``overconfident`` from per-axis coverage."""
+    """Verdict on the marginal (per-axis) coverage and on the joint NEES gate."""
     c1, c2 = stats["within_1sigma"], stats["within_2sigma"]
     if not c1 or any(v is None for v in c1 + c2):
         return "no estimates"
     if all(BAND_1S[0] <= a <= BAND_1S[1] for a in c1) and all(BAND_2S[0] <= b <= BAND_2S[1]
                                                               for b in c2):
-        return "consistent"
-    if all(a >= BAND_1S[0] for a in c1) and all(b >= BAND_2S[0] for b in c2):
-        return "conservative (bound too loose)"
-    return "overconfident (errors exceed the bound)"
+        marg = "consistent"
+    elif all(a >= BAND_1S[0] for a in c1) and all(b >= BAND_2S[0] for b in c2):
+        marg = "conservative (bound too loose)"
+    else:
+        marg = "overconfident (errors exceed the bound)"
+    gate = stats.get("nees_within_95")
+    if gate is not None and gate < 0.85:
+        return (f"per axis {marg}; but the joint {stats['nees_dof']}-D NEES is inside its 95 % "
+                f"gate for only {100 * gate:.0f} % of estimates (the joint covariance is "
+                "overconfident in some direction)")
+    return marg
 
 
 def _populated(by_range):
@@ -252,7 +273,7 @@ def range_trend(stats: dict):
 
 
 def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = None,
-                    command: str | None = None) -> str:
+                    command: str | None = None, fig_prefix: str = "") -> str:
     """The report: figures, and a table of the paper's claims beside this run's numbers."""
     runs = summary["runs"]
     cfg = summary["config"]
@@ -264,6 +285,19 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
     if command:
         lines.append(f"Command: `{command}`" + (f" ({wall_time_s:.1f} s wall time)."
                                                 if wall_time_s is not None else "."))
+    lines += ["", "Head pointing: for the single-landmark method the head pans to the nearest "
+              "landmark whose bearing is within the pan limits "
+              f"(±{cfg['scene']['pan_limit_deg']:.0f}°); for the two-landmark method to the "
+              "mid-bearing of the closest landmark pair (smallest range to its farther "
+              "landmark) whose angular separation fits the horizontal field of view less "
+              f"{cfg['fov_margin_deg']:.0f}° on each side (else as for single). The single method "
+              "uses the seen landmark with the largest disparity, the two-landmark method the "
+              "two with the largest disparities. Synthetic: exact projections + N(0, σ_u²) on "
+              "every pixel coordinate, seen when inside both images. Rendered: MuJoCo images -> "
+              "localization.vision.detect_landmarks; rendered_calibrated re-runs the estimators on "
+              "the same detections with σ_u² calibrated from their error against the true "
+              "projections (the larger of the u error second moment and half the disparity "
+              "error second moment, since u_l and u_r errors are correlated)."]
     lines += ["", "## Claims and findings", "",
               "| Paper's claim | Run | Measured | Verdict |", "|---|---|---|---|"]
     for name, run in runs.items():
@@ -312,19 +346,48 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
             f"corr(u_l, u_r) {_fmt(pe['corr_ul_ur'])}; calibrated σ_u² = "
             f"{summary.get('calibrated_sigma_u2', float('nan')):.4f} px² | "
             f"{'0.9 px² is pessimistic for this pipeline' if s2 < 0.9 / 2 else ('0.9 px² is optimistic for this pipeline' if s2 > 0.9 * 2 else 'consistent with 0.9 px²')} |")
+        rows = [(b, v) for b, v in pe["by_range"].items() if v["n"] >= MIN_BIN]
+        if len(rows) >= 2:
+            vals = "; ".join(f"{b} m: {v['sigma_u2']:.4f} px² (n {v['n']})" for b, v in rows)
+            grows = rows[-1][1]["sigma_u2"] > 1.5 * rows[0][1]["sigma_u2"]
+            lines.append(f"| one constant σ_u² for all pixels | rendered, u error second moment by "
+                         f"range | {vals} | "
+                         f"{'no: the pixel error grows with range (smaller blobs)' if grows else 'yes: roughly constant'} |")
     prop = summary.get("propagation", {})
     for name, res in prop.items():
-        fo, mc = res["first_order"], res["monte_carlo"]
-        far = [b for b in fo["by_range"] if fo["n"][b] >= MIN_BIN]
+        fo, ut, mc = res["first_order"], res["unscented"], res["monte_carlo"]
+        far = [b for b in fo["by_range"] if fo["n"][b] >= MIN_BIN and mc["n"][b] >= MIN_BIN]
         if not far:
             continue
         b = far[-1]
+        f, m = fo["by_range"][b], mc["by_range"][b]
+        if f >= 0.9:
+            verdict = "agrees"
+        elif m - f > 0.03:
+            verdict = "the linearisation under-covers at range (Monte Carlo does better)"
+        elif name.startswith("synthetic"):  # the input noise is exactly the assumed one
+            verdict = ("all three propagations under-cover alike: the error is heavier-tailed "
+                       "than any Gaussian covariance centred on the estimate")
+        else:
+            verdict = ("all three propagations under-cover alike: the input noise model, "
+                       "not the linearisation, is off")
         lines.append(f"| first-order propagation suffices (Taylor, eq. 4) | {name} | 95 % gate "
-                     f"coverage of position at {b} m: first-order {_fmt(fo['by_range'][b], True)}, "
-                     f"unscented {_fmt(res['unscented']['by_range'][b], True)}, Monte Carlo "
-                     f"{_fmt(mc['by_range'][b], True)}; overall first-order "
-                     f"{_fmt(fo['all'], True)} | "
-                     f"{'agrees' if fo['by_range'][b] is not None and fo['by_range'][b] >= 0.9 else 'linearisation underestimates the spread at range'} |")
+                     f"coverage of position at {b} m: first-order {_fmt(f, True)}, unscented "
+                     f"{_fmt(ut['by_range'][b], True)}, Monte Carlo {_fmt(m, True)}; overall "
+                     f"first-order {_fmt(fo['all'], True)}, Monte Carlo {_fmt(mc['all'], True)} | "
+                     f"{verdict} |")
+        if "pose" in fo:
+            fp, up, mp = fo["pose"]["all"], ut["pose"]["all"], mc["pose"]["all"]
+            ok = fp is not None and fp >= 0.9
+            better = mp is not None and fp is not None and mp - fp > 0.05
+            lines.append(
+                f"| (same, full pose x, y, θ) | {name} | 95 % gate coverage of the 3-D pose: "
+                f"first-order {_fmt(fp, True)}, unscented {_fmt(up, True)}, Monte Carlo "
+                f"{_fmt(mp, True)} | " + ("agrees" if ok else
+                                          "no: the first-order 3x3 covariance is near-singular "
+                                          "(θ follows from the position to first order); the "
+                                          "curvature the sampling methods see breaks it"
+                                          if better else "no, and sampling does not fix it") + " |")
     lines += ["", "## Per run (all steps)", "",
               "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
               "RMSE | median abs error |", "|---|---|---|---|---|---|---|---|"]
@@ -340,14 +403,15 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
               "distance from the pan axis to the landmark used (two-landmark: the farther).", "",
               "## Figures", ""]
     for cap, f in figures.items():
-        lines += [f"**{cap}**", "", f"![{cap}]({f})", ""]
+        lines += [f"**{cap}**", "", f"![{cap}]({fig_prefix}{f})", ""]
     return "\n".join(lines) + "\n"
 
 
 def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
-                  wall_time_s=None, command=None) -> dict:
+                  wall_time_s=None, command=None, docs_dir=None) -> dict:
     """Write ``summary.json``, the figures and ``report.md`` into ``out_dir``; return the
-    figure paths by caption."""
+    figure paths by caption. With ``docs_dir``, also copy the figures to
+    ``docs_dir/figures/`` and write ``docs_dir/report.md`` that links them there."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "summary.json", "w") as fh:
@@ -376,7 +440,15 @@ def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
     fig_error_vs_range(summary, out / "fig_error_vs_range.png")
     figs["Error and predicted uncertainty against range"] = "fig_error_vs_range.png"
     if any(n.startswith("rendered/") for n in ests):
-        fig_pixel_error(ests, scene_cfg, out / "fig_pixel_error.png")
+        fig_pixel_error(ests, scene_cfg, out / "fig_pixel_error.png",
+                        summary.get("calibrated_sigma_u2"))
         figs["Rendered pixel error against range"] = "fig_pixel_error.png"
     (out / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command))
+    if docs_dir is not None:
+        docs = Path(docs_dir)
+        (docs / "figures").mkdir(parents=True, exist_ok=True)
+        for f in figs.values():
+            shutil.copyfile(out / f, docs / "figures" / f)
+        (docs / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command,
+                                                        fig_prefix="figures/"))
     return figs
