@@ -294,7 +294,11 @@ class EKFTracker:
     Re-initialisation rule (:meth:`maybe_reinitialize`): when at least ``reinit_after``
     consecutive landmark updates were gated out (no accepted one in between) *and* a valid
     global fix disagrees with the track, ``d^T (P + P_fix)^-1 d > chi2.ppf(reinit_prob, 3)``
-    with ``d = pose_residual(fix, x)``, the track is replaced by the fix.
+    with ``d = pose_residual(fix, x)``, the track is replaced by the fix. The defaults
+    (5 rejections, 99.9 %) are conservative because a track's errors are correlated in time:
+    with 3 and 99 % a correct track was re-initialised about once per 100 runs of 200 steps
+    in the synthetic test, whereas a kidnapped robot fails every update and is caught in
+    ``reinit_after`` steps either way.
     """
 
     def __init__(self, rig: StereoRig, landmarks, *, sigma_u2=DEFAULT_SIGMA_U2,
