@@ -40,6 +40,18 @@ def _plt():
     return plt
 
 
+def _save(fig, path):
+    """PNG at 72 dpi, quantised to a 256-colour palette (small files for the docs)."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=72, format="png")
+    buf.seek(0)
+    Image.open(buf).convert("RGB").quantize(colors=256).save(path, optimize=True)
+
+
 def _field(ax, scene_cfg: SceneConfig, landmark_marker="o"):
     L, W = scene_cfg.field_length, scene_cfg.field_width
     ax.add_patch(_plt().Rectangle((-L / 2, -W / 2), L, W, fill=False, color="0.5", lw=1))
@@ -89,7 +101,7 @@ def fig3(est: Estimates, scene_cfg: SceneConfig, path, title: str):
                 ax.legend(loc="upper right")
     fig.suptitle(title, fontsize=14)
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -115,7 +127,7 @@ def fig4(est: Estimates, scene_cfg: SceneConfig, path, title: str):
     axes[0, 0].legend(loc="lower left", fontsize=9)
     fig.suptitle(title, fontsize=14)
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -162,7 +174,7 @@ def fig_propagation(summary: dict, path):
     axes[0].set_ylabel("fraction of estimates inside the 95 % χ² gate")
     fig.suptitle("Coverage against range: first-order, unscented and Monte Carlo propagation")
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -190,7 +202,7 @@ def fig_error_vs_range(summary: dict, path):
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -219,7 +231,7 @@ def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path, calibrated_sigma_u
         ax.set_ylabel("pixels")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -283,8 +295,10 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
                  f"{cfg['sigma_theta2_deg2']:.2f} deg^2, seed {cfg['seed']}, modes "
                  f"{', '.join(cfg['modes'])}.")
     if command:
-        lines.append(f"Command: `{command}`" + (f" ({wall_time_s:.1f} s wall time)."
-                                                if wall_time_s is not None else "."))
+        lines.append(f"Command: `{command}`" + (
+            f" (experiment {wall_time_s:.1f} s wall time, {summary['config'].get('workers', 1)} "
+            "worker(s); figures and interpreter start-up come on top)."
+            if wall_time_s is not None else "."))
     lines += ["", "Head pointing: for the single-landmark method the head pans to the nearest "
               "landmark whose bearing is within the pan limits "
               f"(±{cfg['scene']['pan_limit_deg']:.0f}°); for the two-landmark method to the "
