@@ -251,8 +251,8 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
             pan, target = _point_head(method, rig, poses, landmarks, cfg)
             for mode in cfg.modes:
                 rng = np.random.default_rng(streams[_STREAM[mode, method]])
-                heading = angle_residual(poses[:, 2] + rng.normal(0, math.sqrt(cfg.sigma_theta2), n),
-                                         0.0)
+                noise = rng.normal(0.0, math.sqrt(cfg.sigma_theta2), n)
+                heading = angle_residual(poses[:, 2] + noise, 0.0)
                 if mode == "synthetic":
                     true, meas = observe_synthetic(rig, landmarks, poses, pan, rng, cfg)
                 else:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import CATEGORIES, Estimates, pixel_errors, range_labels
+from .experiment import CATEGORIES, Estimates, pixel_errors
 from .config import SceneConfig
 
 EXPECTED_1S, EXPECTED_2S = 0.683, 0.954
@@ -266,6 +266,15 @@ def coverage_verdict(stats: dict) -> str:
     return marg
 
 
+def _pixel_verdict(measured, assumed) -> str:
+    """Is the assumed pixel variance right (within a factor of 2) for the measured one?"""
+    if measured < assumed / 2:
+        return f"{assumed} px² is pessimistic for this pipeline"
+    if measured > assumed * 2:
+        return f"{assumed} px² is optimistic for this pipeline"
+    return f"consistent with {assumed} px²"
+
+
 def _populated(by_range):
     return [b for b, s in by_range.items() if s["estimates"] >= MIN_BIN]
 
@@ -359,14 +368,15 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
             f" disparity error second moment {d2:.4f} px² (independent model: 2σ_u²), "
             f"corr(u_l, u_r) {_fmt(pe['corr_ul_ur'])}; calibrated σ_u² = "
             f"{summary.get('calibrated_sigma_u2', float('nan')):.4f} px² | "
-            f"{'0.9 px² is pessimistic for this pipeline' if s2 < 0.9 / 2 else ('0.9 px² is optimistic for this pipeline' if s2 > 0.9 * 2 else 'consistent with 0.9 px²')} |")
+            f"{_pixel_verdict(s2, summary['config']['sigma_u2'])} |")
         rows = [(b, v) for b, v in pe["by_range"].items() if v["n"] >= MIN_BIN]
         if len(rows) >= 2:
             vals = "; ".join(f"{b} m: {v['sigma_u2']:.4f} px² (n {v['n']})" for b, v in rows)
             grows = rows[-1][1]["sigma_u2"] > 1.5 * rows[0][1]["sigma_u2"]
             lines.append(f"| one constant σ_u² for all pixels | rendered, u error second moment by "
                          f"range | {vals} | "
-                         f"{'no: the pixel error grows with range (smaller blobs)' if grows else 'yes: roughly constant'} |")
+                         + ("no: the pixel error grows with range (smaller blobs)" if grows
+                            else "yes: roughly constant") + " |")
     prop = summary.get("propagation", {})
     for name, res in prop.items():
         fo, ut, mc = res["first_order"], res["unscented"], res["monte_carlo"]
@@ -439,8 +449,9 @@ def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
             figs[f"Fig. 3, {mode}: single landmark"] = f
         if f"{mode}/single" in ests and mode == "rendered_calibrated":
             f = "fig3_rendered_calibrated.png"
+            s2 = summary["runs"][mode + "/single"]["sigma_u2"]
             fig3(ests[f"{mode}/single"], scene_cfg, out / f,
-                 f"Fig. 3 (rendered, calibrated σ_u² = {summary['runs'][mode + '/single']['sigma_u2']:.4f} px²)")
+                 f"Fig. 3 (rendered, calibrated σ_u² = {s2:.4f} px²)")
             figs["Fig. 3, rendered with calibrated σ_u²"] = f
         if f"{mode}/two" in ests and mode != "rendered_calibrated":
             f = f"fig4_{mode}.png"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim.config import SceneConfig
-from sim.experiment import (CATEGORIES, ExperimentConfig, Observations, calibrated_sigma_u2,
+from sim.experiment import (CATEGORIES, ExperimentConfig, calibrated_sigma_u2,
                             choose_landmarks, error_stats, observe_all, pan_for_single,
                             pan_for_two, run_experiment)
 
@@ -167,7 +167,8 @@ def test_rendered_small_run(rendered_small):
         pe = runs[f"rendered/{m}"]["pixel_error"]
         assert pe["n"] > 0 and len(pe["mean"]) == 4
     # the rendered pipeline finds the landmark the head points at
-    assert runs["rendered/single"]["all"]["estimates"] >= 0.9 * runs["rendered/single"]["all"]["steps"]
+    single = runs["rendered/single"]["all"]
+    assert single["estimates"] >= 0.9 * single["steps"]
     pe = summary["pixel_error"]
     assert 0 < pe["sigma_u2"] < 1.0          # sub-pixel centroids of a clean render
     assert runs["rendered_calibrated/single"]["sigma_u2"] == summary["calibrated_sigma_u2"]
