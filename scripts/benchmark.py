@@ -44,6 +44,22 @@ def rate(fn, n, repeats):
     return statistics.median(rates)
 
 
+def interleaved(fns, n, repeats):
+    """Rates of several functions timed in alternating blocks, so that machine load hits
+    them alike; returns (median rate per function, median per-block rate ratios to the first)."""
+    for fn in fns:
+        fn()
+    rates = [[] for _ in fns]
+    for _ in range(repeats):
+        for r, fn in zip(rates, fns):
+            t = time.perf_counter()
+            for _ in range(n):
+                fn()
+            r.append(n / (time.perf_counter() - t))
+    ratios = [statistics.median(b / a for a, b in zip(rates[0], r)) for r in rates]
+    return [statistics.median(r) for r in rates], ratios
+
+
 def poses_seeing_landmarks(scene, rng, n):
     """Random poses on the field with the head turned toward a random landmark."""
     cfg = scene.config
@@ -58,44 +74,62 @@ def poses_seeing_landmarks(scene, rng, n):
     return out
 
 
-def bench_render(scene, n, repeats, rng):
-    poses = poses_seeing_landmarks(scene, rng, 16)
+def bench_render(scene, n, repeats, seed=0):
+    """A rendered env step against a bare mujoco.Renderer drawing the same two cameras at
+    the same robot states (recorded from the env), and SoccerScene.render_stereo there too,
+    timed in alternating blocks; then detect_landmarks on those pairs."""
+    env = gym.make("sim:StereoSoccer-v0", sensor="rendered", max_episode_steps=n + 1)
+    acts = np.random.default_rng(seed).uniform(-1, 1, size=(n, 3)).astype(np.float32)
+    env.reset(seed=seed)
+    states = [(info["pose"], info["pan"]) for info in (env.step(a)[4] for a in acts)]
+
     m = scene.model
     d = mujoco.MjData(m)
     r = mujoco.Renderer(m, height=scene.rig.height, width=scene.rig.width)
     cams = [m.camera(name).id for name in ("cam_left", "cam_right")]
-    qx = [m.jnt_qposadr[m.joint(j).id] for j in ("robot_x", "robot_y", "robot_yaw")]
-    it = iter(range(10**12))
+    qpos = [m.jnt_qposadr[m.joint(j).id] for j in ("robot_x", "robot_y", "robot_yaw", "head_pan")]
 
     def bare():
-        pose, pan = poses[next(it) % len(poses)]
-        d.qpos[qx] = pose
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_camlight(m, d)
-        for c in cams:
-            r.update_scene(d, camera=c)
-            r.render()
+        for pose, pan in states:
+            d.qpos[qpos] = (*pose, pan)
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
+            for c in cams:
+                r.update_scene(d, camera=c)
+                r.render()
 
     def ours():
-        pose, pan = poses[next(it) % len(poses)]
-        scene.render_stereo(pose, pan)
+        for pose, pan in states:
+            scene.render_stereo(pose, pan)
 
-    out = {"bare_render_pair_per_s": rate(bare, n, repeats),
-           "render_pair_per_s": rate(ours, n, repeats)}
+    def episode():
+        env.reset(seed=seed)  # a few % of a block: one reset per n steps
+        for a in acts:
+            env.step(a)
+
+    (bare_r, ours_r, env_r), (_, _, env_ratio) = interleaved([bare, ours, episode], 1, repeats)
+    env.close()
     r.close()
-    pairs = [scene.render_stereo(p, a) for p, a in poses]
+    out = {"bare_render_pair_per_s": bare_r * n, "render_pair_per_s": ours_r * n,
+           "env_step_per_s": env_r * n, "env_over_render": env_ratio}
+    pairs = [scene.render_stereo(p, a) for p, a in states[:32]]
     pal = scene.palette
+    it = iter(range(10**12))
 
     def detect():
         left, right = pairs[next(it) % len(pairs)]
         detect_landmarks(left, right, pal)
 
-    out["detect_pair_ms"] = 1e3 / rate(detect, n, repeats)
+    out["detect_pair_ms"] = 1e3 / rate(detect, 4 * n, repeats)
+    out["landmarks_per_pair"] = float(np.mean([len(detect_landmarks(lp, rp, pal))
+                                               for lp, rp in pairs]))
     return out
 
 
 def bench_env(sensor, n, repeats, seed=0):
-    env = gym.make("sim:StereoSoccer-v0", sensor=sensor)
+    # The synthetic sensor is the fast RL path: features, nothing rendered.
+    obs_mode = "stereo" if sensor == "rendered" else "features"
+    env = gym.make("sim:StereoSoccer-v0", sensor=sensor, obs_mode=obs_mode)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     acts = rng.uniform(-1, 1, size=(256, 3)).astype(np.float32)
@@ -141,8 +175,9 @@ def bench_batch(scene, n_batch, n_loop, repeats, rng):
 
 def bench_vector(n, repeats):
     single = bench_env("rendered", n, repeats)
+    # "spawn": this process already holds a GL context, which forked workers must not inherit.
     envs = gym.make_vec("sim:StereoSoccer-v0", num_envs=2, vectorization_mode="async",
-                        sensor="rendered")
+                        vector_kwargs={"context": "spawn"}, sensor="rendered")
     envs.reset(seed=0)
     rng = np.random.default_rng(1)
     acts = rng.uniform(-1, 1, size=(64, 2, 3)).astype(np.float32)
@@ -194,21 +229,18 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     q = args.quick
-    n, reps = (50, 3) if q else (200, 5)
+    n, reps = (100, 5) if q else (300, 9)
     rng = np.random.default_rng(args.seed)
     res = {}
-    stages = ["render + detect", "env (rendered)", "env (synthetic)", "batch estimation",
+    stages = ["render, env, detect", "env (synthetic)", "batch estimation",
               "vector env", "memory"] + ([] if q else ["reproduction"])
     from tqdm import tqdm
     bar = tqdm(stages, desc="benchmark", file=sys.stderr)
     with SoccerScene() as scene:
         for stage in bar:
             bar.set_postfix_str(stage)
-            if stage == "render + detect":
-                res.update(bench_render(scene, n, reps, rng))
-            elif stage == "env (rendered)":
-                res["env_step_per_s"] = bench_env("rendered", n, reps)
-                res["env_over_render"] = res["env_step_per_s"] / res["bare_render_pair_per_s"]
+            if stage == "render, env, detect":
+                res.update(bench_render(scene, n, reps, args.seed))
             elif stage == "env (synthetic)":
                 res["env_step_synthetic_per_s"] = bench_env("synthetic", 4 * n, reps)
             elif stage == "batch estimation":

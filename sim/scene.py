@@ -6,9 +6,10 @@ landmarks, light level, off-screen buffer) and compiles it. The same config give
 :class:`localization.StereoRig` (``config.make_rig()``), so the cameras that render and
 the estimators that use them share one set of parameters.
 
-Rendering uses ONE lazily created :class:`mujoco.Renderer` and one ``MjData``: a pose
-is written into the robot joints' ``qpos`` and only ``mj_kinematics`` + ``mj_camlight``
-run before ``update_scene`` (no dynamics are needed to take a picture).
+Rendering uses ONE lazily created :class:`sim.render.StereoRenderer` (both cameras
+side by side in one off-screen buffer, read back once) and one ``MjData``: a pose is
+written into the robot joints' ``qpos`` and only ``mj_kinematics`` + ``mj_camlight`` run
+before the scene update (no dynamics are needed to take a picture).
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ except ModuleNotFoundError:
 except Exception as _err:  # mujoco loads its GL backend (MUJOCO_GL) on import
     raise RuntimeError(gl_help(_err)) from _err
 from .config import SceneConfig
+from .render import StereoRenderer
 
 #: Joint names in assets/robot.xml: qpos of the first three is the pose [x, y, theta].
 POSE_JOINTS = ("robot_x", "robot_y", "robot_yaw")
@@ -129,7 +131,8 @@ def _place_landmarks(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
 def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
     """``assets/scene.xml`` edited for ``cfg`` (not yet compiled).
 
-    The off-screen buffer is ``cfg``'s resolution, or ``buffer_size`` ``(H, W)``.
+    The off-screen buffer fits a side-by-side stereo pair, ``(H, 2W)`` at ``cfg``'s
+    resolution, or is ``buffer_size`` ``(H, W)``.
     """
     spec = mujoco.MjSpec.from_file(str(assets_dir() / "scene.xml"))
     rig = cfg.make_rig()
@@ -150,7 +153,7 @@ def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
     head.ambient = _scale(head.ambient, k)
     head.diffuse = _scale(head.diffuse, k)
     glob = spec.visual.global_
-    glob.offheight, glob.offwidth = buffer_size or (cfg.height, cfg.width)
+    glob.offheight, glob.offwidth = buffer_size or (cfg.height, 2 * cfg.width)
     return spec
 
 
@@ -272,26 +275,22 @@ class SoccerScene:
         except Exception as err:  # no working GL backend on this machine
             raise RuntimeError(gl_help(err)) from err
 
-    def _stereo_renderer(self):
+    def _stereo_renderer(self) -> StereoRenderer:
         if self._renderer is None:
-            self._renderer = self._make_renderer(self.rig.height, self.rig.width)
+            try:
+                self._renderer = StereoRenderer(self.model, self.rig.height, self.rig.width,
+                                                CAMERAS)
+            except ValueError:
+                raise
+            except Exception as err:  # no working GL backend on this machine
+                raise RuntimeError(gl_help(err)) from err
         return self._renderer
 
     def _render_pair(self, pose, pan, segmentation):
         pose, pan = self._check(pose, pan)
         r = self._stereo_renderer()
         self._set_state(pose, pan)
-        if segmentation:
-            r.enable_segmentation_rendering()
-        try:
-            out = []
-            for cam in self._cameras[:2]:
-                r.update_scene(self._data, camera=cam)
-                out.append(r.render())  # Renderer.render returns a new array each call
-        finally:
-            if segmentation:
-                r.disable_segmentation_rendering()
-        return out[0], out[1]
+        return r.render_geom_ids(self._data) if segmentation else r.render(self._data)
 
     # --- rendering ------------------------------------------------------------
     def render_stereo(self, pose, pan=0.0):
@@ -309,13 +308,9 @@ class SoccerScene:
             ``(labels_left, labels_right)``: ``int64 (H, W)``, the index of the landmark
             (order of ``config.landmarks``) whose sphere covers the pixel, else -1.
         """
-        segs = self._render_pair(pose, pan, segmentation=True)
-        labels = []
-        for seg in segs:
-            is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
-            objid = np.where(is_geom, seg[..., 0], 0)
-            labels.append(np.where(is_geom, self._geom_to_landmark[objid], -1))
-        return labels[0], labels[1]
+        ids = self._render_pair(pose, pan, segmentation=True)
+        left, right = (np.where(g >= 0, self._geom_to_landmark[np.maximum(g, 0)], -1) for g in ids)
+        return left, right
 
     def landmark_masks(self, pose, pan=0.0):
         """``dict`` name -> ``(mask_left, mask_right)``, bool ``(H, W)`` each."""

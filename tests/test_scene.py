@@ -173,7 +173,9 @@ def test_landmarks_and_rig_come_from_config(scene):
     np.testing.assert_allclose(head.pos, [scene.rig.xc, 0, scene.rig.cam_height])
     np.testing.assert_allclose(m.camera("cam_left").pos, [0, scene.rig.baseline / 2, 0])
     np.testing.assert_allclose(m.camera("cam_right").pos, [0, -scene.rig.baseline / 2, 0])
-    assert (m.vis.global_.offheight, m.vis.global_.offwidth) == (scene.rig.height, scene.rig.width)
+    # The stereo pair is drawn side by side into one buffer (sim.render.StereoRenderer).
+    assert (m.vis.global_.offheight, m.vis.global_.offwidth) == (scene.rig.height,
+                                                                 2 * scene.rig.width)
 
 
 # --- rendering --------------------------------------------------------------
@@ -398,3 +400,36 @@ def test_user_gl_choice_is_respected_and_failure_is_clear():
     res = _run("import sim; sim.SoccerScene()", MUJOCO_GL="bogus")
     assert res.returncode != 0
     assert "RuntimeError" in res.stderr and "MUJOCO_GL=bogus" in res.stderr
+
+
+# --- the side-by-side stereo renderer against mujoco.Renderer -----------------
+def test_side_by_side_pair_equals_mujoco_renderer(scene):
+    """sim.render.StereoRenderer draws both cameras into one buffer; the pixels and the
+    segmentation must be exactly those of mujoco.Renderer drawing each camera alone."""
+    import mujoco
+
+    m = scene.model
+    rng = np.random.default_rng(7)
+    with mujoco.Renderer(m, scene.rig.height, scene.rig.width) as ref:
+        for _ in range(4):
+            pose = [rng.uniform(-0.8, 0.8), rng.uniform(-0.6, 0.6), rng.uniform(-np.pi, np.pi)]
+            pan = rng.uniform(-1.5, 1.5)
+            left, right = scene.render_stereo(pose, pan)
+            lab_l, lab_r = scene.segment_stereo(pose, pan)
+            d = mujoco.MjData(m)
+            d.qpos[[m.jnt_qposadr[m.joint(j).id] for j in
+                    ("robot_x", "robot_y", "robot_yaw", "head_pan")]] = (*pose, pan)
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
+            for cam, img, lab in (("cam_left", left, lab_l), ("cam_right", right, lab_r)):
+                ref.update_scene(d, camera=cam)
+                np.testing.assert_array_equal(img, ref.render())
+                ref.enable_segmentation_rendering()
+                seg = ref.render()
+                ref.disable_segmentation_rendering()
+                is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+                sphere = np.zeros(m.ngeom, bool)
+                for name in scene.landmarks:
+                    sphere[m.geom(f"landmark_{name}_sphere").id] = True
+                expect = is_geom & sphere[np.where(is_geom, seg[..., 0], 0)]
+                np.testing.assert_array_equal(lab >= 0, expect)
