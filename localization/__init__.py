@@ -18,7 +18,9 @@ __all__ = ["StereoRig", "wrap_angle", "angle_residual", "pose_residual", "world_
            "two_landmark_jacobian", "unscented", "monte_carlo", "MonteCarloEstimate", "nees", "nis",
            "mahalanobis2", "chi2_gate", "average_nees_band", "gate_coverage", "sigma_coverage"]
 
+from .globalfix import Fix, best_fix, fix_candidates, global_fix  # noqa: E402
 from .ekf import EKFTracker  # noqa: E402
 from .active import best_pan, nearest_landmark_pan  # noqa: E402
 
-__all__ += ["EKFTracker", "best_pan", "nearest_landmark_pan"]
+__all__ += ["Fix", "best_fix", "fix_candidates", "global_fix", "EKFTracker", "best_pan",
+            "nearest_landmark_pan"]

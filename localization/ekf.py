@@ -9,11 +9,14 @@ Textbook (filterpy-style) names: state ``x (3,)``, covariance ``P (3, 3)``, moti
 
 Models
 ------
-* Motion: odometry input ``u = [v, omega]`` (forward speed m/s, turn rate rad/s), held
-  constant over ``dt``; *exact arc integration* (:func:`motion_model`), written with
-  ``sinc`` so that it has no singularity at ``omega = 0``.
+* Motion: odometry input ``u = [v, omega]`` (unicycle: forward speed m/s, turn rate
+  rad/s) or ``u = [v_x, v_y, omega]`` (holonomic, robot-frame velocities), held constant
+  over ``dt``; *exact arc integration* (:func:`motion_model`), written with ``sinc`` so
+  that it has no singularity at ``omega = 0``. :func:`odometry_from_poses` inverts it (the
+  velocities that take one pose to the next).
 * Process noise (:func:`odometry_Q`): the odometry's mean velocities over one interval have
-  independent errors ``N(0, sigma_v^2)`` and ``N(0, sigma_omega^2)``; they are mapped through
+  independent errors ``N(0, sigma_v^2)`` (each linear component) and
+  ``N(0, sigma_omega^2)``; they are mapped through
   the input Jacobian, ``Q = G diag(sigma_v^2, sigma_omega^2) G^T``, plus a small random-walk
   floor ``floor_rate * dt`` on every state component (keeps ``Q`` positive definite when
   the robot stands still and absorbs the integration model's own error).
@@ -24,7 +27,8 @@ Models
 * Heading sensor (:func:`heading_h`): ``z = theta_meas``, ``R = sigma_theta^2``; its residual
   is wrapped with :func:`localization.geometry.angle_residual`.
 
-Every covariance update is in Joseph form; every innovation can be gated with a chi-square
+Landmark updates can be iterated (IEKF, :func:`iterated_stereo_update`). Every covariance
+update is in Joseph form; every innovation can be gated with a chi-square
 test on the normalised innovation squared (NIS) (:func:`chi2_gate`).
 
 :class:`EKFTracker` is a thin stateful layer for a per-step loop: initialisation from a
@@ -42,8 +46,7 @@ from .estimate import PoseEstimate
 from .geometry import angle_residual, pose_residual, world_to_robot, wrap_angle
 from .metrics import chi2_gate, mahalanobis2
 from .rig import StereoRig
-from .single import single_landmark_pose
-from .two import two_landmark_pose
+from .globalfix import Fix, detection_pixels, global_fix
 
 DEFAULT_SIGMA_U2 = 0.9  # px^2, the paper's image noise
 DEFAULT_SIGMA_THETA2 = math.radians(3.5) ** 2  # rad^2, the paper's "12.25 deg variance"
@@ -81,24 +84,37 @@ def _sinc_and_derivative(a):
     return math.sin(a) / a, (a * math.cos(a) - math.sin(a)) / (a * a)
 
 
-def motion_model(x, u, dt):
-    """Exact arc integration of the unicycle over ``dt`` with constant ``u = [v, omega]``.
+def _odometry(u):
+    """``(vx, vy, omega, n)`` from ``u (2,) = [v, omega]`` or ``u (3,) = [v_x, v_y, omega]``."""
+    u = np.asarray(u, dtype=float)
+    if u.shape == (2,):
+        return float(u[0]), 0.0, float(u[1]), 2
+    if u.shape == (3,):
+        return float(u[0]), float(u[1]), float(u[2]), 3
+    raise ValueError(f"u must have shape (2,) [v, omega] or (3,) [v_x, v_y, omega], "
+                     f"got {u.shape}")
 
-    With ``a = omega dt / 2`` the chord is ``v dt sin(a)/a`` long and points along the
-    mid-heading ``theta + a``; this equals ``x + v/omega (sin theta' - sin theta)`` etc.
-    without the division by ``omega``.
+
+def motion_model(x, u, dt):
+    """Exact integration over ``dt`` of a constant body-frame velocity ``u``.
+
+    ``u = [v, omega]`` (unicycle: forward speed, turn rate) or ``u = [v_x, v_y, omega]``
+    (holonomic: forward and leftward speed in the robot frame, turn rate). With
+    ``a = omega dt / 2`` the displacement is the body velocity rotated to the mid-heading
+    ``theta + a`` and scaled by ``dt sin(a)/a`` (the chord of the arc); for the unicycle this
+    is ``x + v/omega (sin theta' - sin theta)`` etc. without the division by ``omega``.
 
     Args:
         x: ``(3,)`` pose ``[x, y, theta]``.
-        u: ``(2,)`` odometry ``[v, omega]``.
+        u: ``(2,)`` or ``(3,)`` odometry, as above (m/s, rad/s).
         dt: interval (s), ``>= 0``.
 
     Returns:
-        ``(x_new (3,), F (3, 3), G (3, 2))``: the predicted pose (heading wrapped), and the
-        Jacobians with respect to the state and to the input.
+        ``(x_new (3,), F (3, 3), G (3, m))``: the predicted pose (heading wrapped), and the
+        Jacobians with respect to the state and to the input (``m = len(u)``).
     """
     x = _vec(x, 3, "x")
-    v, omega = _vec(u, 2, "u")
+    vx, vy, omega, m_in = _odometry(u)
     dt = float(dt)
     if not (math.isfinite(dt) and dt >= 0):
         raise ValueError(f"dt must be a finite number >= 0, got {dt}")
@@ -106,37 +122,63 @@ def motion_model(x, u, dt):
     s, ds = _sinc_and_derivative(a)
     m = x[2] + a
     cm, sm = math.cos(m), math.sin(m)
-    L = v * dt * s
-    x_new = np.array([x[0] + L * cm, x[1] + L * sm, float(wrap_angle(x[2] + omega * dt))])
-    F = np.array([[1.0, 0.0, -L * sm], [0.0, 1.0, L * cm], [0.0, 0.0, 1.0]])
-    dL_domega = v * dt * ds * 0.5 * dt
-    G = np.array([[dt * s * cm, dL_domega * cm - L * sm * 0.5 * dt],
-                  [dt * s * sm, dL_domega * sm + L * cm * 0.5 * dt],
-                  [0.0, dt]])
-    return x_new, F, G
+    wx, wy = vx * cm - vy * sm, vx * sm + vy * cm  # body velocity in the mid-heading frame
+    Dx, Dy = dt * s * wx, dt * s * wy  # the chord
+    x_new = np.array([x[0] + Dx, x[1] + Dy, float(wrap_angle(x[2] + omega * dt))])
+    F = np.array([[1.0, 0.0, -Dy], [0.0, 1.0, Dx], [0.0, 0.0, 1.0]])
+    h = 0.5 * dt
+    G = np.array([[dt * s * cm, -dt * s * sm, h * (dt * ds * wx - Dy)],
+                  [dt * s * sm, dt * s * cm, h * (dt * ds * wy + Dx)],
+                  [0.0, 0.0, dt]])
+    return x_new, F, (G[:, [0, 2]] if m_in == 2 else G)
+
+
+def odometry_from_poses(x0, x1, dt, holonomic=True):
+    """The constant body-frame velocity that :func:`motion_model` takes from ``x0`` to ``x1``.
+
+    The inverse of :func:`motion_model`: ``[v_x, v_y, omega] (3,)`` (exact for any pair of
+    poses, the turn taken as the wrapped heading change), or with ``holonomic=False``
+    ``[v_x, omega] (2,)``, the unicycle input whose end point is closest to ``x1`` (the
+    sideways part of the motion is dropped). ``x0``, ``x1`` ``(3,)``; ``dt > 0`` (s).
+    """
+    x0, x1 = _vec(x0, 3, "x0"), _vec(x1, 3, "x1")
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite number > 0, got {dt}")
+    dtheta = float(angle_residual(x1[2], x0[2]))
+    a = 0.5 * dtheta
+    s, _ = _sinc_and_derivative(a)
+    m = x0[2] + a
+    cm, sm = math.cos(m), math.sin(m)
+    dx, dy = x1[0] - x0[0], x1[1] - x0[1]
+    vx = (cm * dx + sm * dy) / (dt * s)
+    vy = (-sm * dx + cm * dy) / (dt * s)
+    return np.array([vx, vy, dtheta / dt]) if holonomic else np.array([vx, dtheta / dt])
 
 
 def odometry_Q(x, u, dt, sigma_v, sigma_omega, floor_rate=1e-6):
     """Process noise ``Q (3, 3)`` of one prediction step from the odometry noise model.
 
-    ``Q = G diag(sigma_v^2, sigma_omega^2) G^T + floor_rate * dt * I_3`` with ``G`` the input
-    Jacobian of :func:`motion_model` at ``(x, u, dt)``. ``sigma_v`` (m/s) and ``sigma_omega``
-    (rad/s) are the standard deviations of the odometry's *mean* velocities over the
-    interval (independent between intervals); ``floor_rate`` (units^2 per second) is a
-    small random walk on each of x, y, theta.
+    ``Q = G diag(sigma_v^2, [sigma_v^2,] sigma_omega^2) G^T + floor_rate * dt * I_3`` with
+    ``G`` the input Jacobian of :func:`motion_model` at ``(x, u, dt)``. ``sigma_v`` (m/s, on
+    each linear velocity component) and ``sigma_omega`` (rad/s) are the standard deviations
+    of the odometry's *mean* velocities over the interval (independent between intervals);
+    ``floor_rate`` (units^2 per second) is a small random walk on each of x, y, theta.
     """
     for name, val in (("sigma_v", sigma_v), ("sigma_omega", sigma_omega),
                       ("floor_rate", floor_rate)):
         if not (math.isfinite(val) and val >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {val}")
     _, _, G = motion_model(x, u, dt)
-    return G @ np.diag([sigma_v ** 2, sigma_omega ** 2]) @ G.T + floor_rate * dt * np.eye(3)
+    var = [sigma_v ** 2] * (G.shape[1] - 1) + [sigma_omega ** 2]
+    return G @ np.diag(var) @ G.T + floor_rate * dt * np.eye(3)
 
 
 def predict(x, P, u, dt, Q):
     """EKF prediction: ``x' = f(x, u, dt)``, ``P' = F P F^T + Q``.
 
-    Args: ``x (3,)``, ``P (3, 3)``, ``u (2,) = [v, omega]``, ``dt`` (s), ``Q (3, 3)``
+    Args: ``x (3,)``, ``P (3, 3)``, ``u (2,) = [v, omega]`` or ``(3,) = [v_x, v_y,
+    omega]``, ``dt`` (s), ``Q (3, 3)``
     (e.g. from :func:`odometry_Q`). Returns ``(x (3,), P (3, 3))``.
     """
     x, P = _finite_state(x, P)
@@ -245,6 +287,41 @@ def update(x, P, z, z_pred, H, R, *, angular=None, gate=None):
     return x_new, P_new, nis
 
 
+def iterated_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, gate=None,
+                           iterations=1):
+    """Stereo-pixel update of an iterated EKF (Gauss-Newton on the posterior mode).
+
+    The first iterate is the plain EKF update (:func:`update` with :func:`stereo_h` at the
+    prior ``x``), and its NIS gates the measurement. Each further iterate relinearises
+    ``h`` at the latest estimate ``x_i``: ``x_{i+1} = x + K_i (z - h(x_i) - H_i (x - x_i))``
+    with ``K_i`` from ``H_i`` and the prior ``P``; the covariance is the Joseph form at
+    the last ``H_i``. Far landmarks make ``h`` (inverse depth) strongly curved, and a
+    prior far from the truth then gives a plain EKF an overconfident posterior; the
+    iterations remove most of that. ``iterations=1`` is the plain EKF.
+
+    Args: ``x (3,)``, ``P (3, 3)``, ``z (2,) = [u_l, u_r]``, ``landmark_world (3,)``,
+    ``pan`` (rad), ``R (2, 2)``, ``gate`` (NIS threshold or None), ``iterations >= 1``.
+    Returns ``(x (3,), P (3, 3), nis)`` as :func:`update`.
+    """
+    if not (isinstance(iterations, (int, np.integer)) and iterations >= 1):
+        raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+    z_pred, H = stereo_h(x, rig, landmark_world, pan)
+    x_new, P_new, nis = update(x, P, z, z_pred, H, R, gate=gate)
+    if not (math.isfinite(nis) and (gate is None or nis <= gate)):
+        return x_new, P_new, nis
+    x0 = np.asarray(x, dtype=float)
+    for _ in range(iterations - 1):
+        zp, Hi = stereo_h(x_new, rig, landmark_world, pan)
+        if not (np.all(np.isfinite(zp)) and np.all(np.isfinite(Hi))):
+            break  # the iterate put the landmark behind the camera: keep the last one
+        x_next, P_next, _ = update(x0, P, z, zp + Hi @ pose_residual(x0, x_new), Hi, R)
+        step = pose_residual(x_next, x_new)
+        x_new, P_new = x_next, P_next
+        if np.max(np.abs(step)) < 1e-9:
+            break
+    return x_new, P_new, nis
+
+
 # --- the stateful tracker --------------------------------------------------------------
 def _landmark_table(landmarks) -> dict[str, np.ndarray]:
     """``name -> (3,)`` world position from a mapping of positions or of objects with
@@ -258,14 +335,6 @@ def _landmark_table(landmarks) -> dict[str, np.ndarray]:
             raise ValueError(f"landmarks[{name!r}] must be a finite (3,) world position")
         table[name] = pos
     return table
-
-
-def _pixels(det):
-    """``(u_l, u_r)`` from a Detection-like object or a ``(u_l, u_r)`` pair."""
-    if hasattr(det, "ul") and hasattr(det, "ur"):
-        return float(det.ul), float(det.ur)
-    ul, ur = det
-    return float(ul), float(ur)
 
 
 @dataclass(frozen=True)
@@ -291,6 +360,11 @@ class EKFTracker:
         n_reinit: kidnapped-robot re-initialisations.
         consecutive_rejected: gated-out landmark updates since the last accepted one.
 
+    Landmark updates are iterated (:func:`iterated_stereo_update`, up to ``iterations``
+    Gauss-Newton steps; 1 is the plain EKF): on the paper's trials a first global fix at
+    1-2 m can be off by tens of centimetres, and linearising the inverse-depth pixel model
+    there made the plain EKF's track overconfident for many steps.
+
     Re-initialisation rule (:meth:`maybe_reinitialize`): when at least ``reinit_after``
     consecutive landmark updates were gated out (no accepted one in between) *and* a valid
     global fix disagrees with the track, ``d^T (P + P_fix)^-1 d > chi2.ppf(reinit_prob, 3)``
@@ -303,7 +377,8 @@ class EKFTracker:
 
     def __init__(self, rig: StereoRig, landmarks, *, sigma_u2=DEFAULT_SIGMA_U2,
                  sigma_theta2=DEFAULT_SIGMA_THETA2, sigma_v=0.02, sigma_omega=0.05,
-                 floor_rate=1e-6, gate_prob=0.99, reinit_after=5, reinit_prob=0.999):
+                 floor_rate=1e-6, gate_prob=0.99, reinit_after=5, reinit_prob=0.999,
+                 iterations=10):
         if not isinstance(rig, StereoRig):
             raise ValueError(f"rig must be a StereoRig, got {type(rig).__name__}")
         for name, val in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2)):
@@ -322,6 +397,13 @@ class EKFTracker:
         self.gate_heading = chi2_gate(1, gate_prob)
         self.gate_reinit = chi2_gate(3, reinit_prob)
         self.reinit_after = int(reinit_after)
+        if not (isinstance(iterations, (int, np.integer)) and iterations >= 1):
+            raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+        self.iterations = int(iterations)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the track and zero the counters (a new episode)."""
         self.x = None
         self.P = None
         self.n_landmark_accepted = 0
@@ -330,7 +412,7 @@ class EKFTracker:
         self.n_heading_rejected = 0
         self.n_reinit = 0
         self.consecutive_rejected = 0
-        self.last_nis: dict[str, float] = {}
+        self.last_nis = {}
 
     @property
     def initialized(self) -> bool:
@@ -366,7 +448,8 @@ class EKFTracker:
             raise ValueError("tracker is not initialised: call initialize(fix) first")
 
     def predict(self, u, dt):
-        """Propagate with odometry ``u = [v, omega] (2,)`` over ``dt`` seconds."""
+        """Propagate with odometry ``u`` (``(2,)`` or ``(3,)``, see :func:`motion_model`)
+        over ``dt`` seconds."""
         self._require_init()
         Q = odometry_Q(self.x, u, dt, self.sigma_v, self.sigma_omega, self.floor_rate)
         self.x, self.P = predict(self.x, self.P, u, dt, Q)
@@ -378,9 +461,9 @@ class EKFTracker:
         self._require_init()
         if name not in self.landmarks:
             raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
-        z_pred, H = stereo_h(self.x, self.rig, self.landmarks[name], pan)
-        self.x, self.P, nis = update(self.x, self.P, [ul, ur], z_pred, H,
-                                     self.sigma_u2 * np.eye(2), gate=self.gate_stereo)
+        self.x, self.P, nis = iterated_stereo_update(
+            self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan,
+            self.sigma_u2 * np.eye(2), gate=self.gate_stereo, iterations=self.iterations)
         self.last_nis[name] = nis
         if math.isnan(nis):
             return False
@@ -425,48 +508,25 @@ class EKFTracker:
             return True
         return False
 
-    def global_fix(self, detections, heading=None, pan=0.0):
-        """The most precise global fix of this step from its observations alone.
-
-        Candidates: the single-landmark pose (paper eqs. 2-4) of every detection when a
-        ``heading`` is given, and the two-landmark pose (eqs. 5-7) of every pair of
-        detections. Returns the valid :class:`PoseEstimate` with the smallest trace of its
-        position covariance, or None if there is no valid candidate.
-        """
-        names = list(detections)
-        for name in names:
-            if name not in self.landmarks:
-                raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
-        if not names:
-            return None
-        px = np.array([_pixels(detections[n]) for n in names])
-        lm_xy = np.array([self.landmarks[n][:2] for n in names])
-        cands = []
-        if heading is not None:
-            cands.append(single_landmark_pose(self.rig, px[:, 0], px[:, 1], heading, lm_xy,
-                                              sigma_u2=self.sigma_u2,
-                                              sigma_theta2=self.sigma_theta2, pan=pan))
-        if len(names) >= 2:
-            i, j = np.triu_indices(len(names), k=1)
-            cands.append(two_landmark_pose(self.rig, px[i, 0], px[i, 1], px[j, 0], px[j, 1],
-                                           lm_xy[i], lm_xy[j], sigma_u2=self.sigma_u2, pan=pan))
-        best, best_tr = None, math.inf
-        for est in cands:
-            tr = np.where(est.valid, np.trace(est.cov[:, :2, :2], axis1=-2, axis2=-1), np.inf)
-            k = int(np.argmin(tr))
-            if tr[k] < best_tr:
-                best, best_tr = est[k], tr[k]
-        return best
+    def global_fix(self, detections, heading=None, pan=0.0) -> Fix:
+        """The global fix of this step's observations alone, with this tracker's noise
+        model: :func:`localization.globalfix.global_fix` (single-landmark poses, eqs. 2-4,
+        when a ``heading`` is given; two-landmark poses, eqs. 5-7, of every pair; smallest
+        position-covariance trace wins). ``Fix.none()`` when no candidate is valid."""
+        return global_fix(self.rig, detections, self.landmarks, heading, pan,
+                          sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2)
 
     def step(self, u, dt, detections, pan=0.0, heading=None, fix=None) -> StepReport:
         """One loop iteration: initialise if needed, predict, update, maybe re-initialise.
 
         Args:
-            u: ``(2,)`` odometry ``[v, omega]`` over the interval that just ended; ``dt`` (s).
+            u: odometry over the interval that just ended, ``(2,)`` ``[v, omega]`` or
+                ``(3,)`` ``[v_x, v_y, omega]`` (see :func:`motion_model`); ``dt`` (s).
             detections: mapping landmark name -> Detection (``.ul``, ``.ur``) or ``(u_l, u_r)``
                 pair, taken with head pan ``pan`` at the end of the interval.
             heading: absolute heading measurement (rad) or None.
-            fix: a :class:`PoseEstimate` from this step's observations (any estimator's);
+            fix: a :class:`PoseEstimate` or :class:`~localization.globalfix.Fix` from this
+                step's observations (any estimator's);
                 None: :meth:`global_fix` of this step, computed only when needed. It
                 initialises an uninitialised tracker and drives re-initialisation; the
                 observations themselves are *not* fused again after a (re-)initialisation.
@@ -480,7 +540,7 @@ class EKFTracker:
         self.predict(u, dt)
         accepted, rejected = [], []
         for name, det in detections.items():
-            ul, ur = _pixels(det)
+            ul, ur = detection_pixels(det)
             ok = self.update_landmark(name, ul, ur, pan)
             if ok:
                 accepted.append(name)

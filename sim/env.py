@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from localization import wrap_angle
+from localization.ekf import EKFTracker, odometry_from_poses
 
 from . import overlay
 from .config import SceneConfig
@@ -52,6 +53,11 @@ class EnvConfig:
         max_episode_steps: the episode is truncated after this many steps.
         visibility_margin_px: synthetic sensor only: how far inside the image border (px)
             a landmark's exact projection must be to count as seen.
+        tracking: also run the EKF tracker (:class:`localization.ekf.EKFTracker`) and
+            report its track in ``info["track_*"]``.
+        odometry_sigma_v: tracking only: standard deviation (m/s) of the odometry's error on
+            each of the robot-frame velocities ``v_x``, ``v_y`` (the tracker's ``sigma_v``).
+        odometry_sigma_omega: tracking only: the same for the turn rate (rad/s).
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -66,6 +72,9 @@ class EnvConfig:
     obs_mode: str = "stereo"
     max_episode_steps: int = 200
     visibility_margin_px: float = 2.0
+    tracking: bool = False
+    odometry_sigma_v: float = 0.02
+    odometry_sigma_omega: float = 0.05
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -74,10 +83,13 @@ class EnvConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
-        for name in ("field_margin", "heading_var", "pixel_var", "visibility_margin_px"):
+        for name in ("field_margin", "heading_var", "pixel_var", "visibility_margin_px",
+                     "odometry_sigma_v", "odometry_sigma_omega"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not isinstance(self.tracking, (bool, np.bool_)):
+            raise ValueError(f"tracking must be a bool, got {self.tracking!r}")
         if self.sensor not in SENSORS:
             raise ValueError(f"sensor must be one of {SENSORS}, got {self.sensor!r}")
         if self.obs_mode not in OBS_MODES:
@@ -132,7 +144,20 @@ class StereoSoccerEnv(gym.Env):
                             ``config``): ``scene``, ``control_hz``, ``max_speed``,
                             ``max_turn_rate``, ``max_pan_rate``, ``field_margin``,
                             ``heading_var``, ``pixel_var``, ``sensor``, ``obs_mode``,
-                            ``max_episode_steps``, ``visibility_margin_px``.
+                            ``max_episode_steps``, ``visibility_margin_px``, ``tracking``,
+                            ``odometry_sigma_v``, ``odometry_sigma_omega``.
+    Tracking                ``tracking=True``: an EKF (:class:`localization.ekf.EKFTracker`,
+                            Q from :func:`localization.ekf.odometry_Q`) is initialised from
+                            the first valid global fix, then each step predicts with the
+                            *odometry* and fuses every detection's stereo pixels and the
+                            measured heading (chi-square gated; kidnapped-robot
+                            re-initialisation). The robot moves exactly by the (clipped)
+                            command; the odometry is the executed motion as robot-frame
+                            velocities ``[v_x, v_y, omega]`` (``v_y = 0`` unless the field
+                            boundary makes it slide) plus ``N(0, odometry_sigma_v^2)`` on
+                            ``v_x`` and ``v_y`` and ``N(0, odometry_sigma_omega^2)`` on
+                            ``omega``, drawn from ``env.np_random`` (same seed, same track).
+                            The reward still scores the global fix.
     ======================= ==============================================================
 
     ``info`` (reset and step): ``pose`` (true ``[x, y, theta]``), ``pan``, ``heading``
@@ -140,6 +165,12 @@ class StereoSoccerEnv(gym.Env):
     ``estimate_method`` in ``{"single", "two", "none"}``, ``estimate_landmarks``,
     ``position_error`` and ``position_sigma`` (m, NaN when none), ``detections`` (name ->
     ``localization.vision.Detection``); step adds ``reward_<term>`` for each task term.
+    With ``tracking=True`` also: ``track_mean (3,)``, ``track_cov (3, 3)`` (NaN until the
+    track is initialised), ``track_initialized``, ``track_position_error`` (m, NaN before
+    initialisation), ``track_landmarks_accepted`` / ``track_landmarks_rejected`` (names
+    fused / gated out this step) and the episode's counts ``track_n_accepted``,
+    ``track_n_rejected`` (landmark updates), ``track_n_heading_accepted``,
+    ``track_n_heading_rejected`` and ``track_n_reinit`` (re-initialisations).
 
     ``sensor="synthetic"`` with ``obs_mode="stereo"`` renders the images for the
     observation, but the pipeline uses the synthetic detections (images and detections
@@ -162,7 +193,9 @@ class StereoSoccerEnv(gym.Env):
                  field_margin: float | None = None, heading_var: float | None = None,
                  pixel_var: float | None = None, sensor: str | None = None,
                  obs_mode: str | None = None, max_episode_steps: int | None = None,
-                 visibility_margin_px: float | None = None):
+                 visibility_margin_px: float | None = None, tracking: bool | None = None,
+                 odometry_sigma_v: float | None = None,
+                 odometry_sigma_omega: float | None = None):
         if config is None:
             config = EnvConfig()
         if not isinstance(config, EnvConfig):
@@ -171,7 +204,8 @@ class StereoSoccerEnv(gym.Env):
                      max_turn_rate=max_turn_rate, max_pan_rate=max_pan_rate,
                      field_margin=field_margin, heading_var=heading_var, pixel_var=pixel_var,
                      sensor=sensor, obs_mode=obs_mode, max_episode_steps=max_episode_steps,
-                     visibility_margin_px=visibility_margin_px)
+                     visibility_margin_px=visibility_margin_px, tracking=tracking,
+                     odometry_sigma_v=odometry_sigma_v, odometry_sigma_omega=odometry_sigma_omega)
         config = replace(config, **{k: v for k, v in given.items() if v is not None})
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of "
@@ -198,9 +232,15 @@ class StereoSoccerEnv(gym.Env):
         else:
             self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.pixel_var,
                                                 config.visibility_margin_px)
-        self.pipeline = LocalizationPipeline(
-            self.rig, {lm.name: lm.position for lm in sc.landmarks},
-            sigma_u2=config.pixel_var, sigma_theta2=config.heading_var)
+        landmarks = {lm.name: lm.position for lm in sc.landmarks}
+        tracker = None
+        if config.tracking:
+            tracker = EKFTracker(self.rig, landmarks, sigma_u2=config.pixel_var,
+                                 sigma_theta2=config.heading_var,
+                                 sigma_v=config.odometry_sigma_v,
+                                 sigma_omega=config.odometry_sigma_omega)
+        self.pipeline = LocalizationPipeline(self.rig, landmarks, sigma_u2=config.pixel_var,
+                                             sigma_theta2=config.heading_var, tracker=tracker)
 
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = self._make_observation_space()
@@ -256,9 +296,11 @@ class StereoSoccerEnv(gym.Env):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         command = self.robot.scale_action(action)  # ValueError for NaN / wrong shape
+        before = self._state.pose
         self._state = self.robot.step(self._state, command, self.config.dt)
         self._steps += 1
-        obs, info = self._observe(command)
+        odometry = self._odometry(before, self._state.pose) if self.config.tracking else None
+        obs, info = self._observe(odometry)
         terms = self.task.reward(self._state, self._fix)
         for name, value in terms.items():
             info[f"reward_{name}"] = float(value)
@@ -267,13 +309,22 @@ class StereoSoccerEnv(gym.Env):
         truncated = self._steps >= self.config.max_episode_steps
         return obs, reward, terminated, truncated, info
 
-    def _observe(self, command):
+    def _odometry(self, before, after):
+        """Measured ``[v_x, v_y, omega] (3,)``: the executed motion (robot-frame velocities
+        that take ``before`` to ``after`` in one period; ``v_y = 0`` unless the field
+        boundary made the robot slide) plus Gaussian noise of the configured sigmas."""
+        cfg = self.config
+        true = odometry_from_poses(before, after, cfg.dt)
+        sig = np.array([cfg.odometry_sigma_v, cfg.odometry_sigma_v, cfg.odometry_sigma_omega])
+        return true + sig * self.np_random.standard_normal(3)
+
+    def _observe(self, odometry):
         """Sense at the current state: heading measurement, detections, estimate, obs."""
         st = self._state
         heading = float(wrap_angle(st.pose[2]
                                    + self._heading_sigma * self.np_random.standard_normal()))
         reading = self.sensor.measure(st.pose, st.pan, self.np_random)
-        fix = self.pipeline.step(reading.detections, heading, st.pan, command, self.config.dt)
+        fix = self.pipeline.step(reading.detections, heading, st.pan, odometry, self.config.dt)
         self._reading, self._fix = reading, fix
         self._images = None if reading.left is None else (reading.left, reading.right)
 
@@ -299,7 +350,24 @@ class StereoSoccerEnv(gym.Env):
                 "estimate_method": fix.method, "estimate_landmarks": fix.landmarks,
                 "position_error": _position_error(fix, st), "position_sigma": fix.position_sigma,
                 "detections": dict(reading.detections)}
+        if self.config.tracking:
+            info.update(self._track_info(st))
         return obs, info
+
+    def _track_info(self, st: RobotState) -> dict:
+        tr, track = self.pipeline.tracker, self.pipeline.track
+        rep = self.pipeline.last_report
+        return {"track_mean": np.array(track.mean, dtype=float),
+                "track_cov": np.array(track.cov, dtype=float),
+                "track_initialized": bool(tr.initialized),
+                "track_position_error": _position_error(track, st),
+                "track_landmarks_accepted": tuple(rep.accepted) if rep else (),
+                "track_landmarks_rejected": tuple(rep.rejected) if rep else (),
+                "track_n_accepted": int(tr.n_landmark_accepted),
+                "track_n_rejected": int(tr.n_landmark_rejected),
+                "track_n_heading_accepted": int(tr.n_heading_accepted),
+                "track_n_heading_rejected": int(tr.n_heading_rejected),
+                "track_n_reinit": int(tr.n_reinit)}
 
     # --- rendering ------------------------------------------------------------
     def render(self):

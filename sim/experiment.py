@@ -17,13 +17,24 @@ Pipeline, per trial and localization method (``single`` / ``two``):
 3. **Estimation**, vectorised over all steps: *single* uses the seen landmark with the
    largest disparity (the nearest, as the robot judges it) and the measured heading;
    *two* uses the two seen landmarks with the largest disparities.
-4. **Statistics** of errors against the truth, overall, per category and per range bin,
+4. **Tracking** (:func:`track`, run ``ekf``): an :class:`localization.ekf.EKFTracker` per
+   trial on the *single* method's observations (the same images, detections and heading
+   measurements: the head points at the nearest landmark), initialised from the first
+   valid global fix (:func:`localization.globalfix.global_fix`), then per step predicted
+   with odometry and updated with every detected landmark's stereo pixels and the measured
+   heading. Odometry: the robot-frame velocities ``[v_x, v_y, omega]`` that take each true
+   pose to the next in ``odometry_dt`` seconds (:func:`localization.ekf.odometry_from_poses`;
+   the paper's trials move sideways, so the model is holonomic) plus
+   ``N(0, odometry_sigma_v^2)`` on ``v_x``, ``v_y`` and ``N(0, odometry_sigma_omega^2)`` on
+   ``omega``; the tracker's Q uses the same sigmas.
+5. **Statistics** of errors against the truth, overall, per category and per range bin,
    where the range is the true distance from the pan axis to the landmark used (for two
-   landmarks, the farther one), or to the head's target when nothing was estimated.
+   landmarks, the farther one), or to the head's target when nothing was estimated (and
+   always for ``ekf``).
 
 Randomness: one ``SeedSequence(seed).spawn`` child per trial, and a fixed set of grand-
-children per trial (one per mode and method), so results do not depend on ``workers`` or on
-which modes run.
+children per trial (one per mode and method, and one for the odometry noise, shared by
+the modes), so results do not depend on ``workers`` or on which modes run.
 """
 from __future__ import annotations
 
@@ -45,7 +56,8 @@ MODES = ("synthetic", "rendered")
 # Grandchild seed index per (mode, method): fixed so that streams never depend on what runs.
 _STREAM = {("synthetic", "single"): 0, ("synthetic", "two"): 1,
            ("rendered", "single"): 2, ("rendered", "two"): 3}
-AXES = {"single": ("x", "y"), "two": ("x", "y", "theta")}
+_ODOMETRY_STREAM = 4
+AXES = {"single": ("x", "y"), "two": ("x", "y", "theta"), "ekf": ("x", "y", "theta")}
 
 
 @dataclass(frozen=True)
@@ -63,6 +75,9 @@ class ExperimentConfig:
         range_edges: range-bin edges (m) of the by-range statistics.
         image_margin_px: synthetic visibility: feature this far inside both images.
         fov_margin_deg: head pointing keeps landmarks this far inside the field of view.
+        odometry_dt: seconds between a trial's steps (for the odometry's velocities).
+        odometry_sigma_v: odometry error (m/s) on each robot-frame velocity ``v_x``, ``v_y``.
+        odometry_sigma_omega: odometry error (rad/s) on the turn rate.
         scene: the SceneConfig of the rig and (rendered) scene.
     """
 
@@ -75,10 +90,13 @@ class ExperimentConfig:
     range_edges: tuple[float, ...] = (0.0, 1.0, 1.5, 2.0, 2.5, math.inf)
     image_margin_px: float = 3.0
     fov_margin_deg: float = 5.0
+    odometry_dt: float = 0.1
+    odometry_sigma_v: float = 0.02
+    odometry_sigma_omega: float = 0.05
     scene: SceneConfig = field(default_factory=SceneConfig)
 
     def __post_init__(self):
-        for name in ("sigma_u2", "sigma_theta2"):
+        for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"ExperimentConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -89,6 +107,10 @@ class ExperimentConfig:
         e = np.asarray(self.range_edges, dtype=float)
         if e.ndim != 1 or len(e) < 2 or np.any(np.diff(e) <= 0) or e[0] < 0:
             raise ValueError(f"ExperimentConfig.range_edges must increase from >= 0, got {e}")
+        if not (isinstance(self.odometry_dt, (int, float)) and math.isfinite(self.odometry_dt)
+                and self.odometry_dt > 0):
+            raise ValueError(f"ExperimentConfig.odometry_dt must be a number > 0, got "
+                             f"{self.odometry_dt!r}")
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"ExperimentConfig.seed must be an integer >= 0, got {self.seed!r}")
 
@@ -176,6 +198,8 @@ class Observations:
         target: landmarks the head pointed at ``(n, 2)`` (-1: none).
         category: category index into :data:`CATEGORIES` ``(n,)``.
         trial: trial index ``(n,)``.
+        odometry: ``(n, 3)`` measured ``[v_x, v_y, omega]`` over the interval that ends at
+            each step (NaN on a trial's first step).
     """
 
     poses: np.ndarray
@@ -186,6 +210,7 @@ class Observations:
     target: np.ndarray
     category: np.ndarray
     trial: np.ndarray
+    odometry: np.ndarray
 
     @staticmethod
     def concatenate(parts: list["Observations"]) -> "Observations":
@@ -229,6 +254,26 @@ def observe_rendered(scene, poses, pan):
     return true, measured
 
 
+def measured_odometry(poses, cfg: ExperimentConfig, rng: np.random.Generator) -> np.ndarray:
+    """Noisy odometry of one trial: ``(n, 3)`` ``[v_x, v_y, omega]`` per interval.
+
+    Row ``k`` is the motion from pose ``k - 1`` to pose ``k`` (exact, via
+    :func:`localization.ekf.odometry_from_poses` over ``cfg.odometry_dt``) plus Gaussian noise
+    of ``cfg.odometry_sigma_v`` (each linear component) and ``cfg.odometry_sigma_omega``;
+    row 0 is NaN. Draws ``(n, 3)`` normals from ``rng``.
+    """
+    from localization.ekf import odometry_from_poses
+
+    poses = np.asarray(poses, dtype=float)
+    n = len(poses)
+    noise = rng.standard_normal((n, 3)) * [cfg.odometry_sigma_v, cfg.odometry_sigma_v,
+                                           cfg.odometry_sigma_omega]
+    odo = np.full((n, 3), np.nan)
+    for k in range(1, n):
+        odo[k] = odometry_from_poses(poses[k - 1], poses[k], cfg.odometry_dt) + noise[k]
+    return odo
+
+
 def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
               cfg: ExperimentConfig, scene=None) -> dict:
     """Observe one trial in every mode and method of ``cfg``.
@@ -238,9 +283,10 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
     """
     rig = cfg.scene.make_rig()
     landmarks = cfg.scene.landmark_positions()
-    streams = seed_seq.spawn(len(_STREAM))
+    streams = seed_seq.spawn(len(_STREAM) + 1)
     poses = np.asarray(trial.poses, dtype=float)
     n = len(poses)
+    odometry = measured_odometry(poses, cfg, np.random.default_rng(streams[_ODOMETRY_STREAM]))
     own_scene = scene is None and "rendered" in cfg.modes
     if own_scene:
         from .scene import SoccerScene
@@ -259,7 +305,8 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
                     true, meas = observe_rendered(scene, poses, pan)
                 out[mode, method] = Observations(
                     poses, pan, heading, meas, true, target,
-                    np.full(n, CATEGORIES.index(trial.category)), np.full(n, trial_index))
+                    np.full(n, CATEGORIES.index(trial.category)), np.full(n, trial_index),
+                    odometry)
     finally:
         if own_scene:
             scene.close()
@@ -317,7 +364,7 @@ class Estimates:
     """Pose estimates of one run, aligned with its Observations.
 
     Attributes:
-        method: ``single`` or ``two``.
+        method: ``single``, ``two`` or ``ekf``.
         mean: estimated pose ``(n, 3)`` (NaN where none).
         cov: ``(n, 3, 3)``; valid: ``(n,)`` an estimate was made.
         err: ``(n, k)`` error against the truth on the method's axes (:data:`AXES`).
@@ -400,6 +447,50 @@ def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float,
     ax = len(AXES[method])
     err = pose_residual(mean, obs.poses)[:, :ax]
     return Estimates(method, mean, cov, valid, err, cov[:, :ax, :ax], r.max(axis=1), used, obs)
+
+
+def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_theta2: float,
+          sigma_v: float, sigma_omega: float, dt: float) -> Estimates:
+    """Run an :class:`localization.ekf.EKFTracker` through every trial of ``obs`` (method
+    ``ekf``; a fresh tracker per trial).
+
+    Each step: initialise from the global fix if there is no track yet, else predict with
+    ``obs.odometry`` and fuse every detected landmark's ``(u_l, u_r)`` and ``obs.heading``
+    (gated; re-initialisation after repeated rejections). The estimate of a step is the
+    track after its update (none before the first valid global fix). ``used`` holds up to
+    two of the landmarks fused in the step (-1: none); the range is the head's target's.
+    """
+    from localization.ekf import EKFTracker
+
+    names = list(names)
+    table = dict(zip(names, np.asarray(landmarks, dtype=float)))
+    n = len(obs.poses)
+    mean = np.full((n, 3), np.nan)
+    cov = np.full((n, 3, 3), np.nan)
+    used = np.full((n, 2), -1)
+    tracker = None
+    for k in range(n):
+        if k == 0 or obs.trial[k] != obs.trial[k - 1]:
+            tracker = EKFTracker(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
+                                 sigma_v=sigma_v, sigma_omega=sigma_omega)
+        px = obs.pixels[k]
+        dets = {names[i]: (px[i, 0], px[i, 2]) for i in range(len(names))
+                if np.isfinite(px[i, [0, 2]]).all()}
+        u = obs.odometry[k]
+        rep = tracker.step(np.zeros(3) if not np.all(np.isfinite(u)) else u,
+                           dt if np.all(np.isfinite(u)) else 0.0, dets, pan=float(obs.pan[k]),
+                           heading=float(obs.heading[k]))
+        if tracker.initialized:
+            mean[k], cov[k] = tracker.x, tracker.P
+        acc = [names.index(a) for a in rep.accepted][:2]
+        used[k, :len(acc)] = acc
+    valid = np.isfinite(mean[:, 0])
+    _, rng_all = landmark_bearings(rig, obs.poses, np.asarray(landmarks)[:, :2])
+    tgt = obs.target[:, 0]
+    r = np.where(tgt >= 0, np.take_along_axis(rng_all, np.maximum(tgt, 0)[:, None], 1)[:, 0],
+                 np.nan)
+    err = pose_residual(mean, obs.poses)
+    return Estimates("ekf", mean, cov, valid, err, cov, r, used, obs)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -591,10 +682,12 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
 
 def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = True,
                    propagation: bool = True, n_mc_samples: int = 1000):
-    """Observe every trial, estimate with both methods, summarise.
+    """Observe every trial, estimate with both methods, track with the EKF, summarise.
 
     Returns ``(summary, estimates)``: ``summary`` is the JSON-ready dict (``config``,
-    ``runs``: ``"{mode}/{method}" -> RUN``, ``pixel_error``, ``propagation``) and
+    ``runs``: ``"{mode}/{method}" -> RUN`` with methods ``single``, ``two`` and ``ekf``
+    (:func:`track` on the single method's observations; only when ``sigma_u2`` and
+    ``sigma_theta2`` are > 0, as the EKF needs), ``pixel_error``, ``propagation``) and
     ``estimates`` maps the same run names to :class:`Estimates` (for the figures).
     """
     rig = cfg.scene.make_rig()
@@ -602,8 +695,16 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     obs = observe_all(cfg, workers=workers, progress=progress)
     runs, ests = {}, {}
 
+    names = [spec.name for spec in cfg.scene.landmarks]
+    tracking = cfg.sigma_u2 > 0 and cfg.sigma_theta2 > 0  # the EKF needs R > 0
+
     def add(name, o, method, sigma_u2):
-        e = estimate(o, method, rig, lm, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2)
+        if method == "ekf":
+            e = track(o, rig, lm, names, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2,
+                      sigma_v=cfg.odometry_sigma_v, sigma_omega=cfg.odometry_sigma_omega,
+                      dt=cfg.odometry_dt)
+        else:
+            e = estimate(o, method, rig, lm, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2)
         ests[name] = e
         runs[name] = summarise(e, cfg.range_edges)
         runs[name]["sigma_u2"] = float(sigma_u2)
@@ -614,6 +715,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     for mode in cfg.modes:
         for method in METHODS:
             add(f"{mode}/{method}", obs[mode, method], method, cfg.sigma_u2)
+        if tracking:
+            add(f"{mode}/ekf", obs[mode, "single"], "ekf", cfg.sigma_u2)
     if "rendered" in cfg.modes:
         per = {m: pixel_errors(obs["rendered", m], rig, lm) for m in METHODS}
         for m in METHODS:
@@ -629,12 +732,14 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                 add(f"rendered_calibrated/{m}", obs["rendered", m], m, s2)
                 runs[f"rendered_calibrated/{m}"]["pixel_error"] = runs[f"rendered/{m}"][
                     "pixel_error"]
+            if tracking and s2 > 0:
+                add("rendered_calibrated/ekf", obs["rendered", "single"], "ekf", s2)
     if propagation:
         seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(runs))
         summary["propagation"] = {}
         for i, (name, e) in enumerate(list(ests.items())):
-            if name.startswith("rendered/"):  # same inputs as rendered_calibrated; skip
-                continue
+            if name.startswith("rendered/") or e.method == "ekf":
+                continue  # rendered: same inputs as rendered_calibrated; ekf: not a snapshot
             mode = name.split("/")[0]
             o = obs["synthetic" if mode == "synthetic" else "rendered", e.method]
             summary["propagation"][name] = propagation_coverage(

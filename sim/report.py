@@ -10,6 +10,8 @@ Figures (matplotlib, Agg backend), all PNG:
   gate against range, for first-order, unscented and Monte Carlo propagation.
 * ``fig_error_vs_range.png``: position RMSE and median predicted sigma against range.
 * ``fig_pixel_error.png`` (rendered mode): detected minus true pixel coordinates vs range.
+* ``fig_ekf_<mode>.png``: per category, the position error of the EKF track against that of
+  the single-landmark global fixes, step by step, with the track's predicted sigma.
 
 ``report.md`` sets the measured numbers beside the paper's claims; every verdict is
 computed from the summary.
@@ -210,7 +212,8 @@ def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path, calibrated_sigma_u
     plt = _plt()
     rig = scene_cfg.make_rig()
     lm = scene_cfg.landmark_positions()
-    parts = [pixel_errors(e.obs, rig, lm) for n, e in ests.items() if n.startswith("rendered/")]
+    parts = [pixel_errors(e.obs, rig, lm) for n, e in ests.items()
+             if n.startswith("rendered/") and e.method != "ekf"]  # ekf: the single run's obs
     err = np.concatenate([p[0] for p in parts])
     rng = np.concatenate([p[1] for p in parts])
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
@@ -233,6 +236,78 @@ def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path, calibrated_sigma_u
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def fig_ekf(ekf: Estimates, single: Estimates, path, title: str):
+    """Position error (m) per step of the EKF track and of the single-landmark fixes."""
+    plt = _plt()
+    fig, axes = plt.subplots(4, 1, figsize=(13, 11))
+    obs = ekf.obs
+    for ax, (r, cat) in zip(axes, enumerate(CATEGORIES)):
+        m = obs.category == r
+        k = np.arange(int(m.sum()))
+        e_fix = np.hypot(*single.err[m, :2].T)
+        e_trk = np.hypot(*ekf.err[m, :2].T)
+        s_trk = np.sqrt(ekf.cov[m, 0, 0] + ekf.cov[m, 1, 1])
+        ax.plot(k, e_fix, ".", color="0.6", ms=3, label="single-landmark fix")
+        ax.plot(k, e_trk, "-", color="tab:blue", lw=1, label="EKF track")
+        ax.plot(k, s_trk, "--", color="tab:red", lw=0.8, label=r"EKF $\sqrt{tr\,\Sigma_p}$")
+        for b in np.flatnonzero(np.diff(obs.trial[m])) + 0.5:
+            ax.axvline(b, color="k", lw=0.4, alpha=0.4)
+        top = np.nanpercentile(np.concatenate([e_fix, 2 * s_trk]), 98) if len(k) else 1.0
+        ax.set_ylim(0, top if np.isfinite(top) and top > 0 else 1.0)
+        ax.set_xlim(-0.5, max(len(k), 1) - 0.5)
+        ax.set_title(f"{cat}: position error (trials stacked, separated by thin lines)")
+        ax.set_ylabel("m")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("step")
+    fig.suptitle(title, fontsize=13)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _pos_rmse(stats):
+    return math.hypot(*stats["rmse"][:2]) if stats["estimates"] else None
+
+
+def ekf_section(summary: dict) -> list[str]:
+    """Markdown lines: per mode and category, the EKF track against the single fixes."""
+    runs, cfg = summary["runs"], summary["config"]
+    modes = [m for m in ("synthetic", "rendered", "rendered_calibrated")
+             if f"{m}/ekf" in runs and f"{m}/single" in runs]
+    if not modes:
+        return []
+    lines = ["", "## EKF tracking against the single-landmark global fixes", "",
+             "Run `<mode>/ekf`: an iterated EKF (`localization.ekf.EKFTracker`) per trial on "
+             "the *single* run's observations (same images, detections and heading "
+             "measurements; the head points at the nearest landmark, not by `best_pan`), "
+             "initialised from the first valid global fix (`localization.globalfix.global_fix`"
+             "), then each step predicted with odometry and updated with every detected "
+             "landmark's stereo pixels (u_l, u_r) and the measured heading, chi-square gated. "
+             "Odometry: the robot-frame velocities [v_x, v_y, ω] between consecutive true "
+             f"poses over {cfg.get('odometry_dt', 0.1)} s per step, plus N(0, "
+             f"({cfg.get('odometry_sigma_v', 0.02)} m/s)²) on v_x and v_y and N(0, "
+             f"({cfg.get('odometry_sigma_omega', 0.05)} rad/s)²) on ω (the tracker's Q uses "
+             "the same σ; holonomic, because the paper's rectangle trials move sideways). "
+             "Position RMSE = sqrt(RMSE_x² + RMSE_y²); NEES of the full pose (3 dof: median "
+             "2.37, mean 3, 95 % gate 7.81). rendered_calibrated/ekf assumes the calibrated "
+             "σ_u²; rendered/ekf the paper's 0.9 px², far above the rendered pixel error.", "",
+             "| Run | category | EKF position RMSE (m) | single position RMSE (m) | EKF / single "
+             "| EKF median / mean NEES | EKF NEES in 95 % gate | estimates: EKF / single / steps |",
+             "|---|---|---|---|---|---|---|---|"]
+    for mode in modes:
+        ek, si = runs[f"{mode}/ekf"], runs[f"{mode}/single"]
+        for cat in ("all",) + tuple(CATEGORIES):
+            a = ek["all"] if cat == "all" else ek["categories"][cat]
+            b = si["all"] if cat == "all" else si["categories"][cat]
+            re, rs = _pos_rmse(a), _pos_rmse(b)
+            ratio = f"{re / rs:.2f}" if re is not None and rs else "n/a"
+            lines.append(f"| {mode}/ekf | {cat} | {_fmt(re)} | {_fmt(rs)} | {ratio} | "
+                         f"{_fmt(a['median_nees'])} / {_fmt(a['mean_nees'])} | "
+                         f"{_fmt(a['nees_within_95'], True)} | {a['estimates']} / "
+                         f"{b['estimates']} / {a['steps']} |")
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------
@@ -412,6 +487,7 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
                                           "(θ follows from the position to first order); the "
                                           "curvature the sampling methods see breaks it"
                                           if better else "no, and sampling does not fix it") + " |")
+    lines += ekf_section(summary)
     lines += ["", "## Per run (all steps)", "",
               "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
               "RMSE | median abs error |", "|---|---|---|---|---|---|---|---|"]
@@ -462,6 +538,13 @@ def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
         fig_propagation(summary, out / "fig_propagation_coverage.png")
         figs["Coverage against range: first-order, unscented, Monte Carlo"] = \
             "fig_propagation_coverage.png"
+    for mode in ("synthetic", "rendered", "rendered_calibrated"):
+        if f"{mode}/ekf" in ests and f"{mode}/single" in ests:
+            f = f"fig_ekf_{mode}.png"
+            fig_ekf(ests[f"{mode}/ekf"], ests[f"{mode}/single"], out / f,
+                    f"EKF track vs single-landmark fixes ({mode}, σ_u² = "
+                    f"{summary['runs'][mode + '/ekf']['sigma_u2']:.4g} px²)")
+            figs[f"EKF tracking vs single-landmark fixes, {mode}"] = f
     fig_error_vs_range(summary, out / "fig_error_vs_range.png")
     figs["Error and predicted uncertainty against range"] = "fig_error_vs_range.png"
     if any(n.startswith("rendered/") for n in ests):

@@ -7,10 +7,12 @@ import pytest
 from scipy.stats import binom
 from scipy.stats import t as t_dist
 
-from localization import (PoseEstimate, StereoRig, average_nees_band, chi2_gate, nees,
-                          pose_residual, single_landmark_pose, two_landmark_pose)
+from localization import (Fix, PoseEstimate, StereoRig, average_nees_band, best_fix,
+                          chi2_gate, nees, pose_residual, single_landmark_pose,
+                          two_landmark_pose)
 from localization.active import best_pan, nearest_landmark_pan, visible_landmarks
-from localization.ekf import (EKFTracker, covariance_update, heading_h, motion_model,
+from localization.ekf import (EKFTracker, covariance_update, heading_h,
+                              iterated_stereo_update, motion_model, odometry_from_poses,
                               odometry_Q, predict, stereo_h, update)
 
 # sim/config.py defaults, copied so that this test stays free of sim: 45 deg fovy, b = 3 cm,
@@ -43,7 +45,8 @@ def rel_err(a, b):
 
 
 # --- Jacobians ---------------------------------------------------------------------------
-@pytest.mark.parametrize("u", [(0.3, 0.8), (0.25, 0.0), (0.2, 1e-5), (-0.1, -2.5), (0.0, 0.4)])
+@pytest.mark.parametrize("u", [(0.3, 0.8), (0.25, 0.0), (0.2, 1e-5), (-0.1, -2.5), (0.0, 0.4),
+                               (0.3, -0.2, 0.8), (0.0, 0.25, 0.0), (-0.1, 0.2, 1e-5)])
 def test_motion_jacobians_match_finite_differences(u):
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -57,15 +60,38 @@ def test_motion_jacobians_match_finite_differences(u):
         assert rel_err(G, G_fd) <= 1e-6
 
 
-def test_motion_model_is_the_exact_arc():
-    # Integrate the unicycle ODE finely and compare with the closed form.
+@pytest.mark.parametrize("vy", [None, 0.3])
+def test_motion_model_is_the_exact_arc(vy):
+    # Integrate the body-frame velocity ODE finely and compare with the closed form.
     x0, (v, w), dt = np.array([0.2, -0.1, 2.9]), (0.4, 1.7), 0.8
+    u = (v, w) if vy is None else (v, vy, w)
+    vy = vy or 0.0
     x = x0.copy()
     n = 20000
     for _ in range(n):
-        x = x + dt / n * np.array([v * math.cos(x[2] + w * dt / n / 2),
-                                   v * math.sin(x[2] + w * dt / n / 2), w])
-    np.testing.assert_allclose(pose_residual(motion_model(x0, (v, w), dt)[0], x), 0, atol=1e-9)
+        th = x[2] + w * dt / n / 2
+        x = x + dt / n * np.array([v * math.cos(th) - vy * math.sin(th),
+                                   v * math.sin(th) + vy * math.cos(th), w])
+    np.testing.assert_allclose(pose_residual(motion_model(x0, u, dt)[0], x), 0, atol=1e-9)
+
+
+def test_odometry_from_poses_inverts_the_motion_model():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        x0 = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-math.pi, math.pi)])
+        u = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-3, 3)])
+        if rng.random() < 0.2:
+            u[2] = 0.0
+        x1 = motion_model(x0, u, 0.4)[0]
+        np.testing.assert_allclose(odometry_from_poses(x0, x1, 0.4), u, atol=1e-9)
+        # unicycle: the forward speed whose end point is closest to x1
+        uni = odometry_from_poses(x0, x1, 0.4, holonomic=False)
+        np.testing.assert_allclose(uni, u[[0, 2]], atol=1e-9)
+        vs = uni[0] + np.linspace(-0.01, 0.01, 5)
+        d = [np.hypot(*(motion_model(x0, (v, uni[1]), 0.4)[0] - x1)[:2]) for v in vs]
+        assert np.argmin(d) == 2
+    with pytest.raises(ValueError, match="dt"):
+        odometry_from_poses(np.zeros(3), np.ones(3), 0.0)
 
 
 def test_stereo_jacobian_matches_finite_differences():
@@ -116,6 +142,31 @@ def test_update_is_the_information_form_and_joseph_is_symmetric():
     assert math.isnan(nis3) and np.array_equal(P3, P)
 
 
+def test_iterated_update_reaches_the_posterior_mode():
+    # Far landmark, prior 30 cm off: the iterated update is the MAP estimate (the gradient of
+    # the negative log posterior vanishes there); the plain EKF update is not.
+    truth = np.array([-0.2, 0.1, 0.1])
+    lm = LM[2]
+    z = RIG.project_world(truth, lm, 0.0)[[0, 2]]
+    x0, P = truth + [-0.3, 0.05, 0.02], np.diag([0.3, 0.15, 0.06]) ** 2
+    R = SIGMA_U2 * np.eye(2)
+
+    def grad(x):
+        zp, H = stereo_h(x, RIG, lm, 0.0)
+        return np.linalg.solve(P, pose_residual(x, x0)) - H.T @ np.linalg.solve(R, z - zp)
+
+    x_plain, P_plain, nis1 = iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=1)
+    x_it, P_it, nis10 = iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=20)
+    z_pred, H = stereo_h(x0, RIG, lm, 0.0)
+    ref = update(x0, P, z, z_pred, H, R)
+    np.testing.assert_allclose(x_plain, ref[0]) and np.testing.assert_allclose(P_plain, ref[1])
+    assert nis1 == nis10 == ref[2]  # gated on the prior's innovation either way
+    scale = np.linalg.norm(np.linalg.solve(P, pose_residual(x_plain, x0)))
+    assert np.linalg.norm(grad(x_it)) < 1e-6 * scale < np.linalg.norm(grad(x_plain))
+    with pytest.raises(ValueError, match="iterations"):
+        iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=0)
+
+
 def test_odometry_Q_matches_sampled_motion_noise():
     rng = np.random.default_rng(4)
     x, u = np.array([0.1, 0.2, 0.7]), np.array([0.3, 0.9])
@@ -128,6 +179,13 @@ def test_odometry_Q_matches_sampled_motion_noise():
     scale = np.sqrt(np.outer(np.diag(Q), np.diag(Q)))
     assert np.max(np.abs(C - Q) / scale) < 0.04
     assert np.all(np.linalg.eigvalsh(odometry_Q(x, (0, 0), 0.5, SIGMA_V, SIGMA_OMEGA)) > 0)
+    # holonomic odometry: sigma_v on each of v_x, v_y
+    u3 = np.array([0.3, -0.1, 0.9])
+    Q3 = odometry_Q(x, u3, 0.5, SIGMA_V, SIGMA_OMEGA, floor_rate=0.0)
+    du3 = rng.normal(size=(20000, 3)) * [SIGMA_V, SIGMA_V, SIGMA_OMEGA]
+    x3 = motion_model(x, u3, 0.5)[0]
+    C3 = np.cov(np.array([pose_residual(motion_model(x, u3 + d, 0.5)[0], x3) for d in du3]).T)
+    assert np.max(np.abs(C3 - Q3) / np.sqrt(np.outer(np.diag(Q3), np.diag(Q3)))) < 0.04
 
 
 def test_bad_input_raises_value_error():
@@ -362,5 +420,20 @@ def test_global_fix_is_the_most_precise_estimate_and_initialises_the_track():
     report = tr.step((0.0, 0.0), DT, dets, pan=pan)
     assert report.initialized and tr.initialized
     np.testing.assert_allclose(tr.P, pair.cov)
-    assert tr.global_fix({}, 0.0) is None
-    assert tr.global_fix({"blue": (100.0, 100.0)}, 0.0) is None  # zero disparity: invalid
+    assert tr.global_fix({}, 0.0).method == "none"
+    assert not tr.global_fix({"blue": (100.0, 100.0)}, 0.0).valid  # zero disparity: invalid
+    assert np.isnan(tr.global_fix({}, 0.0).mean).all()
+
+
+def test_best_fix_prefers_pairs_on_ties_and_skips_invalid_candidates():
+    c = np.diag([0.01, 0.01, 0.001])
+    single = Fix(np.zeros(3), c, "single", ("blue",))
+    pair = Fix(np.ones(3), c, "two", ("blue", "magenta"))
+    assert best_fix([single, pair]) is pair and best_fix([pair, single]) is pair
+    tighter = Fix(np.zeros(3), c / 2, "single", ("red",))
+    assert best_fix([pair, tighter, single]) is tighter
+    broken = Fix(np.zeros(3), np.full((3, 3), np.nan), "single", ("red",))
+    assert best_fix([broken]).method == "none" and best_fix([]).method == "none"
+    assert best_fix([broken, Fix.none(), single]) is single
+    with pytest.raises(ValueError, match="detections"):
+        EKFTracker(RIG, LANDMARKS).global_fix({"green": (100.0, 90.0)}, 0.0)

@@ -376,3 +376,99 @@ def test_overlay_geometry():
     # +x to the right, +y up.
     a, b = view.to_px([[0.0, 0.0], [0.5, 0.5]])
     assert b[0] > a[0] and b[1] < a[1]
+
+
+# --- EKF tracking ---------------------------------------------------------------------------
+TRACK_KEYS = {"track_mean", "track_cov", "track_initialized", "track_position_error",
+              "track_landmarks_accepted", "track_landmarks_rejected", "track_n_accepted",
+              "track_n_rejected", "track_n_heading_accepted", "track_n_heading_rejected",
+              "track_n_reinit"}
+
+
+def _tracking_rollout(seed, steps, p_aim=0.7):
+    """Synthetic features env with tracking; a mix of aimed and random actions (so some
+    steps see no landmark). Returns the infos after each step."""
+    env = make(sensor="synthetic", obs_mode="features", tracking=True)
+    env.action_space.seed(seed)
+    _, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    infos = []
+    for _ in range(steps):
+        a = aim_policy(env, info, rng) if rng.random() < p_aim else env.action_space.sample()
+        _, _, _, _, info = env.step(a)
+        infos.append(info)
+    env.close()
+    return infos
+
+
+def test_tracking_info_starts_nan_and_initialises_from_the_global_fix():
+    env = make(sensor="synthetic", obs_mode="features", tracking=True)
+    # centre of the field facing +y, head straight: no landmark in view -> no track yet
+    _, info = env.reset(seed=0, options={"pose": [0.0, 0.0, math.pi / 2], "pan": 0.0})
+    assert TRACK_KEYS <= set(info)
+    assert info["estimate_method"] == "none" and not info["track_initialized"]
+    assert np.isnan(info["track_mean"]).all() and np.isnan(info["track_cov"]).all()
+    assert math.isnan(info["track_position_error"])
+    # turn the head towards the +x landmarks until one is seen: the track starts there,
+    # equal to that step's global fix
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.array([0.0, 0.0, -1.0], np.float32))
+        if info["estimate_method"] != "none":
+            break
+    assert info["track_initialized"] and info["track_n_reinit"] == 0
+    np.testing.assert_array_equal(info["track_mean"], info["estimate_mean"])
+    np.testing.assert_array_equal(info["track_cov"], info["estimate_cov"])
+    # next step: predicted with odometry and updated with the detections (counted)
+    _, _, _, _, info = env.step(np.array([0.5, 0.0, 0.0], np.float32))
+    assert info["track_n_accepted"] + info["track_n_rejected"] == len(info["detections"]) > 0
+    assert set(info["track_landmarks_accepted"]) <= set(info["detections"])
+    assert info["track_n_heading_accepted"] + info["track_n_heading_rejected"] == 1
+    # a new episode clears the track and its counters
+    _, info = env.reset(seed=1, options={"pose": [0.0, 0.0, math.pi / 2], "pan": 0.0})
+    assert not info["track_initialized"] and info["track_n_accepted"] == 0
+    env.close()
+    # without tracking nothing of it is reported
+    env = make(sensor="synthetic", obs_mode="features")
+    _, info = env.reset(seed=0)
+    assert not TRACK_KEYS & set(info)
+    env.close()
+    with pytest.raises(ValueError, match="odometry_sigma_v"):
+        EnvConfig(odometry_sigma_v=-0.1)
+    with pytest.raises(ValueError, match="tracking"):
+        EnvConfig(tracking="yes")
+
+
+def test_tracking_is_deterministic_and_leaves_the_untracked_env_alone():
+    a, b, c = _tracking_rollout(3, 40), _tracking_rollout(3, 40), _tracking_rollout(4, 40)
+    for ia, ib in zip(a, b):
+        np.testing.assert_array_equal(ia["track_mean"], ib["track_mean"])
+        np.testing.assert_array_equal(ia["track_cov"], ib["track_cov"])
+        assert ia["track_n_accepted"] == ib["track_n_accepted"]
+    assert not np.allclose(a[-1]["track_mean"], c[-1]["track_mean"])
+    # The odometry noise is drawn only when tracking: same seed, same truth and fixes.
+    env = make(sensor="synthetic", obs_mode="features")
+    env.action_space.seed(3)
+    _, info = env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    for ia in a[:10]:
+        act = aim_policy(env, info, rng) if rng.random() < 0.7 else env.action_space.sample()
+        _, _, _, _, info = env.step(act)
+        np.testing.assert_array_equal(info["pose"], ia["pose"])
+    env.close()
+
+
+def test_track_beats_the_per_step_fixes_and_is_always_available():
+    infos = [i for seed in (0, 1) for i in _tracking_rollout(seed, 150)]
+    assert all(i["track_initialized"] for i in infos)
+    no_fix = [i for i in infos if i["estimate_method"] == "none"]
+    assert len(no_fix) >= 10  # the random actions lose the landmarks now and then
+    err_track = np.array([i["track_position_error"] for i in infos])
+    err_fix = np.array([i["position_error"] for i in infos if i["estimate_method"] != "none"])
+    rmse_track, rmse_fix = (math.sqrt(np.mean(e ** 2)) for e in (err_track, err_fix))
+    print(f"position RMSE: track {rmse_track:.3f} m over {len(err_track)} steps "
+          f"({len(no_fix)} without a fix), fixes {rmse_fix:.3f} m over {len(err_fix)}")
+    assert rmse_track <= 0.5 * rmse_fix
+    # and its covariance is honest: position NEES mostly inside the 95 % gate
+    q = position_nees([i["track_mean"] for i in infos], [i["track_cov"] for i in infos],
+                      [i["pose"] for i in infos])
+    assert gate_coverage(q, 2, 0.95) >= 0.85

@@ -47,9 +47,10 @@ def test_synthetic_summary_shape_and_consistency(synthetic_full):
     summary, _ = synthetic_full
     json.dumps(summary, allow_nan=False)
     runs = summary["runs"]
-    assert set(runs) == {"synthetic/single", "synthetic/two"}
+    assert set(runs) == {"synthetic/single", "synthetic/two", "synthetic/ekf"}
     _check_run(runs["synthetic/single"], 2)
     _check_run(runs["synthetic/two"], 3)
+    _check_run(runs["synthetic/ekf"], 3)
     single = runs["synthetic/single"]
     assert single["all"]["steps"] == 2500
     # Exact projections + the noise the estimator assumes: at short range the first-order
@@ -68,11 +69,53 @@ def test_synthetic_summary_shape_and_consistency(synthetic_full):
     assert 0 < runs["synthetic/two"]["all"]["estimates"] < single["all"]["estimates"]
 
 
+def _pos_rmse(stats):
+    return math.hypot(*stats["rmse"][:2])
+
+
+def _check_track_available(est, single):
+    """The EKF has an estimate at every step from its trial's first valid global fix on,
+    wherever the single fix is missing too; returns how many steps it covered that way."""
+    o = est.obs
+    covered = 0
+    for t in np.unique(o.trial):
+        m = np.flatnonzero(o.trial == t)
+        first = m[np.argmax(single.valid[m])]
+        assert single.valid[m].any()
+        assert est.valid[first:m[-1] + 1].all() and not est.valid[m[0]:first].any()
+        covered += int((~single.valid[first:m[-1] + 1]).sum())
+    return covered
+
+
+def test_synthetic_ekf_tracks_at_least_twice_as_well_as_the_single_fixes(synthetic_full):
+    summary, ests = synthetic_full
+    runs = summary["runs"]
+    ekf, single = runs["synthetic/ekf"], runs["synthetic/single"]
+    assert ekf["axes"] == ["x", "y", "theta"] and ekf["sigma_u2"] == 0.9
+    _check_track_available(ests["synthetic/ekf"], ests["synthetic/single"])
+    assert ekf["all"]["estimates"] >= single["all"]["estimates"]
+    for cat in ("all",) + CATEGORIES:
+        a = ekf["all"] if cat == "all" else ekf["categories"][cat]
+        b = single["all"] if cat == "all" else single["categories"][cat]
+        print(f"{cat}: EKF {_pos_rmse(a):.3f} m, single {_pos_rmse(b):.3f} m, EKF median "
+              f"NEES {a['median_nees']:.2f}, in 95 % gate {a['nees_within_95']:.2f}")
+        assert _pos_rmse(a) <= 0.5 * _pos_rmse(b), cat
+    # Consistency of the track's 3-D pose covariance: chi2(3) median 2.37; the first steps
+    # after a far global fix are somewhat overconfident even with the iterated update.
+    a = ekf["all"]
+    assert 1.8 <= a["median_nees"] <= 3.2
+    assert a["nees_within_95"] >= 0.85
+    # the estimates are the tracker's own: its first estimate in a trial is the global fix
+    e = ests["synthetic/ekf"]
+    assert np.all(np.isfinite(e.cov[e.valid])) and np.all(np.isnan(e.mean[~e.valid]))
+
+
 def test_noise_free_synthetic_recovers_the_true_poses():
     cfg = ExperimentConfig(modes=("synthetic",), sigma_u2=0.0, sigma_theta2=0.0,
                            trials_scale=0.5)
     summary, ests = run_experiment(cfg, progress=False, propagation=False)
     json.dumps(summary, allow_nan=False)
+    assert set(ests) == {"synthetic/single", "synthetic/two"}  # no EKF with R = 0
     for name, e in ests.items():
         assert e.valid.sum() > 0.3 * len(e.valid), name
         assert np.max(np.abs(e.err[e.valid])) < 1e-9, name
@@ -163,6 +206,14 @@ def test_rendered_small_run(rendered_small):
     for mode in ("synthetic", "rendered", "rendered_calibrated"):
         _check_run(runs[f"{mode}/single"], 2)
         _check_run(runs[f"{mode}/two"], 3)
+        _check_run(runs[f"{mode}/ekf"], 3)
+        _check_track_available(ests[f"{mode}/ekf"], ests[f"{mode}/single"])
+        ekf, single = runs[f"{mode}/ekf"]["all"], runs[f"{mode}/single"]["all"]
+        assert ekf["estimates"] >= single["estimates"]
+        assert _pos_rmse(ekf) < _pos_rmse(single), mode
+    assert runs["rendered_calibrated/ekf"]["sigma_u2"] == summary["calibrated_sigma_u2"]
+    # the rendered EKF run fuses the single run's detections, not new ones
+    assert ests["rendered/ekf"].obs is ests["rendered/single"].obs
     for m in ("single", "two"):
         pe = runs[f"rendered/{m}"]["pixel_error"]
         assert pe["n"] > 0 and len(pe["mean"]) == 4
@@ -201,12 +252,13 @@ def test_script_help_and_small_run(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert set(summary["runs"]) == {"synthetic/single", "synthetic/two"}
+    assert set(summary["runs"]) == {"synthetic/single", "synthetic/two", "synthetic/ekf"}
     for f in ("fig3_synthetic.png", "fig4_synthetic.png", "fig_propagation_coverage.png",
-              "report.md"):
+              "fig_ekf_synthetic.png", "report.md"):
         assert (tmp_path / f).stat().st_size > 1000
     report = (tmp_path / "report.md").read_text()
     assert "well bounded" in report and "synthetic/single" in report
+    assert "## EKF tracking" in report and "| synthetic/ekf | linear |" in report
     bad = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
                           "nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "modes" in bad.stderr

@@ -1,0 +1,131 @@
+"""The global fix of one observation: every single- and two-landmark estimate, and the choice.
+
+Candidates (two vectorised estimator calls):
+
+* every detected landmark alone, with the measured heading:
+  :func:`localization.single_landmark_pose` (paper eqs. 2-4), method ``"single"``;
+* every pair of detected landmarks: :func:`localization.two_landmark_pose` (eqs. 5-7),
+  method ``"two"``.
+
+**Choice** (:func:`best_fix`). Of the *valid* candidates, the one with the smallest trace of
+its position covariance (the top-left 2x2 block: the estimate's own predicted mean squared
+position error) wins; on a tie a pair beats a single landmark. Choosing by the predicted,
+not the actual, error needs no ground truth and barely biases the chosen estimate's NEES,
+since the covariance depends on the measurements only smoothly. With no valid candidate the
+method is ``"none"`` and mean/cov are NaN.
+
+This is the one implementation of that choice: ``sim.pipeline`` (the environment's per-step
+estimate) and :class:`localization.ekf.EKFTracker` (initialisation and re-initialisation)
+both call :func:`global_fix`.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rig import StereoRig
+from .single import single_landmark_pose
+from .two import two_landmark_pose
+
+METHODS = ("single", "two", "none")
+
+
+@dataclass(frozen=True)
+class Fix:
+    """One global pose estimate.
+
+    Attributes:
+        mean: ``(3,)`` estimated ``[x, y, theta]``, NaN when ``method == "none"``.
+        cov: ``(3, 3)`` its first-order covariance, NaN when ``method == "none"``.
+        method: ``"single"``, ``"two"`` or ``"none"`` (``sim.pipeline`` also labels an EKF
+            track ``"track"``).
+        landmarks: names of the landmarks the estimate used (empty for ``"none"``).
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+    method: str
+    landmarks: tuple[str, ...] = ()
+
+    @property
+    def valid(self) -> bool:
+        return self.method != "none"
+
+    @property
+    def position_sigma(self) -> float:
+        """``sqrt(trace Sigma_p)`` (m): the RMS position error the estimate predicts."""
+        return math.sqrt(self.cov[0, 0] + self.cov[1, 1]) if self.valid else math.nan
+
+    @staticmethod
+    def none() -> "Fix":
+        return Fix(np.full(3, np.nan), np.full((3, 3), np.nan), "none", ())
+
+
+def detection_pixels(det) -> tuple[float, float]:
+    """``(u_l, u_r)`` from a Detection-like object (``.ul``, ``.ur``) or a ``(u_l, u_r)`` pair."""
+    if hasattr(det, "ul") and hasattr(det, "ur"):
+        return float(det.ul), float(det.ur)
+    ul, ur = det
+    return float(ul), float(ur)
+
+
+def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan,
+                   *, sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0) -> list[Fix]:
+    """All valid single-landmark and pair estimates of one observation (in no set order).
+
+    Args:
+        rig: the stereo rig.
+        detections: landmark name -> Detection (``.ul``, ``.ur``) or ``(u_l, u_r)`` pair.
+        landmarks_xy: landmark name -> world position (only x, y are used).
+        heading: measured absolute heading (rad), or None (then no single-landmark fixes).
+        pan: head pan (rad); sigma_u2 (px^2), sigma_theta2 (rad^2), sigma_pan2 (rad^2): the
+            noise the estimators assume.
+
+    Raises ValueError for a detection of a landmark not in ``landmarks_xy``.
+    """
+    names = list(detections)
+    unknown = [n for n in names if n not in landmarks_xy]
+    if unknown:
+        raise ValueError(f"detections: unknown landmark(s) {unknown}; known: "
+                         f"{sorted(landmarks_xy)}")
+    if not names:
+        return []
+    px = np.array([detection_pixels(detections[n]) for n in names])  # (k, 2)
+    xy = np.array([np.asarray(landmarks_xy[n], dtype=float)[:2] for n in names])
+    out = []
+    if heading is not None:
+        single = single_landmark_pose(rig, px[:, 0], px[:, 1], heading, xy, sigma_u2=sigma_u2,
+                                      sigma_theta2=sigma_theta2, pan=pan, sigma_pan2=sigma_pan2)
+        out += [Fix(single.mean[k], single.cov[k], "single", (names[k],))
+                for k in np.flatnonzero(single.valid)]
+    if len(names) >= 2:
+        i, j = np.triu_indices(len(names), k=1)
+        two = two_landmark_pose(rig, px[i, 0], px[i, 1], px[j, 0], px[j, 1], xy[i], xy[j],
+                                sigma_u2=sigma_u2, pan=pan, sigma_pan2=sigma_pan2)
+        out += [Fix(two.mean[k], two.cov[k], "two", (names[i[k]], names[j[k]]))
+                for k in np.flatnonzero(two.valid)]
+    return out
+
+
+def best_fix(candidates) -> Fix:
+    """The candidate with the smallest finite position-covariance trace, pairs winning
+    ties; :meth:`Fix.none` when there is none."""
+    best, best_key = None, None
+    for c in candidates:
+        key = (c.cov[0, 0] + c.cov[1, 1], c.method != "two")
+        if not (c.valid and np.isfinite(key[0])):
+            continue
+        if best_key is None or key < best_key:
+            best, best_key = c, key
+    return Fix.none() if best is None else best
+
+
+def global_fix(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan, *,
+               sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0) -> Fix:
+    """:func:`best_fix` of :func:`fix_candidates` (same arguments)."""
+    return best_fix(fix_candidates(rig, detections, landmarks_xy, heading, pan,
+                                   sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
+                                   sigma_pan2=sigma_pan2))
