@@ -1,7 +1,9 @@
 #!/usr/bin/env python
 """Reproduce the experiment of Bais et al. (Section 3): 25 trials x 100 steps, single- and
 two-landmark localization, in synthetic (exact projections + Gaussian pixel noise) and rendered
-(MuJoCo images -> OpenCV vision) modes. Writes DIR/summary.json, the figures and DIR/report.md.
+(MuJoCo images -> OpenCV vision) modes, plus EKF tracking (<mode>/ekf: odometry + stereo pixels
++ heading, initialised from the global fix). Writes DIR/summary.json, the figures and
+DIR/report.md.
 """
 from __future__ import annotations
 

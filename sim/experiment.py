@@ -735,11 +735,12 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
             if tracking and s2 > 0:
                 add("rendered_calibrated/ekf", obs["rendered", "single"], "ekf", s2)
     if propagation:
-        seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(runs))
+        snapshots = [(n, e) for n, e in ests.items() if e.method != "ekf"]
+        seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(snapshots))
         summary["propagation"] = {}
-        for i, (name, e) in enumerate(list(ests.items())):
-            if name.startswith("rendered/") or e.method == "ekf":
-                continue  # rendered: same inputs as rendered_calibrated; ekf: not a snapshot
+        for i, (name, e) in enumerate(snapshots):
+            if name.startswith("rendered/"):  # same inputs as rendered_calibrated; skip
+                continue
             mode = name.split("/")[0]
             o = obs["synthetic" if mode == "synthetic" else "rendered", e.method]
             summary["propagation"][name] = propagation_coverage(

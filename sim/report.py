@@ -184,7 +184,8 @@ def fig_error_vs_range(summary: dict, path):
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(13, 5))
     for ax, method in zip(axes, ("single", "two")):
-        for i, (run, res) in enumerate(summary["runs"].items()):
+        snapshot_runs = [(r, v) for r, v in summary["runs"].items() if not r.endswith("/ekf")]
+        for i, (run, res) in enumerate(snapshot_runs):  # colours as without the EKF runs
             if not run.endswith("/" + method):
                 continue
             br = res["all"]["by_range"]
@@ -500,7 +501,8 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
                      f"{_fmt(a['rmse'])} | {_fmt(a['median_abs_error'])} |")
     lines += ["", "Units: metres for x, y; radians for θ. Coverage counts |error| ≤ kσ per axis "
               "with the marginal σ of the estimate's own covariance. Range bins use the true "
-              "distance from the pan axis to the landmark used (two-landmark: the farther).", "",
+              "distance from the pan axis to the landmark used (two-landmark: the farther; "
+              "ekf: the landmark the head points at).", "",
               "## Figures", ""]
     for cap, f in figures.items():
         lines += [f"**{cap}**", "", f"![{cap}]({fig_prefix}{f})", ""]
