@@ -8,7 +8,9 @@ import gymnasium as _gym  # noqa: E402
 from .config import LandmarkSpec, SceneConfig, default_landmarks  # noqa: E402
 
 if "StereoSoccer-v0" not in _gym.registry:
-    _gym.register(id="StereoSoccer-v0", entry_point="sim.env:StereoSoccerEnv")
+    # Episode length is gymnasium's TimeLimit (gym.make(..., max_episode_steps=N) overrides).
+    _gym.register(id="StereoSoccer-v0", entry_point="sim.env:StereoSoccerEnv",
+                  max_episode_steps=200)
 
 
 def __getattr__(name):

@@ -50,7 +50,10 @@ class EnvConfig:
         sensor: ``"rendered"`` (MuJoCo images -> vision -> estimators) or ``"synthetic"``
             (exact projection + Gaussian pixel noise, no rendering, ignores occlusion).
         obs_mode: ``"stereo"`` (the images) or ``"features"`` (pixel coordinates + mask).
-        max_episode_steps: the episode is truncated after this many steps.
+        max_episode_steps: the env truncates the episode after this many steps; ``None``
+            (default) leaves it to gymnasium's ``TimeLimit`` wrapper, which
+            ``gym.make("sim:StereoSoccer-v0", max_episode_steps=N)`` adds (N = 200 unless
+            given). Set it only when constructing the class directly.
         visibility_margin_px: synthetic sensor only: how far inside the image border (px)
             a landmark's exact projection must be to count as seen.
         tracking: also run the EKF tracker (:class:`localization.ekf.EKFTracker`) and
@@ -70,7 +73,7 @@ class EnvConfig:
     pixel_var: float = 0.9
     sensor: str = "rendered"
     obs_mode: str = "stereo"
-    max_episode_steps: int = 200
+    max_episode_steps: int | None = None
     visibility_margin_px: float = 2.0
     tracking: bool = False
     odometry_sigma_v: float = 0.02
@@ -94,7 +97,8 @@ class EnvConfig:
             raise ValueError(f"sensor must be one of {SENSORS}, got {self.sensor!r}")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
-        if not (isinstance(self.max_episode_steps, (int, np.integer))
+        if self.max_episode_steps is not None and not (
+                isinstance(self.max_episode_steps, (int, np.integer))
                 and self.max_episode_steps >= 2):
             raise ValueError(f"max_episode_steps must be an integer >= 2, got "
                              f"{self.max_episode_steps!r}")
@@ -137,7 +141,8 @@ class StereoSoccerEnv(gym.Env):
                             ``reset(options={"pose": [x, y, theta], "pan": phi})`` sets it
                             (either key alone; clipped to the field and pan limits).
     Episode end             terminated when the task says so (never for the default
-                            task); truncated after ``max_episode_steps`` steps.
+                            task); truncated after 200 steps (``gym.make(...,
+                            max_episode_steps=N)``: gymnasium's ``TimeLimit``).
     Arguments               ``render_mode`` (None or ``"rgb_array"``), ``config``
                             (:class:`EnvConfig`), ``task`` (:class:`sim.tasks.Task`), and
                             any :class:`EnvConfig` field as a keyword (overrides
@@ -306,7 +311,8 @@ class StereoSoccerEnv(gym.Env):
             info[f"reward_{name}"] = float(value)
         reward = float(sum(terms.values()))
         terminated = bool(self.task.terminated(self._state, self._fix))
-        truncated = self._steps >= self.config.max_episode_steps
+        limit = self.config.max_episode_steps
+        truncated = limit is not None and self._steps >= limit
         return obs, reward, terminated, truncated, info
 
     def _odometry(self, before, after):
