@@ -173,18 +173,29 @@ def bench_batch(scene, n_batch, n_loop, repeats, rng):
             "batch_over_loop": batch_rate / loop_rate}
 
 
-def bench_vector(n, repeats):
-    single = bench_env("rendered", n, repeats)
+def bench_vector(n, repeats, seed=0):
+    """An async vector env of 2 against 1 env (rendered), timed in alternating blocks."""
+    single = gym.make("sim:StereoSoccer-v0", sensor="rendered")
     # "spawn": this process already holds a GL context, which forked workers must not inherit.
     envs = gym.make_vec("sim:StereoSoccer-v0", num_envs=2, vectorization_mode="async",
                         vector_kwargs={"context": "spawn"}, sensor="rendered")
-    envs.reset(seed=0)
-    rng = np.random.default_rng(1)
-    acts = rng.uniform(-1, 1, size=(64, 2, 3)).astype(np.float32)
-    it = iter(range(10**12))
-    vec = rate(lambda: envs.step(acts[next(it) % len(acts)]), n, repeats) * 2
+    single.reset(seed=seed)
+    envs.reset(seed=seed)
+    acts = np.random.default_rng(seed).uniform(-1, 1, size=(n, 2, 3)).astype(np.float32)
+
+    def one():
+        for a in acts:  # resets like the vector env's autoreset
+            if any(single.step(a[0])[2:4]):
+                single.reset()
+
+    def two():
+        for a in acts:
+            envs.step(a)
+
+    (r1, r2), (_, speedup) = interleaved([one, two], 1, repeats)
     envs.close()
-    return {"vector_env_steps_per_s": vec, "vector_env_speedup": vec / single}
+    single.close()
+    return {"vector_env_steps_per_s": 2 * n * r2, "vector_env_speedup": 2 * speedup}
 
 
 def rss_mb():
@@ -246,7 +257,7 @@ def main(argv=None):
             elif stage == "batch estimation":
                 res.update(bench_batch(scene, 10**5 if q else 10**6, 200 if q else 1000, reps, rng))
             elif stage == "vector env":
-                res.update(bench_vector(n, reps))
+                res.update(bench_vector(n, reps, args.seed))
             elif stage == "memory":
                 res["rss_growth_mb"] = bench_rss(1000 if q else 5000, args.seed)
                 res["rss_steps"] = 1000 if q else 5000
