@@ -53,8 +53,10 @@ def visible_landmarks(rig: StereoRig, x, landmarks_world, pan=0.0, margin=0.0):
 
 
 def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
-                         sigma_u2=DEFAULT_SIGMA_U2):
-    """Predicted EKF posterior ``P+ (3, 3)`` after fusing every landmark visible at ``pan``.
+                         sigma_u2=DEFAULT_SIGMA_U2, margin=0.0):
+    """Predicted EKF posterior ``P+ (3, 3)`` after fusing every landmark visible at ``pan``
+    (at least ``margin`` px inside the image border: a blob the border cuts is dropped
+    by the vision, so the margin should cover a landmark's image radius).
 
     The covariance of an EKF update does not depend on the measured values, so this is
     exact for the linearised filter: sequential Joseph updates with ``H`` of
@@ -65,14 +67,14 @@ def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
     if P_post.shape != (3, 3):
         raise ValueError(f"P must have shape (3, 3), got {P_post.shape}")
     R = sigma_u2 * np.eye(2)
-    for lm in lms[visible_landmarks(rig, x, lms, pan)]:
+    for lm in lms[visible_landmarks(rig, x, lms, pan, margin)]:
         _, H = stereo_h(x, rig, lm, pan)
         P_post, _, _ = covariance_update(P_post, H, R)
     return P_post
 
 
 def pan_scores(x, P, rig: StereoRig, landmarks_world, candidates, *,
-               sigma_u2=DEFAULT_SIGMA_U2, criterion="trace"):
+               sigma_u2=DEFAULT_SIGMA_U2, criterion="trace", margin=0.0):
     """``(k,)`` score of each candidate pan: ``trace`` or ``det`` of the position block
     ``P+[:2, :2]`` of :func:`posterior_covariance` (smaller is better)."""
     if criterion not in ("trace", "det"):
@@ -81,12 +83,12 @@ def pan_scores(x, P, rig: StereoRig, landmarks_world, candidates, *,
     if cands.ndim != 1 or cands.size == 0 or not np.all(np.isfinite(cands)):
         raise ValueError("candidates must be a non-empty 1-D array of finite pan angles")
     score = np.trace if criterion == "trace" else np.linalg.det
-    return np.array([score(posterior_covariance(x, P, rig, landmarks_world, c,
-                                                sigma_u2=sigma_u2)[:2, :2]) for c in cands])
+    return np.array([score(posterior_covariance(x, P, rig, landmarks_world, c, sigma_u2=sigma_u2,
+                                                margin=margin)[:2, :2]) for c in cands])
 
 
 def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, candidates=None,
-             *, sigma_u2=DEFAULT_SIGMA_U2, criterion="trace"):
+             *, sigma_u2=DEFAULT_SIGMA_U2, criterion="trace", margin=0.0):
     """The pan angle (rad) that most reduces the predicted position covariance.
 
     Args:
@@ -97,6 +99,7 @@ def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, can
         pan_limits: ``(lo, hi)`` or a scalar half-range (rad); candidates are clipped to it.
         candidates: ``(k,)`` pan angles; default 61 evenly spaced over the limits.
         criterion: ``"trace"`` or ``"det"`` of the posterior position block.
+        margin: pixels a landmark's projection must keep from the image border to count.
     """
     lo, hi = _pan_limits(pan_limits)
     current_pan = float(current_pan)
@@ -105,7 +108,7 @@ def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, can
     cands = np.linspace(lo, hi, 61) if candidates is None else np.asarray(candidates, float)
     cands = np.clip(np.append(np.atleast_1d(cands), current_pan), lo, hi)
     scores = pan_scores(x, P, rig, landmarks_world, cands, sigma_u2=sigma_u2,
-                        criterion=criterion)
+                        criterion=criterion, margin=margin)
     best = scores.min()
     ties = np.flatnonzero(scores <= best + 1e-12 * abs(best))
     return float(cands[ties[np.argmin(np.abs(cands[ties] - current_pan))]])

@@ -25,7 +25,10 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=300, help="env steps to record (default 300)")
     ap.add_argument("--seed", type=int, default=0, help="env and policy seed (default 0)")
     ap.add_argument("--policy", default="track", choices=POLICIES,
-                    help="what drives the robot (default: track = wander + head tracking)")
+                    help="what drives the robot (default: track = wander, head on the nearest "
+                         "landmark; active = wander, head where the EKF track gains most)")
+    ap.add_argument("--tracking", action="store_true",
+                    help="run the EKF tracker and draw its track (implied by --policy active)")
     ap.add_argument("--trial", type=int, default=0,
                     help="which of the paper's trials a trajectory policy follows")
     ap.add_argument("--fps", type=float, default=None, help="frames per second "
@@ -36,6 +39,7 @@ def main(argv=None):
         ap.error("--steps must be >= 1")
 
     env = gym.make("sim:StereoSoccer-v0", render_mode="rgb_array", sensor=args.sensor,
+                   tracking=args.tracking or args.policy == "active",
                    max_episode_steps=max(args.steps, 2))
     try:
         policy = make_policy(args.policy, seed=args.seed, trial=args.trial)

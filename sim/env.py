@@ -391,16 +391,20 @@ class StereoSoccerEnv(gym.Env):
         sc = self.config.scene
         view = overlay.TopdownView.fit(sc.field_length, sc.field_width, self._landmark_xy,
                                        left.shape[0])
+        track = self.pipeline.track if self.config.tracking else None
         top = overlay.draw_topdown(view, sc.field_length, sc.field_width,
                                    scene.landmarks.values(), st.pose, st.pan, self.rig,
-                                   fix.mean, fix.cov)
+                                   fix.mean, fix.cov,
+                                   track_mean=None if track is None else track.mean,
+                                   track_cov=None if track is None else track.cov)
         colors = {n: lm.rgba for n, lm in scene.landmarks.items()}
         true_uv = scene.true_pixels(st.pose, st.pan)
         dets = self._reading.detections
         panels = [top, overlay.draw_detections(left, dets, colors, "left", true_uv),
                   overlay.draw_detections(right, dets, colors, "right", true_uv)]
-        text = overlay.status_line(self._steps, fix.method, _position_error(fix, st),
-                                   fix.position_sigma)
+        text = overlay.status_line(
+            self._steps, fix.method, _position_error(fix, st), fix.position_sigma,
+            *(() if track is None else (_position_error(track, st), track.position_sigma)))
         return overlay.compose_frame(panels, text)
 
     def close(self):

@@ -19,6 +19,7 @@ LINE_WHITE = (235, 235, 235)
 TRUE_COLOR = (255, 255, 255)
 ESTIMATE_COLOR = (255, 160, 0)
 FOV_COLOR = (200, 200, 90)
+TRACK_COLOR = (90, 200, 255)
 TEXT_BAR_HEIGHT = 22
 
 
@@ -73,7 +74,7 @@ def ellipse_points(mean_xy, cov_xy, k: float = 2.0, n: int = 48) -> np.ndarray:
 
 def draw_topdown(view: TopdownView, field_length: float, field_width: float, landmarks,
                  pose, pan: float, rig, estimate_mean=None, estimate_cov=None,
-                 fov_length: float = 1.5) -> np.ndarray:
+                 fov_length: float = 1.5, track_mean=None, track_cov=None) -> np.ndarray:
     """The field seen from above.
 
     Args:
@@ -82,6 +83,8 @@ def draw_topdown(view: TopdownView, field_length: float, field_width: float, lan
         pose: true ``[x, y, theta]``; pan: head pan (rad); rig: the StereoRig (for x_c and
             the field of view).
         estimate_mean, estimate_cov: ``(3,)`` and ``(3, 3)``; skipped when None or NaN.
+            Drawn as a cross with its 2-sigma ellipse.
+        track_mean, track_cov: an EKF track, the same way, as a circle (another colour).
         fov_length: how far (m) to draw the field-of-view wedge.
 
     Returns: ``uint8 (view.height, view.width, 3)``.
@@ -108,13 +111,20 @@ def draw_topdown(view: TopdownView, field_length: float, field_width: float, lan
     cv2.circle(img, c, r_robot, TRUE_COLOR, 1, cv2.LINE_AA)
     cv2.line(img, c, tuple(view.to_px([x + 0.1 * math.cos(th), y + 0.1 * math.sin(th)])),
              TRUE_COLOR, 1, cv2.LINE_AA)
-    if estimate_mean is not None and np.all(np.isfinite(estimate_mean)):
-        m = np.asarray(estimate_mean, dtype=float)
-        cv2.drawMarker(img, tuple(view.to_px(m[:2])), ESTIMATE_COLOR, cv2.MARKER_CROSS, 9, 1)
-        if estimate_cov is not None and np.all(np.isfinite(estimate_cov)):
-            pts = view.to_px(ellipse_points(m[:2], np.asarray(estimate_cov)[:2, :2]))
-            cv2.polylines(img, [pts], True, ESTIMATE_COLOR, 1, cv2.LINE_AA)
+    _draw_gaussian(img, view, estimate_mean, estimate_cov, ESTIMATE_COLOR, cv2.MARKER_CROSS)
+    _draw_gaussian(img, view, track_mean, track_cov, TRACK_COLOR, cv2.MARKER_DIAMOND)
     return img
+
+
+def _draw_gaussian(img, view, mean, cov, color, marker) -> None:
+    """A position estimate: a marker at the mean and its 2-sigma ellipse (NaN: nothing)."""
+    if mean is None or not np.all(np.isfinite(mean)):
+        return
+    m = np.asarray(mean, dtype=float)
+    cv2.drawMarker(img, tuple(view.to_px(m[:2])), color, marker, 9, 1)
+    if cov is not None and np.all(np.isfinite(cov)):
+        pts = view.to_px(ellipse_points(m[:2], np.asarray(cov)[:2, :2]))
+        cv2.polylines(img, [pts], True, color, 1, cv2.LINE_AA)
 
 
 def draw_detections(image, detections, colors, side: str, true_uv=None) -> np.ndarray:
@@ -142,11 +152,16 @@ def draw_detections(image, detections, colors, side: str, true_uv=None) -> np.nd
     return out
 
 
-def status_line(step: int, method: str, error: float, sigma: float) -> str:
-    """``"step 12  method two  error 0.043 m  sigma 0.051 m"`` (``-`` for NaN)."""
+def status_line(step: int, method: str, error: float, sigma: float,
+                track_error: float | None = None, track_sigma: float | None = None) -> str:
+    """``"step 12  method two  error 0.043 m  sigma 0.051 m"`` (``-`` for NaN), and
+    ``"  track 0.012 m  sigma 0.015 m"`` when a track is given."""
     def fmt(v):
         return "-" if not math.isfinite(v) else f"{v:.3f} m"
-    return f"step {step}  method {method}  error {fmt(error)}  sigma {fmt(sigma)}"
+    text = f"step {step}  method {method}  error {fmt(error)}  sigma {fmt(sigma)}"
+    if track_error is not None:
+        text += f"  |  track {fmt(track_error)}  sigma {fmt(track_sigma)}"
+    return text
 
 
 def compose_frame(panels, text: str = "") -> np.ndarray:

@@ -17,11 +17,11 @@ import math
 import numpy as np
 
 from localization import angle_residual, wrap_angle
-from localization.active import nearest_landmark_pan
+from localization.active import best_pan, nearest_landmark_pan
 
 from .trajectories import CATEGORIES, paper_trials
 
-POLICIES = ("random", "track") + CATEGORIES
+POLICIES = ("random", "track", "active") + CATEGORIES
 
 
 def _env_parts(env):
@@ -61,6 +61,32 @@ class PanTracker:
         target = nearest_landmark_pan(self._last, self.rig, self.landmarks, self.robot.pan_limit)
         step = self.robot.max_pan_rate * self.dt
         return float(np.clip((target - pan) / step, -1.0, 1.0))
+
+
+class ActivePanTracker(PanTracker):
+    """Turn the head toward the pan that most reduces the EKF track's predicted position
+    covariance (:func:`localization.active.best_pan`); needs an env made with
+    ``tracking=True``. Until the track exists it behaves as :class:`PanTracker`."""
+
+    def reset(self, env):
+        super().reset(env)
+        if not env.unwrapped.config.tracking:
+            raise ValueError("ActivePanTracker needs the env's EKF track: make the env with "
+                             "tracking=True")
+        self.sigma_u2 = env.unwrapped.config.pixel_var
+        # The vision drops blobs cut by the border: keep a landmark's image radius at
+        # 0.5 m (and 2 px) clear of it for the landmark to count.
+        r = max(lm.radius for lm in env.unwrapped.config.scene.landmarks)
+        self.margin = self.rig.f * r / 0.5 + 2.0
+
+    def __call__(self, info) -> float:
+        mean, cov = np.asarray(info["track_mean"]), np.asarray(info["track_cov"])
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+            return super().__call__(info)
+        pan = float(info["pan"])
+        target = best_pan(mean, cov, self.rig, self.landmarks, pan, self.robot.pan_limit,
+                          sigma_u2=self.sigma_u2, margin=self.margin)
+        return float(np.clip((target - pan) / (self.robot.max_pan_rate * self.dt), -1.0, 1.0))
 
 
 class RandomPolicy:
@@ -126,21 +152,34 @@ class WaypointPolicy:
 
 
 class TrackingWander:
-    """Drive a slow, seeded random walk while the head tracks the nearest landmark."""
+    """Drive a slow, seeded random walk that turns back toward the field centre near the
+    boundary (steered from the true pose, like the trajectory policies), while the head
+    tracks the nearest landmark (``active=False``) or points where the EKF track gains
+    most (``active=True``)."""
 
-    def __init__(self, seed: int | None = 0):
+    def __init__(self, seed: int | None = 0, active: bool = False, wall_distance: float = 0.3):
         self.seed = seed
-        self.pan = PanTracker()
+        self.wall_distance = float(wall_distance)
+        self.pan = ActivePanTracker() if active else PanTracker()
 
     def reset(self, env):
         self._rng = np.random.default_rng(self.seed)
         self._vw = np.zeros(2)
+        self.robot, _, _, self.dt = _env_parts(env)
         self.pan.reset(env)
 
     def __call__(self, obs, info):
-        # A smoothed random command: an Ornstein-Uhlenbeck-like drift around slow forward motion.
+        # A smoothed random command around slow forward motion.
         self._vw = 0.9 * self._vw + 0.1 * self._rng.uniform([-0.2, -1.0], [1.0, 1.0])
-        return np.array([self._vw[0], self._vw[1], self.pan(info)], dtype=np.float32)
+        v, w = self._vw
+        x, y, th = np.asarray(info["pose"], dtype=float)
+        (x_lo, x_hi), (y_lo, y_hi) = self.robot.bounds - [[-self.wall_distance,
+                                                            self.wall_distance]]
+        if not (x_lo < x < x_hi and y_lo < y < y_hi):
+            err = float(angle_residual(math.atan2(-y, -x), th))  # head for the centre
+            w = float(np.clip(err / (self.robot.max_turn_rate * self.dt), -1, 1))
+            v = 0.5 * max(0.0, math.cos(err))
+        return np.array([v, w, self.pan(info)], dtype=np.float32)
 
 
 def make_policy(name: str, *, seed: int | None = 0, trial: int = 0):
@@ -150,6 +189,8 @@ def make_policy(name: str, *, seed: int | None = 0, trial: int = 0):
         return RandomPolicy(seed)
     if name == "track":
         return TrackingWander(seed)
+    if name == "active":
+        return TrackingWander(seed, active=True)
     if name in CATEGORIES:
         trials = [t for t in paper_trials() if t.category == name]
         return WaypointPolicy(trials[trial % len(trials)].poses)

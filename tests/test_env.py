@@ -225,6 +225,7 @@ def test_pipeline_choice_and_none():
 def test_reward_is_sum_of_terms_and_custom_task():
     env = make(sensor="synthetic", obs_mode="features")
     obs, info = env.reset(seed=4)
+    env.action_space.seed(4)  # the action space has its own generator
     rng = np.random.default_rng(4)
     methods = set()
     for _ in range(150):

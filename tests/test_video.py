@@ -108,3 +108,41 @@ def test_script_help_and_run(tmp_path):
                         "--steps", "5", "--policy", "rect"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert len(read_frames(tmp_path / "v.mp4")) == 6
+
+
+def _track_rmse(policy_name, seed, steps=300):
+    env = gym.make("sim:StereoSoccer-v0", tracking=True, sensor="synthetic", obs_mode="features",
+                   max_episode_steps=steps + 1)
+    policy = make_policy(policy_name, seed=seed)
+    obs, info = env.reset(seed=seed)
+    policy.reset(env)
+    err = []
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(policy(obs, info))
+        err.append(info["track_position_error"])
+    env.close()
+    return float(np.sqrt(np.nanmean(np.square(err))))
+
+
+def test_active_pan_beats_nearest_landmark_pan_for_the_track():
+    # Same drive (same seed), only the head differs: best_pan on the EKF track vs nearest.
+    active = [_track_rmse("active", s) for s in (0, 1)]
+    nearest = [_track_rmse("track", s) for s in (0, 1)]
+    assert np.mean(active) < np.mean(nearest), (active, nearest)
+
+
+def test_active_policy_needs_tracking(env):
+    with pytest.raises(ValueError, match="tracking=True"):
+        make_policy("active").reset(env)
+
+
+def test_frame_shows_the_track(tmp_path):
+    from sim.overlay import TRACK_COLOR
+    env = gym.make("sim:StereoSoccer-v0", render_mode="rgb_array", tracking=True,
+                   sensor="synthetic", obs_mode="features")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.zeros(3, np.float32))
+    frame = env.render()
+    env.close()
+    assert np.all(frame == np.array(TRACK_COLOR, np.uint8), axis=-1).sum() > 5
