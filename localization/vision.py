@@ -240,7 +240,7 @@ class Palette:
         """Class image ``(H, W)`` uint8 of an RGB uint8 image ``(H, W, 3)`` (any strides)."""
         shift = 8 - self.bits
         q = image >> shift if shift else image
-        idx = q[..., 0].astype(np.intp)
+        idx = q[..., 0].astype(np.int32)  # <= 24 bits; half the traffic of intp
         idx <<= self.bits
         idx |= q[..., 1]
         idx <<= self.bits
@@ -326,9 +326,10 @@ def _coarse_rois(image, palette):
     coarse = cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s),
                         interpolation=cv2.INTER_NEAREST)
     cls = palette.classify(coarse)
-    ys, xs = np.nonzero(cls)  # few pixels: landmarks are small
-    if ys.size == 0:
+    pts = cv2.findNonZero(cls)  # few pixels (landmarks are small): ~30x faster than np.nonzero
+    if pts is None:
         return {}
+    xs, ys = pts.reshape(-1, 2).T  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
     vals = cls[ys, xs]
     rois = {}
     for k1 in np.unique(vals):
