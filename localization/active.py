@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .ekf import DEFAULT_SIGMA_U2, covariance_update, stereo_h
+from .ekf import DEFAULT_SIGMA_U2, _finite_state, covariance_update, stereo_h
 from .geometry import world_to_robot
 from .rig import StereoRig
 
@@ -63,9 +63,8 @@ def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
     :func:`~localization.ekf.stereo_h` at ``x`` and ``R = sigma_u2 I_2``.
     """
     lms = _landmark_array(landmarks_world)
-    P_post = np.asarray(P, dtype=float).copy()
-    if P_post.shape != (3, 3):
-        raise ValueError(f"P must have shape (3, 3), got {P_post.shape}")
+    x, P_post = _finite_state(x, P)  # a NaN track would score every pan NaN
+    P_post = P_post.copy()
     R = sigma_u2 * np.eye(2)
     for lm in lms[visible_landmarks(rig, x, lms, pan, margin)]:
         _, H = stereo_h(x, rig, lm, pan)

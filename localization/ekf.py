@@ -87,6 +87,8 @@ def _sinc_and_derivative(a):
 def _odometry(u):
     """``(vx, vy, omega, n)`` from ``u (2,) = [v, omega]`` or ``u (3,) = [v_x, v_y, omega]``."""
     u = np.asarray(u, dtype=float)
+    if not np.all(np.isfinite(u)):
+        raise ValueError(f"u must be finite, got {u.tolist()}")  # else a NaN state, later
     if u.shape == (2,):
         return float(u[0]), 0.0, float(u[1]), 2
     if u.shape == (3,):
@@ -384,6 +386,10 @@ class EKFTracker:
         for name, val in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2)):
             if not (math.isfinite(val) and val > 0):
                 raise ValueError(f"{name} must be a finite variance > 0, got {val}")
+        for name, val in (("sigma_v", sigma_v), ("sigma_omega", sigma_omega),
+                          ("floor_rate", floor_rate)):  # else only the first predict() says so
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {val}")
         if not (isinstance(reinit_after, (int, np.integer)) and reinit_after >= 1):
             raise ValueError(f"reinit_after must be an integer >= 1, got {reinit_after!r}")
         self.rig = rig

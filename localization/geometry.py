@@ -28,13 +28,24 @@ def pose_residual(a, b):
     return r
 
 
+def _frame_args(pose, points, name):
+    """``pose (..., 3)`` and ``points (..., 2 or 3)`` as float arrays; ValueError naming the
+    argument otherwise (any other trailing size would silently be read as planar)."""
+    pose = np.asarray(pose, dtype=float)
+    p = np.asarray(points, dtype=float)
+    if pose.shape[-1:] != (3,):
+        raise ValueError(f"pose must have shape (..., 3) [x, y, theta], got {pose.shape}")
+    if p.shape[-1:] not in ((2,), (3,)):
+        raise ValueError(f"{name} must have shape (..., 2) or (..., 3), got {p.shape}")
+    return pose, p
+
+
 def world_to_robot(pose, points_world):
     """Express world points ``(..., 2 or 3)`` in the robot frame of ``pose (..., 3)``.
 
     z (if given) is unchanged: the robot frame's origin is on the ground.
     """
-    pose = np.asarray(pose, dtype=float)
-    p = np.asarray(points_world, dtype=float)
+    pose, p = _frame_args(pose, points_world, "points_world")
     dx = p[..., 0] - pose[..., 0]
     dy = p[..., 1] - pose[..., 1]
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
@@ -47,8 +58,7 @@ def world_to_robot(pose, points_world):
 
 def robot_to_world(pose, points_robot):
     """Inverse of :func:`world_to_robot`."""
-    pose = np.asarray(pose, dtype=float)
-    p = np.asarray(points_robot, dtype=float)
+    pose, p = _frame_args(pose, points_robot, "points_robot")
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     x = pose[..., 0] + c * p[..., 0] - s * p[..., 1]
     y = pose[..., 1] + s * p[..., 0] + c * p[..., 1]

@@ -8,6 +8,8 @@ with a NaN (invalid) estimate or a singular covariance give NaN and are left out
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.stats import chi2
 
@@ -73,6 +75,7 @@ def nis(measured, predicted, S, angle_dims=()):
 def chi2_gate(dof, prob=0.95):
     """The chi-square gate: ``chi2.ppf(prob, dof)`` (7.81 for dof 3, prob 0.95)."""
     _check_prob(prob)
+    _check_dof(dof)
     return float(chi2.ppf(prob, dof))
 
 
@@ -80,6 +83,7 @@ def average_nees_band(n_runs, dof, prob=0.95):
     """Two-sided ``prob`` band ``(lo, hi)`` of the average NEES over ``n_runs`` independent runs
     of a consistent ``dof``-dimensional estimator: ``chi2.ppf([(1-p)/2, (1+p)/2], N dof) / N``."""
     _check_prob(prob)
+    _check_dof(dof)
     if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
         raise ValueError(f"n_runs must be a positive integer, got {n_runs!r}")
     q = chi2.ppf([(1 - prob) / 2, (1 + prob) / 2], n_runs * dof) / n_runs
@@ -100,8 +104,9 @@ def sigma_coverage(estimate, truth, k=1.0):
     deviations (68.3 % for k = 1 and 95.4 % for k = 2 if consistent and Gaussian)."""
     if not k > 0:
         raise ValueError(f"k must be > 0, got {k}")
-    r = _residual(estimate.mean, truth, angle_dims=(2,)).reshape(-1, 3)
-    sd = np.sqrt(np.diagonal(estimate.cov, axis1=-2, axis2=-1)).reshape(-1, 3)
+    r = _residual(estimate.mean, truth, angle_dims=(2,))
+    sd = np.sqrt(np.diagonal(estimate.cov, axis1=-2, axis2=-1))
+    r, sd = (a.reshape(-1, 3) for a in np.broadcast_arrays(r, sd))  # truth may add batch axes
     ok = np.isfinite(r).all(axis=1) & np.isfinite(sd).all(axis=1)
     if not ok.any():
         return np.full(3, np.nan)
@@ -111,3 +116,10 @@ def sigma_coverage(estimate, truth, k=1.0):
 def _check_prob(prob):
     if not 0.0 < prob < 1.0:
         raise ValueError(f"prob must be in (0, 1), got {prob}")
+
+
+def _check_dof(dof):
+    # chi2.ppf returns NaN (no error) for dof <= 0: a gate of NaN rejects everything silently.
+    if not (isinstance(dof, (int, float, np.integer, np.floating)) and math.isfinite(dof)
+            and dof > 0):
+        raise ValueError(f"dof must be a finite number > 0, got {dof!r}")

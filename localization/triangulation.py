@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .estimate import check_rig, finite_array
+from .estimate import batch_shape, check_rig, finite_array
 from .rig import StereoRig
 
 
@@ -74,6 +74,7 @@ def triangulate(rig: StereoRig, ul, ur, vr=None, pan=0.0) -> np.ndarray:
     ul, ur = finite_array("ul", ul), finite_array("ur", ur)
     pan = finite_array("pan", pan)
     vr = np.nan if vr is None else finite_array("vr", vr)
+    batch_shape(ul=ul, ur=ur, vr=vr, pan=pan)  # ValueError naming the shapes
     d = ul - ur
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(d > rig.min_disparity, rig.baseline / d, np.nan)
@@ -90,6 +91,7 @@ def triangulation_jacobian(rig: StereoRig, ul, ur, pan=0.0) -> np.ndarray:
     check_rig(rig)
     ul, ur = finite_array("ul", ul), finite_array("ur", ur)
     pan = finite_array("pan", pan)
+    batch_shape(ul=ul, ur=ur, pan=pan)
     t = triangulate_planar(rig, ul, ur, pan)
     J = np.stack(np.broadcast_arrays(t.dX_dul, t.dX_dur, -t.Y, t.dY_dul, t.dY_dur, t.X - rig.xc),
                  axis=-1)

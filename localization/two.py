@@ -107,7 +107,9 @@ def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, si
         x, y, theta, valid, J = _circle_terms(rig, a, l1, l2, with_jacobian=True)
         var = np.stack(np.broadcast_arrays(*([a["sigma_u2"]] * 4), a["sigma_pan2"]), axis=-1)
         cov = (J * var[..., None, :]) @ np.swapaxes(J, -1, -2)
-    mean = np.stack(np.broadcast_arrays(x, y, theta), axis=-1)
+    # The variances may carry batch axes that the observations lack: broadcast to ``shape``.
+    mean = np.broadcast_to(np.stack(np.broadcast_arrays(x, y, theta), axis=-1),
+                           shape + (3,)).copy()
     cov = np.broadcast_to(cov, shape + (3, 3)).copy()
     valid = np.broadcast_to(valid, shape).copy()
     invalid_to_nan(mean, cov, valid)

@@ -116,3 +116,8 @@ def test_bad_input_raises_value_error():
         pan_scores(X0, P0, RIG, lms, [])
     with pytest.raises(ValueError, match="current_pan"):
         best_pan(X0, P0, RIG, lms, math.nan, LIMITS)
+    # A NaN track used to score every pan NaN and fail in argmin; a (2,) pose with an IndexError.
+    with pytest.raises(ValueError, match="finite"):
+        best_pan(X0, np.full((3, 3), np.nan), RIG, lms, 0.0, LIMITS)
+    with pytest.raises(ValueError, match="x must have shape"):
+        best_pan(np.zeros(2), P0, RIG, lms, 0.0, LIMITS)

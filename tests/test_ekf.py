@@ -197,6 +197,13 @@ def test_bad_input_raises_value_error():
         predict(np.zeros(3), np.eye(3), (1, 0), 0.1, np.eye(2))
     with pytest.raises(ValueError, match="sigma_v"):
         odometry_Q(np.zeros(3), (1, 0), 0.1, -1.0, 0.1)
+    # NaN odometry used to give a NaN state that only the next update complained about.
+    with pytest.raises(ValueError, match="u must be finite"):
+        motion_model(np.zeros(3), (np.nan, 0.1), 0.1)
+    # Bad odometry noise used to pass the constructor and fail at the first predict().
+    for kw in (dict(sigma_v=-0.01), dict(sigma_omega=math.nan), dict(floor_rate=-1.0)):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            EKFTracker(RIG, LANDMARKS, **kw)
     tr = EKFTracker(RIG, LANDMARKS)
     with pytest.raises(ValueError, match="not initialised"):
         tr.predict((0.1, 0.0), 0.1)
@@ -205,6 +212,9 @@ def test_bad_input_raises_value_error():
     tr.initialize(mean=np.zeros(3), cov=np.eye(3))
     with pytest.raises(ValueError, match="unknown landmark"):
         tr.update_landmark("green", 100.0, 90.0)
+    with pytest.raises(ValueError, match="u must be finite"):
+        tr.predict((0.1, math.inf), 0.1)
+    assert np.all(np.isfinite(tr.x))  # the failed predict left the track alone
 
 
 # --- synthetic driving ---------------------------------------------------------------------

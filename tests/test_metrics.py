@@ -93,7 +93,19 @@ def test_invalid_or_singular_entries_give_nan_and_are_skipped():
     (lambda: mahalanobis2(np.zeros(3), np.eye(2)), "cov"),
     (lambda: sigma_coverage(PoseEstimate(np.zeros(3), np.eye(3), np.array(True)), np.zeros(3), k=0),
      "k"),
+    # chi2.ppf gives NaN for dof <= 0: a NaN gate would reject everything without a word.
+    (lambda: chi2_gate(0), "dof"), (lambda: chi2_gate(-1, 0.9), "dof"),
+    (lambda: average_nees_band(10, 0), "dof"), (lambda: gate_coverage([1.0, 2.0], 0), "dof"),
 ])
 def test_bad_arguments_raise(call, name):
     with pytest.raises(ValueError, match=name):
         call()
+
+
+def test_sigma_coverage_broadcasts_one_estimate_against_many_truths():
+    est = PoseEstimate(np.zeros(3), np.diag([1.0, 4.0, 0.01]), np.array(True))
+    truth = np.array([[0.5, 1.0, 0.05], [1.5, 1.0, 0.05], [0.5, 3.0, 0.2], [0.0, 0.0, np.pi]])
+    # |error| <= 1 sigma per axis (sigma 1, 2, 0.1): x 3 of 4, y 3 of 4, theta 2 of 4.
+    np.testing.assert_allclose(sigma_coverage(est, truth), [0.75, 0.75, 0.5])
+    many = PoseEstimate(np.zeros((4, 3)), np.broadcast_to(est.cov, (4, 3, 3)), np.ones(4, bool))
+    np.testing.assert_allclose(sigma_coverage(est, truth), sigma_coverage(many, truth))

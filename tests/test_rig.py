@@ -45,3 +45,15 @@ def test_bad_rig_raises(kw):
     args.update(kw)
     with pytest.raises(ValueError, match=next(iter(kw))):
         StereoRig(**args)
+
+
+def test_frame_helpers_reject_other_trailing_sizes():
+    # A (..., 4) array used to be read silently as planar points (its z and w dropped).
+    pose = np.array([1.0, 2.0, 0.3])
+    for fn, name in ((world_to_robot, "points_world"), (robot_to_world, "points_robot")):
+        with pytest.raises(ValueError, match=name):
+            fn(pose, np.ones((2, 4)))
+        with pytest.raises(ValueError, match="pose"):
+            fn(pose[:2], np.ones((2, 2)))
+        assert fn(pose, np.ones((5, 2))).shape == (5, 2)
+        assert fn(pose, np.ones(3)).shape == (3,)

@@ -111,3 +111,17 @@ def test_bad_inputs_raise_naming_the_argument(kw, name):
     args.update(kw)
     with pytest.raises(ValueError, match=name):
         triangulate(**args)
+
+
+@pytest.mark.parametrize("kw, name", [(dict(vr=np.ones(3)), "vr"), (dict(pan=np.zeros(3)), "pan"),
+                                      (dict(ur=np.ones(3)), "ur")])
+def test_shapes_that_do_not_broadcast_are_named(kw, name):
+    # These used to fail inside numpy with "operands could not be broadcast", naming nothing.
+    rig = StereoRig(290.0, 0.03, 159.5, 119.5, 0.0, 0.1)
+    args = {**dict(ul=np.full(2, 170.0), ur=160.0, vr=100.0, pan=0.0), **kw}
+    with pytest.raises(ValueError, match=rf"{name} \(3,\)"):
+        triangulate(rig, **args)
+    if name != "vr":
+        args.pop("vr")
+        with pytest.raises(ValueError, match=rf"{name} \(3,\)"):
+            triangulation_jacobian(rig, **args)

@@ -7,7 +7,7 @@ from scipy.optimize import least_squares
 from test_triangulation import random_head_points, random_rig
 
 from localization import (PoseEstimate, StereoRig, angle_residual, pose_residual, robot_to_world,
-                          triangulate, two_landmark_jacobian, two_landmark_pose)
+                          triangulate, two_landmark_jacobian, two_landmark_pose, unscented)
 from localization.two import two_landmark_mean
 
 RIG = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1)
@@ -172,6 +172,22 @@ def test_shapes():
                           [1.0, 0.5], np.tile([1.0, -0.5], (7, 1)), sigma_u2=0.9)
     assert (b.mean.shape, b.cov.shape, b.valid.shape) == ((6, 7, 3), (6, 7, 3, 3), (6, 7))
     np.testing.assert_allclose(b.mean[2, 3], est.mean)
+
+
+def test_variances_with_batch_axes_broadcast_like_the_observations():
+    # Scalar observations with a (k,) sigma_u2 or sigma_pan2 used to crash building the result.
+    args = (RIG, 180.0, 170.0, 140.0, 130.0, [1.0, 0.5], [1.0, -0.5])
+    su2, sp2 = np.array([0.9, 0.1, 0.0]), np.array([[0.0], [1e-4]])
+    est = two_landmark_pose(*args, sigma_u2=su2, pan=0.1, sigma_pan2=sp2)
+    assert (est.mean.shape, est.cov.shape, est.valid.shape) == ((2, 3, 3), (2, 3, 3, 3), (2, 3))
+    for i in range(2):
+        for j in range(3):
+            one = two_landmark_pose(*args, sigma_u2=su2[j], pan=0.1, sigma_pan2=sp2[i, 0])
+            np.testing.assert_array_equal(est.mean[i, j], one.mean)
+            np.testing.assert_array_equal(est.cov[i, j], one.cov)
+    assert np.all(est.cov[0, 2] == 0) and np.any(est.cov[1, 2] != 0)  # no noise, only pan noise
+    ut = unscented(two_landmark_pose, *args, sigma_u2=su2, pan=0.1, sigma_pan2=1e-4)
+    assert ut.mean.shape == (3, 3) and ut.valid.all()
 
 
 def test_invalid_geometry_is_flagged_with_nan():
