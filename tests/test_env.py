@@ -341,6 +341,7 @@ def test_fresh_interpreter_make_async_vector_and_clean_close():
         import gymnasium as gym, numpy as np
         env = gym.make("sim:StereoSoccer-v0", render_mode="rgb_array")
         env.reset(seed=0)
+        env.action_space.seed(0)
         env.step(env.action_space.sample())
         assert env.render().ndim == 3
         env.close()
@@ -348,6 +349,7 @@ def test_fresh_interpreter_make_async_vector_and_clean_close():
         venv = gym.make_vec("sim:StereoSoccer-v0", num_envs=2, vectorization_mode="async",
                             vector_kwargs={"context": "spawn"}, max_episode_steps=5)
         obs, _ = venv.reset(seed=1)
+        venv.action_space.seed(1)
         assert obs["left"].shape == (2, 240, 320, 3)
         for _ in range(2):
             obs, r, te, tr, info = venv.step(venv.action_space.sample())
