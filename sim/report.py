@@ -43,13 +43,16 @@ def _plt():
 
 
 def _save(fig, path):
-    """PNG at 72 dpi, quantised to a 256-colour palette (small files for the docs)."""
+    """Lay out, write as PNG at 72 dpi quantised to a 256-colour palette (small files for
+    the docs), and close the figure."""
     import io
 
     from PIL import Image
 
+    fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, dpi=72, format="png")
+    _plt().close(fig)
     buf.seek(0)
     Image.open(buf).convert("RGB").quantize(colors=256).save(path, optimize=True)
 
@@ -102,9 +105,7 @@ def fig3(est: Estimates, scene_cfg: SceneConfig, path, title: str):
             if r == 0 and c == 1:
                 ax.legend(loc="upper right")
     fig.suptitle(title, fontsize=14)
-    fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def fig4(est: Estimates, scene_cfg: SceneConfig, path, title: str):
@@ -128,9 +129,7 @@ def fig4(est: Estimates, scene_cfg: SceneConfig, path, title: str):
         ax.set_ylabel("y (m)")
     axes[0, 0].legend(loc="lower left", fontsize=9)
     fig.suptitle(title, fontsize=14)
-    fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def _bin_x(labels):
@@ -175,9 +174,7 @@ def fig_propagation(summary: dict, path):
         ax.legend(fontsize=8, loc="lower left")
     axes[0].set_ylabel("fraction of estimates inside the 95 % χ² gate")
     fig.suptitle("Coverage against range: first-order, unscented and Monte Carlo propagation")
-    fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def fig_error_vs_range(summary: dict, path):
@@ -204,9 +201,7 @@ def fig_error_vs_range(summary: dict, path):
         ax.set_title(f"{method}-landmark method: error and uncertainty vs range")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path, calibrated_sigma_u2=None):
@@ -234,9 +229,7 @@ def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path, calibrated_sigma_u
         ax.set_xlabel("range (m)")
         ax.set_ylabel("pixels")
         ax.legend(fontsize=8)
-    fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def fig_ekf(ekf: Estimates, single: Estimates, path, title: str):
@@ -263,9 +256,7 @@ def fig_ekf(ekf: Estimates, single: Estimates, path, title: str):
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("step")
     fig.suptitle(title, fontsize=13)
-    fig.tight_layout()
     _save(fig, path)
-    plt.close(fig)
 
 
 def _pos_rmse(stats):
