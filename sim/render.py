@@ -15,6 +15,14 @@ import numpy as np
 _GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)
 
 
+def fixed_camera(model: mujoco.MjModel, name: str) -> mujoco.MjvCamera:
+    """An ``MjvCamera`` that looks through the model's fixed camera ``name``."""
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+    cam.fixedcamid = model.camera(name).id
+    return cam
+
+
 class StereoRenderer:
     """Renders two fixed cameras of ``model`` as an ``(H, W, 3)`` pair.
 
@@ -31,7 +39,7 @@ class StereoRenderer:
                 f"<visual><global offwidth=\"{2 * width}\" offheight=\"{height}\"/></visual>")
         self.height, self.width = int(height), int(width)
         self._model = model
-        self._cameras = [self._fixed_camera(model, c) for c in cameras]
+        self._cameras = [fixed_camera(model, c) for c in cameras]
         self._gl = mujoco.GLContext(2 * width, height)
         self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
@@ -42,13 +50,6 @@ class StereoRenderer:
         self._halves = [mujoco.MjrRect(0, 0, width, height), mujoco.MjrRect(width, 0, width, height)]
         self._full = mujoco.MjrRect(0, 0, 2 * width, height)
         self._rgb = np.empty((height, 2 * width, 3), np.uint8)
-
-    @staticmethod
-    def _fixed_camera(model, name):
-        cam = mujoco.MjvCamera()
-        cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        cam.fixedcamid = model.camera(name).id
-        return cam
 
     def _draw(self, data, segmentation: bool) -> np.ndarray:
         if self._con is None:

@@ -28,7 +28,7 @@ except ModuleNotFoundError:
 except Exception as _err:  # mujoco loads its GL backend (MUJOCO_GL) on import
     raise RuntimeError(gl_help(_err)) from _err
 from .config import SceneConfig
-from .render import StereoRenderer
+from .render import StereoRenderer, fixed_camera
 
 #: Joint names in assets/robot.xml: qpos of the first three is the pose [x, y, theta].
 POSE_JOINTS = ("robot_x", "robot_y", "robot_yaw")
@@ -189,12 +189,7 @@ class SoccerScene:
         self._geom_to_landmark = np.full(m.ngeom, -1, dtype=np.int64)
         for i, lm in enumerate(config.landmarks):
             self._geom_to_landmark[m.geom(f"{_LANDMARK_PREFIX}{lm.name}_sphere").id] = i
-        self._cameras = []
-        for name in CAMERAS + (TOP_CAMERA,):
-            cam = mujoco.MjvCamera()
-            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-            cam.fixedcamid = m.camera(name).id
-            self._cameras.append(cam)
+        self._top_camera = fixed_camera(m, TOP_CAMERA)
         self._data = mujoco.MjData(m)
         self._renderer = None
         self._top = None  # (model, data, renderer) of the overhead view, made on demand
@@ -268,22 +263,21 @@ class SoccerScene:
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
 
-    def _make_renderer(self, height, width, model=None):
+    @staticmethod
+    def _gl(make):
+        """``make()`` a renderer; a failing GL backend becomes a RuntimeError that says how
+        to choose another (a ValueError, e.g. a too small buffer, passes unchanged)."""
         try:
-            return mujoco.Renderer(self.model if model is None else model,
-                                   height=height, width=width)
+            return make()
+        except ValueError:
+            raise
         except Exception as err:  # no working GL backend on this machine
             raise RuntimeError(gl_help(err)) from err
 
     def _stereo_renderer(self) -> StereoRenderer:
         if self._renderer is None:
-            try:
-                self._renderer = StereoRenderer(self.model, self.rig.height, self.rig.width,
-                                                CAMERAS)
-            except ValueError:
-                raise
-            except Exception as err:  # no working GL backend on this machine
-                raise RuntimeError(gl_help(err)) from err
+            self._renderer = self._gl(lambda: StereoRenderer(
+                self.model, self.rig.height, self.rig.width, CAMERAS))
         return self._renderer
 
     def _render_pair(self, pose, pan, segmentation):
@@ -353,10 +347,11 @@ class SoccerScene:
         if self._top is None or (self._top[2].height, self._top[2].width) != (h, w):
             self.close_topdown()
             model = build_spec(self.config, buffer_size=(h, w)).compile()
-            self._top = (model, mujoco.MjData(model), self._make_renderer(h, w, model))
+            self._top = (model, mujoco.MjData(model),
+                         self._gl(lambda: mujoco.Renderer(model, height=h, width=w)))
         model, data, r = self._top
         self._set_state(pose, pan, model, data)
-        r.update_scene(data, camera=self._cameras[2])
+        r.update_scene(data, camera=self._top_camera)
         return r.render()
 
     def close_topdown(self) -> None:
