@@ -16,9 +16,12 @@ import math
 
 import numpy as np
 
-from .ekf import DEFAULT_SIGMA_U2, _finite_state, covariance_update, stereo_h
+from ._validate import finite_state as _finite_state
+from .constants import BORDER_MARGIN_PX, SIGMA_U2_PAPER
+from .ekf import covariance_update, stereo_h
 from .geometry import world_to_robot
 from .rig import StereoRig
+from .visibility import visible
 
 
 def _pan_limits(pan_limits):
@@ -41,22 +44,20 @@ def _landmark_array(landmarks_world):
     return lms
 
 
-def visible_landmarks(rig: StereoRig, x, landmarks_world, pan=0.0, margin=0.0):
-    """``(n,)`` bool: landmarks ``(n, 3)`` seen in both images from pose ``x (3,)`` at
-    ``pan``, at least ``margin`` px inside the border, with disparity above the rig's
-    minimum."""
+def visible_landmarks(rig: StereoRig, x, landmarks_world, pan=0.0,
+                      border_margin_px=BORDER_MARGIN_PX):
+    """``(n,)`` bool: landmarks ``(n, 3)`` seen from pose ``x (3,)`` at ``pan`` by the one
+    visibility rule (:func:`localization.visibility.visible`)."""
     lms = _landmark_array(landmarks_world)
-    uv = rig.project_world(np.asarray(x, dtype=float), lms, pan)
-    with np.errstate(invalid="ignore"):
-        in_range = (uv[:, 0] - uv[:, 2]) > rig.min_disparity
-    return rig.in_image(uv, margin) & in_range
+    return visible(rig, rig.project_world(np.asarray(x, dtype=float), lms, pan),
+                   border_margin_px)
 
 
 def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
-                         sigma_u2=DEFAULT_SIGMA_U2, margin=0.0):
+                         sigma_u2=SIGMA_U2_PAPER, border_margin_px=BORDER_MARGIN_PX):
     """Predicted EKF posterior ``P+ (3, 3)`` after fusing every landmark visible at ``pan``
-    (at least ``margin`` px inside the image border: a blob the border cuts is dropped
-    by the vision, so the margin should cover a landmark's image radius).
+    (at least ``border_margin_px`` inside the image border: a blob the border cuts is
+    dropped by the vision, so the margin should cover a landmark's image radius).
 
     The covariance of an EKF update does not depend on the measured values, so this is
     exact for the linearised filter: sequential Joseph updates with ``H`` of
@@ -66,14 +67,15 @@ def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
     x, P_post = _finite_state(x, P)  # a NaN track would score every pan NaN
     P_post = P_post.copy()
     R = sigma_u2 * np.eye(2)
-    for lm in lms[visible_landmarks(rig, x, lms, pan, margin)]:
+    for lm in lms[visible_landmarks(rig, x, lms, pan, border_margin_px)]:
         _, H = stereo_h(x, rig, lm, pan)
         P_post, _, _ = covariance_update(P_post, H, R)
     return P_post
 
 
 def pan_scores(x, P, rig: StereoRig, landmarks_world, candidates, *,
-               sigma_u2=DEFAULT_SIGMA_U2, criterion="trace", margin=0.0):
+               sigma_u2=SIGMA_U2_PAPER, criterion="trace",
+               border_margin_px=BORDER_MARGIN_PX):
     """``(k,)`` score of each candidate pan: ``trace`` or ``det`` of the position block
     ``P+[:2, :2]`` of :func:`posterior_covariance` (smaller is better)."""
     if criterion not in ("trace", "det"):
@@ -83,11 +85,13 @@ def pan_scores(x, P, rig: StereoRig, landmarks_world, candidates, *,
         raise ValueError("candidates must be a non-empty 1-D array of finite pan angles")
     score = np.trace if criterion == "trace" else np.linalg.det
     return np.array([score(posterior_covariance(x, P, rig, landmarks_world, c, sigma_u2=sigma_u2,
-                                                margin=margin)[:2, :2]) for c in cands])
+                                                border_margin_px=border_margin_px)[:2, :2])
+                     for c in cands])
 
 
 def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, candidates=None,
-             *, sigma_u2=DEFAULT_SIGMA_U2, criterion="trace", margin=0.0):
+             *, sigma_u2=SIGMA_U2_PAPER, criterion="trace",
+             border_margin_px=BORDER_MARGIN_PX):
     """The pan angle (rad) that most reduces the predicted position covariance.
 
     Args:
@@ -98,7 +102,8 @@ def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, can
         pan_limits: ``(lo, hi)`` or a scalar half-range (rad); candidates are clipped to it.
         candidates: ``(k,)`` pan angles; default 61 evenly spaced over the limits.
         criterion: ``"trace"`` or ``"det"`` of the posterior position block.
-        margin: pixels a landmark's projection must keep from the image border to count.
+        border_margin_px: pixels a landmark's projection must keep from the image border
+            to count.
     """
     lo, hi = _pan_limits(pan_limits)
     current_pan = float(current_pan)
@@ -107,7 +112,7 @@ def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, can
     cands = np.linspace(lo, hi, 61) if candidates is None else np.asarray(candidates, float)
     cands = np.clip(np.append(np.atleast_1d(cands), current_pan), lo, hi)
     scores = pan_scores(x, P, rig, landmarks_world, cands, sigma_u2=sigma_u2,
-                        criterion=criterion, margin=margin)
+                        criterion=criterion, border_margin_px=border_margin_px)
     best = scores.min()
     ties = np.flatnonzero(scores <= best + 1e-12 * abs(best))
     return float(cands[ties[np.argmin(np.abs(cands[ties] - current_pan))]])

@@ -9,17 +9,10 @@ Textbook (filterpy-style) names: state ``x (3,)``, covariance ``P (3, 3)``, moti
 
 Models
 ------
-* Motion: odometry input ``u = [v, omega]`` (unicycle: forward speed m/s, turn rate
-  rad/s) or ``u = [v_x, v_y, omega]`` (holonomic, robot-frame velocities), held constant
-  over ``dt``; *exact arc integration* (:func:`motion_model`), written with ``sinc`` so
-  that it has no singularity at ``omega = 0``. :func:`odometry_from_poses` inverts it (the
-  velocities that take one pose to the next).
-* Process noise (:func:`odometry_Q`): the odometry's mean velocities over one interval have
-  independent errors ``N(0, sigma_v^2)`` (each linear component) and
-  ``N(0, sigma_omega^2)``; they are mapped through
-  the input Jacobian, ``Q = G diag(sigma_v^2, sigma_omega^2) G^T``, plus a small random-walk
-  floor ``floor_rate * dt`` on every state component (keeps ``Q`` positive definite when
-  the robot stands still and absorbs the integration model's own error).
+* Motion and process noise: :mod:`localization.motion` (:func:`motion_model`, the exact
+  arc of a constant body-frame velocity ``u = [v, omega]`` or ``[v_x, v_y, omega]``;
+  :func:`odometry_Q`, ``Q = G diag(sigma_v^2, sigma_omega^2) G^T`` plus a small random-walk
+  floor ``floor_rate * dt`` that keeps ``Q`` positive definite when the robot stands still).
 * Landmark measurement (:func:`stereo_h`): the landmark's stereo pixels ``z = [u_l, u_r]``
   *directly*, ``h(x) = StereoRig.project_world(x, landmark, pan)`` with the analytic
   Jacobian, ``R = sigma_u^2 I_2``. Filtering in image coordinates avoids the range bias of
@@ -46,135 +39,15 @@ from .estimate import PoseEstimate
 from .geometry import angle_residual, pose_residual, world_to_robot, wrap_angle
 from .metrics import chi2_gate, mahalanobis2
 from .rig import StereoRig
+from ._validate import finite_state as _finite_state, mat as _mat, vec as _vec
+from .constants import (ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V, SIGMA_THETA2_FIG3,
+                        SIGMA_U2_PAPER)
 from .globalfix import Fix, detection_pixels, global_fix
-
-DEFAULT_SIGMA_U2 = 0.9  # px^2, the paper's image noise
-DEFAULT_SIGMA_THETA2 = math.radians(3.5) ** 2  # rad^2, the paper's "12.25 deg variance"
-
-
-# --- small validation helpers ----------------------------------------------------------
-def _vec(a, n, name):
-    a = np.asarray(a, dtype=float)
-    if a.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
-    return a
+# The motion model lives in its own module; re-exported here because the filter is built on it.
+from .motion import motion_model, odometry_from_poses, odometry_Q  # noqa: F401
 
 
-def _mat(a, n, name):
-    a = np.asarray(a, dtype=float)
-    if a.shape != (n, n):
-        raise ValueError(f"{name} must have shape ({n}, {n}), got {a.shape}")
-    return a
-
-
-def _finite_state(x, P):
-    x = _vec(x, 3, "x")
-    P = _mat(P, 3, "P")
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-        raise ValueError("x and P must be finite")
-    return x, P
-
-
-# --- motion ----------------------------------------------------------------------------
-def _sinc_and_derivative(a):
-    """``s(a) = sin(a)/a`` and ``s'(a)``, accurate near ``a = 0`` (series there)."""
-    if abs(a) < 1e-2:
-        a2 = a * a
-        return 1.0 - a2 / 6.0 + a2 * a2 / 120.0, -a / 3.0 + a * a2 / 30.0 - a * a2 * a2 / 840.0
-    return math.sin(a) / a, (a * math.cos(a) - math.sin(a)) / (a * a)
-
-
-def _odometry(u):
-    """``(vx, vy, omega, n)`` from ``u (2,) = [v, omega]`` or ``u (3,) = [v_x, v_y, omega]``."""
-    u = np.asarray(u, dtype=float)
-    if not np.all(np.isfinite(u)):
-        raise ValueError(f"u must be finite, got {u.tolist()}")  # else a NaN state, later
-    if u.shape == (2,):
-        return float(u[0]), 0.0, float(u[1]), 2
-    if u.shape == (3,):
-        return float(u[0]), float(u[1]), float(u[2]), 3
-    raise ValueError(f"u must have shape (2,) [v, omega] or (3,) [v_x, v_y, omega], "
-                     f"got {u.shape}")
-
-
-def motion_model(x, u, dt):
-    """Exact integration over ``dt`` of a constant body-frame velocity ``u``.
-
-    ``u = [v, omega]`` (unicycle: forward speed, turn rate) or ``u = [v_x, v_y, omega]``
-    (holonomic: forward and leftward speed in the robot frame, turn rate). With
-    ``a = omega dt / 2`` the displacement is the body velocity rotated to the mid-heading
-    ``theta + a`` and scaled by ``dt sin(a)/a`` (the chord of the arc); for the unicycle this
-    is ``x + v/omega (sin theta' - sin theta)`` etc. without the division by ``omega``.
-
-    Args:
-        x: ``(3,)`` pose ``[x, y, theta]``.
-        u: ``(2,)`` or ``(3,)`` odometry, as above (m/s, rad/s).
-        dt: interval (s), ``>= 0``.
-
-    Returns:
-        ``(x_new (3,), F (3, 3), G (3, m))``: the predicted pose (heading wrapped), and the
-        Jacobians with respect to the state and to the input (``m = len(u)``).
-    """
-    x = _vec(x, 3, "x")
-    vx, vy, omega, m_in = _odometry(u)
-    dt = float(dt)
-    if not (math.isfinite(dt) and dt >= 0):
-        raise ValueError(f"dt must be a finite number >= 0, got {dt}")
-    a = 0.5 * omega * dt
-    s, ds = _sinc_and_derivative(a)
-    m = x[2] + a
-    cm, sm = math.cos(m), math.sin(m)
-    wx, wy = vx * cm - vy * sm, vx * sm + vy * cm  # body velocity in the mid-heading frame
-    Dx, Dy = dt * s * wx, dt * s * wy  # the chord
-    x_new = np.array([x[0] + Dx, x[1] + Dy, float(wrap_angle(x[2] + omega * dt))])
-    F = np.array([[1.0, 0.0, -Dy], [0.0, 1.0, Dx], [0.0, 0.0, 1.0]])
-    h = 0.5 * dt
-    G = np.array([[dt * s * cm, -dt * s * sm, h * (dt * ds * wx - Dy)],
-                  [dt * s * sm, dt * s * cm, h * (dt * ds * wy + Dx)],
-                  [0.0, 0.0, dt]])
-    return x_new, F, (G[:, [0, 2]] if m_in == 2 else G)
-
-
-def odometry_from_poses(x0, x1, dt, holonomic=True):
-    """The constant body-frame velocity that :func:`motion_model` takes from ``x0`` to ``x1``.
-
-    The inverse of :func:`motion_model`: ``[v_x, v_y, omega] (3,)`` (exact for any pair of
-    poses, the turn taken as the wrapped heading change), or with ``holonomic=False``
-    ``[v_x, omega] (2,)``, the unicycle input whose end point is closest to ``x1`` (the
-    sideways part of the motion is dropped). ``x0``, ``x1`` ``(3,)``; ``dt > 0`` (s).
-    """
-    x0, x1 = _vec(x0, 3, "x0"), _vec(x1, 3, "x1")
-    dt = float(dt)
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a finite number > 0, got {dt}")
-    dtheta = float(angle_residual(x1[2], x0[2]))
-    a = 0.5 * dtheta
-    s, _ = _sinc_and_derivative(a)
-    m = x0[2] + a
-    cm, sm = math.cos(m), math.sin(m)
-    dx, dy = x1[0] - x0[0], x1[1] - x0[1]
-    vx = (cm * dx + sm * dy) / (dt * s)
-    vy = (-sm * dx + cm * dy) / (dt * s)
-    return np.array([vx, vy, dtheta / dt]) if holonomic else np.array([vx, dtheta / dt])
-
-
-def odometry_Q(x, u, dt, sigma_v, sigma_omega, floor_rate=1e-6):
-    """Process noise ``Q (3, 3)`` of one prediction step from the odometry noise model.
-
-    ``Q = G diag(sigma_v^2, [sigma_v^2,] sigma_omega^2) G^T + floor_rate * dt * I_3`` with
-    ``G`` the input Jacobian of :func:`motion_model` at ``(x, u, dt)``. ``sigma_v`` (m/s, on
-    each linear velocity component) and ``sigma_omega`` (rad/s) are the standard deviations
-    of the odometry's *mean* velocities over the interval (independent between intervals);
-    ``floor_rate`` (units^2 per second) is a small random walk on each of x, y, theta.
-    """
-    for name, val in (("sigma_v", sigma_v), ("sigma_omega", sigma_omega),
-                      ("floor_rate", floor_rate)):
-        if not (math.isfinite(val) and val >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {val}")
-    _, _, G = motion_model(x, u, dt)
-    var = [sigma_v ** 2] * (G.shape[1] - 1) + [sigma_omega ** 2]
-    return G @ np.diag(var) @ G.T + floor_rate * dt * np.eye(3)
-
+# --- prediction ------------------------------------------------------------------------
 
 def predict(x, P, u, dt, Q):
     """EKF prediction: ``x' = f(x, u, dt)``, ``P' = F P F^T + Q``.
@@ -377,8 +250,9 @@ class EKFTracker:
     ``reinit_after`` steps either way.
     """
 
-    def __init__(self, rig: StereoRig, landmarks, *, sigma_u2=DEFAULT_SIGMA_U2,
-                 sigma_theta2=DEFAULT_SIGMA_THETA2, sigma_v=0.02, sigma_omega=0.05,
+    def __init__(self, rig: StereoRig, landmarks, *, sigma_u2=SIGMA_U2_PAPER,
+                 sigma_theta2=SIGMA_THETA2_FIG3, sigma_v=ODOMETRY_SIGMA_V,
+                 sigma_omega=ODOMETRY_SIGMA_OMEGA,
                  floor_rate=1e-6, gate_prob=0.99, reinit_after=5, reinit_prob=0.999,
                  iterations=10):
         if not isinstance(rig, StereoRig):

@@ -14,7 +14,7 @@ not the actual, error needs no ground truth and barely biases the chosen estimat
 since the covariance depends on the measurements only smoothly. With no valid candidate the
 method is ``"none"`` and mean/cov are NaN.
 
-This is the one implementation of that choice: ``sim.pipeline`` (the environment's per-step
+This is the one implementation of that choice: ``localization.pipeline`` (the per-step
 estimate) and :class:`localization.ekf.EKFTracker` (initialisation and re-initialisation)
 both call :func:`global_fix`.
 """
@@ -40,7 +40,7 @@ class Fix:
     Attributes:
         mean: ``(3,)`` estimated ``[x, y, theta]``, NaN when ``method == "none"``.
         cov: ``(3, 3)`` its first-order covariance, NaN when ``method == "none"``.
-        method: ``"single"``, ``"two"`` or ``"none"`` (``sim.pipeline`` also labels an EKF
+        method: ``"single"``, ``"two"`` or ``"none"`` (``localization.pipeline`` also labels an EKF
             track ``"track"``).
         landmarks: names of the landmarks the estimate used (empty for ``"none"``).
     """

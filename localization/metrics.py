@@ -79,6 +79,12 @@ def chi2_gate(dof, prob=0.95):
     return float(chi2.ppf(prob, dof))
 
 
+def chi2_median(dof):
+    """The median of ``chi2(dof)`` (0.455, 1.386, 2.366 for dof 1, 2, 3): the median NEES of
+    a consistent ``dof``-dimensional estimate."""
+    return chi2_gate(dof, 0.5)
+
+
 def average_nees_band(n_runs, dof, prob=0.95):
     """Two-sided ``prob`` band ``(lo, hi)`` of the average NEES over ``n_runs`` independent runs
     of a consistent ``dof``-dimensional estimator: ``chi2.ppf([(1-p)/2, (1+p)/2], N dof) / N``."""

@@ -135,11 +135,13 @@ class StereoRig:
         """Project world points ``(..., 3)`` from robot ``pose (..., 3)``: ``(..., 4)``."""
         return self.project(world_to_robot(pose, points_world), pan)
 
-    def in_image(self, uv, margin=0.0):
+    def in_image(self, uv, border_margin_px=0.0):
         """True where ``[u_l, v_l, u_r, v_r] (..., 4)`` lie inside both images, at least
-        ``margin`` pixels from the border (pixel-centre convention)."""
+        ``border_margin_px`` pixels from the border (pixel-centre convention). The
+        visibility rule built on it is :func:`localization.visibility.visible`."""
         uv = np.asarray(uv, dtype=float)
-        lo = -0.5 + margin
-        ok_u = (uv[..., [0, 2]] >= lo) & (uv[..., [0, 2]] <= self.width - 0.5 - margin)
-        ok_v = (uv[..., [1, 3]] >= lo) & (uv[..., [1, 3]] <= self.height - 0.5 - margin)
+        m = border_margin_px
+        lo = -0.5 + m
+        ok_u = (uv[..., [0, 2]] >= lo) & (uv[..., [0, 2]] <= self.width - 0.5 - m)
+        ok_v = (uv[..., [1, 3]] >= lo) & (uv[..., [1, 3]] <= self.height - 0.5 - m)
         return np.all(ok_u & ok_v, axis=-1) & np.all(np.isfinite(uv), axis=-1)

@@ -17,7 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout too
 
 from sim.experiment import MODES, ExperimentConfig, run_experiment  # noqa: E402
-from sim.report import write_outputs  # noqa: E402
+from sim.experiment.report import write_outputs  # noqa: E402
 
 
 def main(argv=None):

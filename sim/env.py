@@ -1,61 +1,69 @@
 """``StereoSoccer-v0``: the gymnasium environment over scene, sensor, pipeline and task.
 
 Pieces (dm_control style, each replaceable):
-``sim.robot`` (kinematic "physics"), ``sim.sensors`` (rendered or synthetic detections),
-``sim.pipeline`` (detections -> one pose estimate), ``sim.tasks`` (start, reward,
-termination) and ``sim.overlay`` (the ``rgb_array`` frame).
+``sim.robot`` (kinematic "physics"), ``sim.sensors`` (stereo, heading and odometry
+sensors, shared with the experiment), ``localization.pipeline`` (detections -> global fix
+and EKF track: the loop a real robot runs), ``sim.tasks`` (start, reward, termination) and
+``sim.overlay`` (the ``rgb_array`` frame).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+import warnings
+from dataclasses import dataclass, field, fields, replace
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from localization import wrap_angle
-from localization.ekf import EKFTracker, odometry_from_poses
+from localization.constants import (BORDER_MARGIN_PX, ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V,
+                                    SIGMA_THETA2_FIG3, SIGMA_U2_PAPER)
+from localization.ekf import EKFTracker
+from localization.pipeline import Fix, LocalizationPipeline
 
 from . import overlay
 from .config import SceneConfig
-from .pipeline import Fix, LocalizationPipeline
 from .robot import KinematicRobot, RobotState
-from .sensors import LazyScene, RenderedStereoSensor, SyntheticStereoSensor
+from .sensors import (HeadingSensor, LazyScene, OdometrySensor, RenderedStereoSensor,
+                      StereoSensor, SyntheticStereoSensor)
 from .tasks import ActiveLocalizationTask, Task
 
-#: Heading-sensor variance (rad^2) of the paper's Fig. 3: "12.25 deg variance", sigma 3.5 deg.
-HEADING_VAR_FIG3 = math.radians(3.5) ** 2
-#: Heading-sensor variance (rad^2) as the paper's text states it, pi/20 (sigma ~ 22.7 deg).
-HEADING_VAR_TEXT = math.pi / 20
-SENSORS = ("rendered", "synthetic")
+SENSORS = ("rendered", "synthetic", "custom")
 OBS_MODES = ("stereo", "features")
+#: Keywords renamed in round 2 (one name per quantity): old -> new. Still accepted, with a
+#: DeprecationWarning.
+RENAMED = {"pixel_var": "sigma_u2", "heading_var": "sigma_theta2",
+           "visibility_margin_px": "border_margin_px"}
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """All settings of :class:`StereoSoccerEnv` (each also a keyword argument of the env).
+    """All settings of :class:`StereoSoccerEnv`; each is also a keyword of the env (and of
+    ``gym.make``), and so is each field of :class:`sim.config.SceneConfig` (e.g.
+    ``camera="low_light"``), which goes into ``scene``.
 
     Attributes:
-        scene: the scene and its stereo rig (image size, landmarks, pan limit, ...).
+        scene: the scene and its stereo rig (image size, landmarks, pan limit, camera, ...).
         control_hz: control rate (Hz); one step lasts ``1 / control_hz`` s.
         max_speed: forward speed (m/s) at action[0] = +-1.
         max_turn_rate: base turn rate (rad/s) at action[1] = +-1.
         max_pan_rate: head pan rate (rad/s) at action[2] = +-1.
         field_margin: the robot centre stays this far (m) inside the field boundary.
-        heading_var: heading-sensor noise variance (rad^2); default
-            :data:`HEADING_VAR_FIG3`, the text's value is :data:`HEADING_VAR_TEXT`.
-        pixel_var: sigma_u^2 (px^2) the estimators assume; the synthetic sensor also adds
+        sigma_theta2: heading-sensor noise variance (rad^2); default
+            :data:`localization.constants.SIGMA_THETA2_FIG3`, the text's value is
+            :data:`localization.constants.SIGMA_THETA2_TEXT`.
+        sigma_u2: sigma_u^2 (px^2) the estimators assume; the synthetic sensor also adds
             exactly this noise.
-        sensor: ``"rendered"`` (MuJoCo images -> vision -> estimators) or ``"synthetic"``
-            (exact projection + Gaussian pixel noise, no rendering, ignores occlusion).
+        sensor: ``"rendered"`` (MuJoCo images through the camera model -> vision ->
+            estimators) or ``"synthetic"`` (exact projection + Gaussian pixel noise, no
+            rendering, ignores occlusion); ``"custom"`` when a sensor object was given.
         obs_mode: ``"stereo"`` (the images) or ``"features"`` (pixel coordinates + mask).
         max_episode_steps: the env truncates the episode after this many steps; ``None``
             (default) leaves it to gymnasium's ``TimeLimit`` wrapper, which
             ``gym.make("sim:StereoSoccer-v0", max_episode_steps=N)`` adds (N = 200 unless
             given). Set it only when constructing the class directly.
-        visibility_margin_px: synthetic sensor only: how far inside the image border (px)
-            a landmark's exact projection must be to count as seen.
+        border_margin_px: synthetic sensor only: the visibility rule's margin
+            (:func:`localization.visibility.visible`).
         tracking: also run the EKF tracker (:class:`localization.ekf.EKFTracker`) and
             report its track in ``info["track_*"]``.
         odometry_sigma_v: tracking only: standard deviation (m/s) of the odometry's error on
@@ -69,15 +77,15 @@ class EnvConfig:
     max_turn_rate: float = 1.5
     max_pan_rate: float = 1.5
     field_margin: float = 0.1
-    heading_var: float = HEADING_VAR_FIG3
-    pixel_var: float = 0.9
+    sigma_theta2: float = SIGMA_THETA2_FIG3
+    sigma_u2: float = SIGMA_U2_PAPER
     sensor: str = "rendered"
     obs_mode: str = "stereo"
     max_episode_steps: int | None = None
-    visibility_margin_px: float = 2.0
+    border_margin_px: float = BORDER_MARGIN_PX
     tracking: bool = False
-    odometry_sigma_v: float = 0.02
-    odometry_sigma_omega: float = 0.05
+    odometry_sigma_v: float = ODOMETRY_SIGMA_V
+    odometry_sigma_omega: float = ODOMETRY_SIGMA_OMEGA
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -86,7 +94,7 @@ class EnvConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
-        for name in ("field_margin", "heading_var", "pixel_var", "visibility_margin_px",
+        for name in ("field_margin", "sigma_theta2", "sigma_u2", "border_margin_px",
                      "odometry_sigma_v", "odometry_sigma_omega"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -94,7 +102,8 @@ class EnvConfig:
         if not isinstance(self.tracking, (bool, np.bool_)):
             raise ValueError(f"tracking must be a bool, got {self.tracking!r}")
         if self.sensor not in SENSORS:
-            raise ValueError(f"sensor must be one of {SENSORS}, got {self.sensor!r}")
+            raise ValueError(f"sensor must be one of {SENSORS[:2]} or a sensor object, got "
+                             f"{self.sensor!r}")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -107,12 +116,36 @@ class EnvConfig:
     def dt(self) -> float:
         return 1.0 / self.control_hz
 
+    def updated(self, **overrides) -> "EnvConfig":
+        """This config with ``overrides`` applied: :class:`EnvConfig` fields, and
+        :class:`SceneConfig` fields (applied to ``scene``). Raises ValueError for an unknown
+        keyword, listing the valid ones; renamed keywords (:data:`RENAMED`) still work, with a
+        DeprecationWarning."""
+        env_fields = {f.name for f in fields(EnvConfig)}
+        scene_fields = {f.name for f in fields(SceneConfig)}
+        mine, scene = {}, {}
+        for key, value in overrides.items():
+            if key in RENAMED:
+                warnings.warn(f"{key}= is now {RENAMED[key]}=", DeprecationWarning, stacklevel=3)
+                key = RENAMED[key]
+            if key in env_fields:
+                mine[key] = value
+            elif key in scene_fields:
+                scene[key] = value
+            else:
+                raise ValueError(
+                    f"unknown keyword {key!r} for StereoSoccer-v0; EnvConfig fields: "
+                    f"{sorted(env_fields)}; SceneConfig fields: {sorted(scene_fields)}")
+        if scene:
+            mine["scene"] = replace(mine.get("scene", self.scene), **scene)
+        return replace(self, **mine)
+
 
 class StereoSoccerEnv(gym.Env):
     """A soccer robot with a pivoted stereo head localizes itself from landmarks.
 
     Each step moves the robot, takes a stereo observation, runs the localization pipeline
-    (:mod:`sim.pipeline`: one landmark + measured heading -> ``single_landmark_pose``; two
+    (:mod:`localization.pipeline`: one landmark + measured heading -> ``single_landmark_pose``; two
     -> ``two_landmark_pose``; of all valid candidates the smallest position-covariance
     trace wins, pairs win ties; none -> no estimate) and scores it with the task.
 
@@ -129,7 +162,7 @@ class StereoSoccerEnv(gym.Env):
                             v_l, u_r, v_r] per landmark in config order (0 where unseen),
                             visible: MultiBinary(n), pan, heading)``. ``pan`` is the
                             encoder angle (rad), ``heading`` the *noisy* absolute heading
-                            (rad, variance ``heading_var``) that the single-landmark
+                            (rad, variance ``sigma_theta2``) that the single-landmark
                             method uses.
     Reward                  the sum of the task's terms, each in ``info["reward_<term>"]``.
                             Default :class:`sim.tasks.ActiveLocalizationTask`: ``error``
@@ -144,24 +177,25 @@ class StereoSoccerEnv(gym.Env):
                             task); truncated after 200 steps (``gym.make(...,
                             max_episode_steps=N)``: gymnasium's ``TimeLimit``).
     Arguments               ``render_mode`` (None or ``"rgb_array"``), ``config``
-                            (:class:`EnvConfig`), ``task`` (:class:`sim.tasks.Task`), and
-                            any :class:`EnvConfig` field as a keyword (overrides
-                            ``config``): ``scene``, ``control_hz``, ``max_speed``,
-                            ``max_turn_rate``, ``max_pan_rate``, ``field_margin``,
-                            ``heading_var``, ``pixel_var``, ``sensor``, ``obs_mode``,
-                            ``max_episode_steps``, ``visibility_margin_px``, ``tracking``,
-                            ``odometry_sigma_v``, ``odometry_sigma_omega``.
+                            (:class:`EnvConfig`), ``task`` (:class:`sim.tasks.Task`),
+                            ``sensor`` (``"rendered"``, ``"synthetic"`` or a
+                            :class:`sim.sensors.StereoSensor` object), and any field of
+                            :class:`EnvConfig` or :class:`sim.config.SceneConfig` as a
+                            keyword (overrides ``config``; e.g. ``camera="low_light"``,
+                            ``tracking=True``); an unknown keyword raises ``ValueError``
+                            listing the valid ones.
     Tracking                ``tracking=True``: an EKF (:class:`localization.ekf.EKFTracker`,
                             Q from :func:`localization.ekf.odometry_Q`) is initialised from
                             the first valid global fix, then each step predicts with the
                             *odometry* and fuses every detection's stereo pixels and the
                             measured heading (chi-square gated; kidnapped-robot
                             re-initialisation). The robot moves exactly by the (clipped)
-                            command; the odometry is the executed motion as robot-frame
-                            velocities ``[v_x, v_y, omega]`` (``v_y = 0`` unless the field
-                            boundary makes it slide) plus ``N(0, odometry_sigma_v^2)`` on
-                            ``v_x`` and ``v_y`` and ``N(0, odometry_sigma_omega^2)`` on
-                            ``omega``, drawn from ``env.np_random`` (same seed, same track).
+                            command; the odometry (:class:`sim.sensors.OdometrySensor`) is
+                            the executed motion as robot-frame velocities ``[v_x, v_y,
+                            omega]`` (``v_y = 0`` unless the field boundary makes it slide)
+                            plus ``N(0, odometry_sigma_v^2)`` on ``v_x`` and ``v_y`` and
+                            ``N(0, odometry_sigma_omega^2)`` on ``omega``, drawn from
+                            ``env.np_random`` (same seed, same track).
                             The reward still scores the global fix.
     ======================= ==============================================================
 
@@ -192,26 +226,25 @@ class StereoSoccerEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, render_mode: str | None = None, *, config: EnvConfig | None = None,
-                 task: Task | None = None, scene: SceneConfig | None = None,
-                 control_hz: float | None = None, max_speed: float | None = None,
-                 max_turn_rate: float | None = None, max_pan_rate: float | None = None,
-                 field_margin: float | None = None, heading_var: float | None = None,
-                 pixel_var: float | None = None, sensor: str | None = None,
-                 obs_mode: str | None = None, max_episode_steps: int | None = None,
-                 visibility_margin_px: float | None = None, tracking: bool | None = None,
-                 odometry_sigma_v: float | None = None,
-                 odometry_sigma_omega: float | None = None):
+                 task: Task | None = None, sensor: str | StereoSensor | None = None,
+                 **overrides):
         if config is None:
             config = EnvConfig()
         if not isinstance(config, EnvConfig):
             raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
-        given = dict(scene=scene, control_hz=control_hz, max_speed=max_speed,
-                     max_turn_rate=max_turn_rate, max_pan_rate=max_pan_rate,
-                     field_margin=field_margin, heading_var=heading_var, pixel_var=pixel_var,
-                     sensor=sensor, obs_mode=obs_mode, max_episode_steps=max_episode_steps,
-                     visibility_margin_px=visibility_margin_px, tracking=tracking,
-                     odometry_sigma_v=odometry_sigma_v, odometry_sigma_omega=odometry_sigma_omega)
-        config = replace(config, **{k: v for k, v in given.items() if v is not None})
+        sensor_object = None
+        if isinstance(sensor, str):
+            overrides["sensor"] = sensor
+        elif sensor is not None:
+            if not isinstance(sensor, StereoSensor):
+                raise ValueError("sensor must be 'rendered', 'synthetic' or an object with "
+                                 "measure(pose, pan, rng, motion=None) and renders, got "
+                                 f"{type(sensor).__name__}")
+            sensor_object = sensor
+            overrides["sensor"] = "custom"
+        config = config.updated(**overrides)
+        if config.sensor == "custom" and sensor_object is None:
+            raise ValueError("sensor='custom' needs a sensor object: pass sensor=<StereoSensor>")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of "
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
@@ -232,28 +265,33 @@ class StereoSoccerEnv(gym.Env):
                                     math.radians(sc.pan_limit_deg), config.max_speed,
                                     config.max_turn_rate, config.max_pan_rate)
         self._scene = LazyScene(sc)
-        if config.sensor == "rendered":
+        if sensor_object is not None:
+            self.sensor = sensor_object
+        elif config.sensor == "rendered":
             self.sensor = RenderedStereoSensor(self._scene)
         else:
-            self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.pixel_var,
-                                                config.visibility_margin_px)
+            self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.sigma_u2,
+                                                config.border_margin_px)
+        self.heading_sensor = HeadingSensor(config.sigma_theta2)
+        self.odometry_sensor = OdometrySensor(config.odometry_sigma_v,
+                                              config.odometry_sigma_omega)
         landmarks = {lm.name: lm.position for lm in sc.landmarks}
         tracker = None
         if config.tracking:
-            tracker = EKFTracker(self.rig, landmarks, sigma_u2=config.pixel_var,
-                                 sigma_theta2=config.heading_var,
+            tracker = EKFTracker(self.rig, landmarks, sigma_u2=config.sigma_u2,
+                                 sigma_theta2=config.sigma_theta2,
                                  sigma_v=config.odometry_sigma_v,
                                  sigma_omega=config.odometry_sigma_omega)
-        self.pipeline = LocalizationPipeline(self.rig, landmarks, sigma_u2=config.pixel_var,
-                                             sigma_theta2=config.heading_var, tracker=tracker)
+        self.pipeline = LocalizationPipeline(self.rig, landmarks, sigma_u2=config.sigma_u2,
+                                             sigma_theta2=config.sigma_theta2, tracker=tracker)
 
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = self._make_observation_space()
-        self._heading_sigma = math.sqrt(config.heading_var)
         self._state: RobotState | None = None
         self._fix: Fix | None = None
         self._reading = None
         self._images = None
+        self._render_rng = None
         self._steps = 0
 
     # --- spaces ---------------------------------------------------------------
@@ -292,6 +330,7 @@ class StereoSoccerEnv(gym.Env):
             if not math.isfinite(pan):
                 raise ValueError(f"options['pan'] must be a finite angle, got {options['pan']!r}")
         self._state = self.robot.reset(pose, pan)
+        self._render_rng = self.np_random.spawn(1)[0]  # spawning draws nothing from the stream
         self._steps = 0
         self.pipeline.reset()
         obs, info = self._observe(None)
@@ -304,7 +343,9 @@ class StereoSoccerEnv(gym.Env):
         before = self._state.pose
         self._state = self.robot.step(self._state, command, self.config.dt)
         self._steps += 1
-        odometry = self._odometry(before, self._state.pose) if self.config.tracking else None
+        odometry = (self.odometry_sensor.measure(before, self._state.pose, self.config.dt,
+                                                 self.np_random)
+                    if self.config.tracking else None)
         obs, info = self._observe(odometry)
         terms = self.task.reward(self._state, self._fix)
         for name, value in terms.items():
@@ -315,21 +356,17 @@ class StereoSoccerEnv(gym.Env):
         truncated = limit is not None and self._steps >= limit
         return obs, reward, terminated, truncated, info
 
-    def _odometry(self, before, after):
-        """Measured ``[v_x, v_y, omega] (3,)``: the executed motion (robot-frame velocities
-        that take ``before`` to ``after`` in one period; ``v_y = 0`` unless the field
-        boundary made the robot slide) plus Gaussian noise of the configured sigmas."""
-        cfg = self.config
-        true = odometry_from_poses(before, after, cfg.dt)
-        sig = np.array([cfg.odometry_sigma_v, cfg.odometry_sigma_v, cfg.odometry_sigma_omega])
-        return true + sig * self.np_random.standard_normal(3)
+    @staticmethod
+    def _motion(st: RobotState):
+        """The commanded motion during the exposure, ``(v_x, v_y, omega, pan_rate)``."""
+        v, omega, pan_rate = st.command
+        return np.array([v, 0.0, omega, pan_rate])
 
     def _observe(self, odometry):
         """Sense at the current state: heading measurement, detections, estimate, obs."""
         st = self._state
-        heading = float(wrap_angle(st.pose[2]
-                                   + self._heading_sigma * self.np_random.standard_normal()))
-        reading = self.sensor.measure(st.pose, st.pan, self.np_random)
+        heading = self.heading_sensor.measure(st.pose[2], self.np_random)
+        reading = self.sensor.measure(st.pose, st.pan, self.np_random, self._motion(st))
         fix = self.pipeline.step(reading.detections, heading, st.pan, odometry, self.config.dt)
         self._reading, self._fix = reading, fix
         self._images = None if reading.left is None else (reading.left, reading.right)
@@ -337,7 +374,8 @@ class StereoSoccerEnv(gym.Env):
         obs = {"pan": np.array([st.pan], np.float32), "heading": np.array([heading], np.float32)}
         if self.config.obs_mode == "stereo":
             if self._images is None:  # synthetic sensor: render for the observation only
-                self._images = self._scene.get().render_stereo(st.pose, st.pan)
+                self._images = self._scene.get().render_stereo(
+                    st.pose, st.pan, rng=self.np_random, motion=self._motion(st))
             obs["left"], obs["right"] = self._images
         else:
             feats = np.zeros(self._feat_low.shape, np.float32)
@@ -385,8 +423,10 @@ class StereoSoccerEnv(gym.Env):
             raise RuntimeError("call reset() before render()")
         st, fix = self._state, self._fix
         scene = self._scene.get()
-        if self._images is None:
-            self._images = scene.render_stereo(st.pose, st.pan)
+        if self._images is None:  # nothing rendered this step: its own generator, so that
+            # rendering does not change the episode's random stream
+            self._images = scene.render_stereo(st.pose, st.pan, rng=self._render_rng,
+                                               motion=self._motion(st))
         left, right = self._images
         sc = self.config.scene
         view = overlay.TopdownView.fit(sc.field_length, sc.field_width, self._landmark_xy,

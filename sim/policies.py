@@ -73,7 +73,7 @@ class ActivePanTracker(PanTracker):
         if not env.unwrapped.config.tracking:
             raise ValueError("ActivePanTracker needs the env's EKF track: make the env with "
                              "tracking=True")
-        self.sigma_u2 = env.unwrapped.config.pixel_var
+        self.sigma_u2 = env.unwrapped.config.sigma_u2
         # The vision drops blobs cut by the border: keep a landmark's image radius at
         # 0.5 m (and 2 px) clear of it for the landmark to count.
         r = max(lm.radius for lm in env.unwrapped.config.scene.landmarks)
@@ -85,7 +85,7 @@ class ActivePanTracker(PanTracker):
             return super().__call__(info)
         pan = float(info["pan"])
         target = best_pan(mean, cov, self.rig, self.landmarks, pan, self.robot.pan_limit,
-                          sigma_u2=self.sigma_u2, margin=self.margin)
+                          sigma_u2=self.sigma_u2, border_margin_px=self.margin)
         return float(np.clip((target - pan) / (self.robot.max_pan_rate * self.dt), -1.0, 1.0))
 
 

@@ -287,8 +287,11 @@ class SoccerScene:
         return r.render_geom_ids(self._data) if segmentation else r.render(self._data)
 
     # --- rendering ------------------------------------------------------------
-    def render_stereo(self, pose, pan=0.0):
+    def render_stereo(self, pose, pan=0.0, *, rng=None, motion=None):
         """Render both cameras from robot ``pose`` ``[x, y, theta]`` with head pan ``pan``.
+
+        ``rng`` (camera noise) and ``motion`` (exposure) are accepted for the camera model;
+        the ideal camera uses neither.
 
         Returns:
             ``(left, right)``: two new ``uint8`` arrays ``(H, W, 3)``, row 0 at the top.

@@ -1,34 +1,53 @@
-"""Stereo landmark sensors: where the environment's detections come from.
+"""The sensor layer: every observation the environment, the experiment and the video make.
 
-Two interchangeable sensors with one method, ``measure(pose, pan, rng) -> SensorReading``:
+In the spirit of dm_control's observables, the exact measurement and the noise added to it
+(the *corruptor*) are separate, swappable pieces, and each sensor exists once:
 
-* :class:`RenderedStereoSensor`: MuJoCo renders the stereo pair
-  (:meth:`sim.scene.SoccerScene.render_stereo`) and
-  :func:`localization.vision.detect_landmarks` segments it. Deterministic given the pose.
+* :class:`RenderedStereoSensor`: MuJoCo renders the stereo pair through the scene's camera
+  model (:meth:`sim.scene.SoccerScene.render_stereo`) and
+  :func:`localization.vision.detect_landmarks` segments it (undistorted, sphere-centre
+  corrected pixels: ``rig=``). The camera model is the only noise.
 * :class:`SyntheticStereoSensor`: the paper's own simulation. Exact projection
-  (:meth:`localization.StereoRig.project_world`) plus independent Gaussian noise of
-  variance ``pixel_var`` on each of ``u_l, v_l, u_r, v_r``; no rendering. A landmark is
-  visible when its exact projection lies inside both images at least ``margin_px`` from
-  the border and its exact disparity exceeds ``rig.min_disparity``. It **ignores
-  occlusion** (a landmark behind another landmark's pole, or behind the robot's own
-  body, is still "seen") and the landmark's apparent size (a partly visible sphere
-  at the border is either in or out, by its centre).
+  (:meth:`localization.StereoRig.project_world`), the one visibility rule
+  (:func:`localization.visibility.visible`), then a pixel-noise corruptor
+  (:class:`GaussianPixelNoise` by default). It **ignores occlusion** (a landmark behind
+  another landmark's pole, or behind the robot's own body, is still "seen") and the
+  landmark's apparent size (a partly visible sphere at the border is in or out by its
+  centre). Batched: :meth:`SyntheticStereoSensor.observe` takes ``(n, 3)`` poses.
+* :class:`HeadingSensor`: the absolute heading plus ``N(0, sigma_theta2)``, wrapped.
+* :class:`OdometrySensor`: the executed motion as robot-frame velocities ``[v_x, v_y,
+  omega]`` (:func:`localization.motion.odometry_from_poses`) plus ``N(0, sigma_v^2)`` on
+  each linear component and ``N(0, sigma_omega^2)`` on the turn rate.
 
-Both report ``Detection`` records of :mod:`localization.vision` keyed by landmark name.
+Stereo sensors share one interface: ``measure(pose, pan, rng, motion=None) ->
+SensorReading`` for one step and ``observe(poses, pans, rng, motions=None) -> (true,
+measured)`` for a batch (``(n, L, 4)`` pixels, NaN where unseen). Every random draw comes
+from the ``rng`` passed in.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from localization import StereoRig
+from localization import StereoRig, wrap_angle
+from localization.constants import (BORDER_MARGIN_PX, ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V,
+                                    SIGMA_THETA2_FIG3, SIGMA_U2_PAPER)
+from localization.motion import odometry_from_poses
+from localization.visibility import visible
 
 from .config import LandmarkSpec, SceneConfig
 
 
+def _variance(name, v):
+    if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"{name} must be a finite variance >= 0, got {v!r}")
+    return float(v)
+
+
+# ----------------------------------------------------------------------------- readings
 @dataclass(frozen=True)
 class SensorReading:
     """One stereo observation.
@@ -42,6 +61,170 @@ class SensorReading:
     detections: dict
     left: np.ndarray | None = None
     right: np.ndarray | None = None
+
+
+@runtime_checkable
+class StereoSensor(Protocol):
+    """What the environment needs of a stereo landmark sensor."""
+
+    #: True when :meth:`measure` returns the images it detected in.
+    renders: bool
+
+    def measure(self, pose, pan, rng: np.random.Generator,
+                motion=None) -> SensorReading: ...
+
+
+# ----------------------------------------------------------------------------- corruptors
+@dataclass(frozen=True)
+class GaussianPixelNoise:
+    """Corruptor: independent ``N(0, sigma_u2)`` on each of ``u_l, v_l, u_r, v_r`` (the
+    paper's pixel-noise model, ``sigma_u2`` in px^2)."""
+
+    sigma_u2: float = SIGMA_U2_PAPER
+
+    def __post_init__(self):
+        object.__setattr__(self, "sigma_u2", _variance("sigma_u2", self.sigma_u2))
+
+    def __call__(self, uv: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``uv (..., 4)`` plus noise; draws ``uv.shape`` normals whatever ``uv`` holds."""
+        return uv + math.sqrt(self.sigma_u2) * rng.standard_normal(np.shape(uv))
+
+
+@dataclass(frozen=True)
+class HeadingSensor:
+    """Absolute heading (compass) of variance ``sigma_theta2`` (rad^2), wrapped to
+    ``[-pi, pi)``; default the paper's Fig. 3 value."""
+
+    sigma_theta2: float = SIGMA_THETA2_FIG3
+
+    def __post_init__(self):
+        object.__setattr__(self, "sigma_theta2", _variance("sigma_theta2", self.sigma_theta2))
+
+    def measure(self, theta, rng: np.random.Generator):
+        """Measured heading: a float for a scalar ``theta``, else an array of its shape."""
+        sigma = math.sqrt(self.sigma_theta2)
+        if np.ndim(theta) == 0:
+            return float(wrap_angle(float(theta) + sigma * rng.standard_normal()))
+        theta = np.asarray(theta, dtype=float)
+        return wrap_angle(theta + sigma * rng.standard_normal(theta.shape))
+
+
+@dataclass(frozen=True)
+class OdometrySensor:
+    """Wheel odometry: the robot-frame velocities ``[v_x, v_y, omega]`` that take one pose
+    to the next in ``dt`` plus ``N(0, sigma_v^2)`` on ``v_x``, ``v_y`` (m/s) and
+    ``N(0, sigma_omega^2)`` on ``omega`` (rad/s). The EKF's process noise uses the same
+    sigmas (:func:`localization.motion.odometry_Q`)."""
+
+    sigma_v: float = ODOMETRY_SIGMA_V
+    sigma_omega: float = ODOMETRY_SIGMA_OMEGA
+
+    def __post_init__(self):
+        for name in ("sigma_v", "sigma_omega"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+
+    def measure(self, before, after, dt: float, rng: np.random.Generator) -> np.ndarray:
+        """``(..., 3)`` measured odometry over the ``dt`` seconds from ``before`` to
+        ``after`` (poses ``(..., 3)``); draws one normal per component."""
+        exact = odometry_from_poses(before, after, dt)
+        sig = np.array([self.sigma_v, self.sigma_v, self.sigma_omega])
+        return exact + sig * rng.standard_normal(exact.shape)
+
+
+# ----------------------------------------------------------------------------- helpers
+def check_motion(motion) -> np.ndarray | None:
+    """``motion`` as a ``(4,)`` float array ``(v_x, v_y, omega, pan_rate)``, or None."""
+    if motion is None:
+        return None
+    m = np.asarray(motion, dtype=float)
+    if m.shape != (4,) or not np.all(np.isfinite(m)):
+        raise ValueError(f"motion must be 4 finite numbers (v_x, v_y, omega, pan_rate) in the "
+                         f"robot frame, got {motion!r}")
+    return m
+
+
+def _poses_pans(poses, pans):
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 2 or poses.shape[1] != 3:
+        raise ValueError(f"poses must have shape (n, 3), got {poses.shape}")
+    pans = np.broadcast_to(np.asarray(pans, dtype=float), poses.shape[:1])
+    return poses, pans
+
+
+def _detections(names, pixels, areas):
+    """name -> Detection for the finite rows of ``pixels (L, 4)``."""
+    from localization.vision import Detection  # lazy: OpenCV
+
+    out = {}
+    for i in np.flatnonzero(np.all(np.isfinite(pixels), axis=-1)):
+        ul, vl, ur, vr = (float(c) for c in pixels[i])
+        a = int(round(areas[i]))
+        out[names[i]] = Detection(ul, vl, ur, vr, a, a)
+    return out
+
+
+# ----------------------------------------------------------------------------- stereo
+class SyntheticStereoSensor:
+    """Exact projection + visibility rule + pixel-noise corruptor (see the module docstring
+    for what it ignores).
+
+    Args:
+        rig: the stereo rig.
+        landmarks: the scene's landmark specs (``name``, ``position``: the feature point,
+            ``radius``).
+        noise: the corruptor, a callable ``noise(uv, rng) -> uv``; a number is taken as the
+            ``sigma_u2`` of :class:`GaussianPixelNoise`.
+        border_margin_px: the visibility rule's margin (:func:`localization.visibility.visible`).
+    """
+
+    renders = False
+
+    def __init__(self, rig: StereoRig, landmarks: Sequence[LandmarkSpec],
+                 noise=GaussianPixelNoise(), border_margin_px: float = BORDER_MARGIN_PX):
+        if isinstance(noise, (int, float)):
+            noise = GaussianPixelNoise(noise)
+        if not callable(noise):
+            raise ValueError(f"noise must be a corruptor noise(uv, rng) -> uv or a variance, "
+                             f"got {noise!r}")
+        if not (math.isfinite(border_margin_px) and border_margin_px >= 0):
+            raise ValueError(f"border_margin_px must be >= 0 pixels, got {border_margin_px!r}")
+        self.rig = rig
+        self.noise = noise
+        self.names = tuple(lm.name for lm in landmarks)
+        self.positions = np.array([lm.position for lm in landmarks], dtype=float)  # (L, 3)
+        self.radii = np.array([lm.radius for lm in landmarks], dtype=float)
+        self.border_margin_px = float(border_margin_px)
+
+    def exact(self, poses, pans) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ``uv (..., L, 4)`` and the visibility mask ``(..., L)`` at ``poses (..., 3)``
+        with head pans ``pans (...)``."""
+        poses = np.asarray(poses, dtype=float)
+        pans = np.asarray(pans, dtype=float)
+        uv = self.rig.project_world(poses[..., None, :], self.positions, pans[..., None])
+        return uv, visible(self.rig, uv, self.border_margin_px)
+
+    def observe(self, poses, pans, rng: np.random.Generator, motions=None):
+        """Batched observation: ``(true (n, L, 4), measured (n, L, 4))``, measured NaN where
+        unseen. Draws the noise of every landmark, seen or not, so the random stream does not
+        depend on what is in view. ``motions`` is ignored (no exposure)."""
+        poses, pans = _poses_pans(poses, pans)
+        true, seen = self.exact(poses, pans)
+        noisy = self.noise(true, rng)
+        return true, np.where(seen[..., None], noisy, np.nan)
+
+    def measure(self, pose, pan, rng: np.random.Generator, motion=None) -> SensorReading:
+        """Noisy detections of the visible landmarks at one ``pose (3,)`` and ``pan``."""
+        check_motion(motion)
+        _, measured = self.observe(np.asarray(pose, dtype=float)[None], pan, rng)
+        measured = measured[0]
+        # Apparent sphere area pi (f r / depth)^2 in whole pixels, like the vision's blobs.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            depth = self.rig.f * self.rig.baseline / (measured[:, 0] - measured[:, 2])
+        area = np.where(np.isfinite(depth) & (depth > 0),
+                        math.pi * (self.rig.f * self.radii / depth) ** 2, 0.0)
+        return SensorReading(_detections(self.names, measured, area))
 
 
 class LazyScene:
@@ -73,69 +256,59 @@ class LazyScene:
 
 
 class RenderedStereoSensor:
-    """Render with MuJoCo, detect with :func:`localization.vision.detect_landmarks`."""
+    """Render with MuJoCo through the scene's camera model, detect with
+    :func:`localization.vision.detect_landmarks` (``rig=``: undistorted, sphere-centre
+    corrected pixels).
+
+    Args:
+        scene: a :class:`LazyScene` (or a ``SoccerScene``, used as it is).
+    """
 
     renders = True
 
-    def __init__(self, scene: LazyScene):
-        self.scene = scene
+    def __init__(self, scene):
+        self.scene = scene if isinstance(scene, LazyScene) else _Given(scene)
 
-    def measure(self, pose, pan, rng=None) -> SensorReading:
-        """Render at ``pose (3,)``/``pan`` and segment; ``rng`` is unused (no added noise)."""
-        from localization.vision import detect_landmarks
+    def measure(self, pose, pan, rng: np.random.Generator | None = None,
+                motion=None) -> SensorReading:
+        """Render at ``pose (3,)``/``pan`` (mid-exposure, moving by ``motion``) with the
+        camera noise drawn from ``rng``, and segment."""
+        from localization.vision import detect_landmarks  # lazy: OpenCV
+
         scene = self.scene.get()
-        left, right = scene.render_stereo(pose, pan)
-        return SensorReading(detect_landmarks(left, right, scene.palette, rig=scene.rig), left, right)
+        left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion))
+        return SensorReading(detect_landmarks(left, right, scene.palette, rig=scene.rig),
+                             left, right)
+
+    def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None):
+        """Batched observation (a render per step): ``(true (n, L, 4), measured (n, L, 4))``,
+        measured NaN where not detected; ``motions (n, 4)`` or None."""
+        poses, pans = _poses_pans(poses, pans)
+        scene = self.scene.get()
+        names = scene.landmark_names
+        n = len(poses)
+        true = np.empty((n, len(names), 4))
+        measured = np.full((n, len(names), 4), np.nan)
+        for k in range(n):
+            dets = self.measure(poses[k], float(pans[k]), rng,
+                                None if motions is None else motions[k]).detections
+            tp = scene.true_pixels(poses[k], float(pans[k]))
+            for i, name in enumerate(names):
+                true[k, i] = tp[name]
+                d = dets.get(name)
+                if d is not None:
+                    measured[k, i] = (d.ul, d.vl, d.ur, d.vr)
+        return true, measured
 
 
-class SyntheticStereoSensor:
-    """Exact projection + Gaussian pixel noise (see the module docstring for what it ignores).
+class _Given:
+    """A scene handed in by the caller: used as it is, closed by its owner."""
 
-    Args:
-        rig: the stereo rig.
-        landmarks: the scene's landmark specs (their ``position`` is the feature point).
-        pixel_var: variance (px^2) of the noise added to each pixel coordinate.
-        margin_px: how far inside the image border (pixels) the exact projection must be.
-    """
+    def __init__(self, scene):
+        self._scene = scene
 
-    renders = False
+    def get(self):
+        return self._scene
 
-    def __init__(self, rig: StereoRig, landmarks: Sequence[LandmarkSpec], pixel_var: float,
-                 margin_px: float = 2.0):
-        if not (math.isfinite(pixel_var) and pixel_var >= 0):
-            raise ValueError(f"pixel_var must be a finite variance >= 0, got {pixel_var!r}")
-        if not (math.isfinite(margin_px) and margin_px >= 0):
-            raise ValueError(f"margin_px must be >= 0 pixels, got {margin_px!r}")
-        self.rig = rig
-        self.names = tuple(lm.name for lm in landmarks)
-        self.positions = np.array([lm.position for lm in landmarks], dtype=float)  # (n, 3)
-        self.radii = np.array([lm.radius for lm in landmarks], dtype=float)
-        self.sigma = math.sqrt(pixel_var)
-        self.margin_px = float(margin_px)
-
-    def visible(self, pose, pan) -> tuple[np.ndarray, np.ndarray]:
-        """Exact ``uv (n, 4)`` and the visibility mask ``(n,)`` at ``pose``/``pan``."""
-        uv = self.rig.project_world(pose, self.positions, pan)
-        with np.errstate(invalid="ignore"):
-            ok = self.rig.in_image(uv, self.margin_px) & (uv[:, 0] - uv[:, 2] >
-                                                          self.rig.min_disparity)
-        return uv, ok
-
-    def measure(self, pose, pan, rng: np.random.Generator) -> SensorReading:
-        """Noisy detections of the visible landmarks.
-
-        Always draws ``(n, 4)`` normals from ``rng`` (visible or not), so the random stream
-        does not depend on what is in view.
-        """
-        from localization.vision import Detection
-        uv, ok = self.visible(pose, pan)
-        noisy = uv + self.sigma * rng.standard_normal(uv.shape)
-        # Apparent sphere area pi (f r / depth)^2 in whole pixels, like the vision's blobs.
-        depth = self.rig.f * self.rig.baseline / np.where(ok, uv[:, 0] - uv[:, 2], np.nan)
-        area = math.pi * (self.rig.f * self.radii / depth) ** 2
-        dets = {}
-        for i in np.flatnonzero(ok):
-            ul, vl, ur, vr = (float(c) for c in noisy[i])
-            a = int(round(area[i]))
-            dets[self.names[i]] = Detection(ul, vl, ur, vr, a, a)
-        return SensorReading(dets)
+    def close(self) -> None:
+        pass

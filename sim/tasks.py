@@ -13,7 +13,7 @@ import numpy as np
 
 from localization import wrap_angle
 
-from .pipeline import Fix
+from localization.pipeline import Fix
 from .robot import KinematicRobot, RobotState
 
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from localization import StereoRig, world_to_robot
+from localization.constants import BORDER_MARGIN_PX
 from localization.active import (best_pan, nearest_landmark_pan, pan_scores,
                                  posterior_covariance, visible_landmarks)
 
@@ -15,19 +16,20 @@ X0 = np.zeros(3)
 P0 = np.diag([0.05, 0.05, 0.05]) ** 2
 
 
-def at(rng_m, bearing_deg, z=0.15):
-    """World point at range ``rng_m`` and bearing ``bearing_deg`` from the pose X0."""
+def at(range_m, bearing_deg, z=0.15):
+    """World point at range ``range_m`` and bearing ``bearing_deg`` from the pose X0."""
     b = math.radians(bearing_deg)
-    return [rng_m * math.cos(b), rng_m * math.sin(b), z]
+    return [range_m * math.cos(b), range_m * math.sin(b), z]
 
 
 def independent_posterior(x, P, pan, landmarks):
     """Information-form posterior with finite-difference Jacobians of rig.project_world,
-    fusing the landmarks that project inside both images with disparity > min."""
+    fusing the landmarks that project inside both images (by the border margin) with
+    disparity > min."""
     info = np.linalg.inv(P)
     for lm in landmarks:
         uv = RIG.project_world(x, lm, pan)
-        if not (RIG.in_image(uv) and uv[0] - uv[2] > RIG.min_disparity):
+        if not (RIG.in_image(uv, BORDER_MARGIN_PX) and uv[0] - uv[2] > RIG.min_disparity):
             continue
         H = np.zeros((2, 3))
         for i in range(3):

@@ -16,8 +16,10 @@ from localization import PoseEstimate, StereoRig, single_landmark_pose, wrap_ang
 from localization.metrics import chi2_gate, gate_coverage, nees
 from localization.vision import Detection
 from sim.config import SceneConfig
-from sim.env import HEADING_VAR_TEXT, EnvConfig, StereoSoccerEnv
-from sim.pipeline import LocalizationPipeline
+from localization.constants import SIGMA_THETA2_TEXT
+from localization.visibility import visible
+from localization.pipeline import LocalizationPipeline
+from sim.env import EnvConfig, StereoSoccerEnv
 from sim.robot import KinematicRobot, RobotState
 from sim.tasks import ActiveLocalizationTask, Task
 
@@ -89,12 +91,12 @@ def test_spaces_follow_config_and_render_frame():
 
 
 def test_config_keywords_and_bad_arguments():
-    env = StereoSoccerEnv(config=EnvConfig(max_speed=0.2), heading_var=HEADING_VAR_TEXT,
+    env = StereoSoccerEnv(config=EnvConfig(max_speed=0.2), sigma_theta2=SIGMA_THETA2_TEXT,
                           sensor="synthetic", obs_mode="features")
-    assert env.config.max_speed == 0.2 and env.config.heading_var == pytest.approx(math.pi / 20)
-    assert EnvConfig().heading_var == pytest.approx(math.radians(3.5) ** 2)
+    assert env.config.max_speed == 0.2 and env.config.sigma_theta2 == pytest.approx(math.pi / 20)
+    assert EnvConfig().sigma_theta2 == pytest.approx(math.radians(3.5) ** 2)
     for kw, name in [(dict(sensor="lidar"), "sensor"), (dict(obs_mode="rgb"), "obs_mode"),
-                     (dict(control_hz=0.0), "control_hz"), (dict(pixel_var=-1.0), "pixel_var"),
+                     (dict(control_hz=0.0), "control_hz"), (dict(sigma_u2=-1.0), "sigma_u2"),
                      (dict(max_episode_steps=1), "max_episode_steps")]:
         with pytest.raises(ValueError, match=name):
             StereoSoccerEnv(**kw)
@@ -114,7 +116,8 @@ def test_synthetic_stereo_renders_images_but_uses_synthetic_detections():
     obs, info = env.reset(seed=3)
     assert obs["left"].shape == (240, 320, 3) and obs["left"].std() > 0
     e = env.unwrapped
-    uv, ok = e.sensor.visible(info["pose"], info["pan"])
+    uv = e.rig.project_world(info["pose"], e.config.scene.landmark_positions(), info["pan"])
+    ok = visible(e.rig, uv)  # the one visibility rule
     assert set(info["detections"]) == {e.landmark_names[i] for i in np.flatnonzero(ok)}
     env.close()
 
@@ -306,7 +309,7 @@ def test_rendered_and_synthetic_sensors_agree_at_short_range():
     """Same poses, heading noise off so only the pixels differ: the rendered estimate sits
     inside the synthetic estimate's covariance as often as the truth does (the rendered
     pixel error is far below the paper's 0.9 px^2), and it is at least as accurate."""
-    kw = dict(heading_var=1e-12, obs_mode="features")
+    kw = dict(sigma_theta2=1e-12, obs_mode="features")
     syn, ren = make(sensor="synthetic", **kw), make(sensor="rendered", **kw)
     poses = _aimed_poses(np.random.default_rng(7), 160, syn)
     rows = []

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from sim.config import SceneConfig
-from sim.experiment import (CATEGORIES, ExperimentConfig, calibrated_sigma_u2,
+from sim.experiment import (CATEGORIES, ExperimentConfig, RunKey, calibrated_sigma_u2,
                             choose_landmarks, error_stats, observe_all, pan_for_single,
-                            pan_for_two, run_experiment)
+                            pan_for_two, run_experiment, validate)
+
+K = RunKey.parse
 
 ROOT = Path(__file__).resolve().parents[1]
 STATS_KEYS = {"steps", "estimates", "within_1sigma", "within_2sigma", "median_nees", "mean_nees",
@@ -92,7 +94,7 @@ def test_synthetic_ekf_tracks_at_least_twice_as_well_as_the_single_fixes(synthet
     runs = summary["runs"]
     ekf, single = runs["synthetic/ekf"], runs["synthetic/single"]
     assert ekf["axes"] == ["x", "y", "theta"] and ekf["sigma_u2"] == 0.9
-    _check_track_available(ests["synthetic/ekf"], ests["synthetic/single"])
+    _check_track_available(ests[K("synthetic/ekf")], ests[K("synthetic/single")])
     assert ekf["all"]["estimates"] >= single["all"]["estimates"]
     for cat in ("all",) + CATEGORIES:
         a = ekf["all"] if cat == "all" else ekf["categories"][cat]
@@ -106,7 +108,7 @@ def test_synthetic_ekf_tracks_at_least_twice_as_well_as_the_single_fixes(synthet
     assert 1.8 <= a["median_nees"] <= 3.2
     assert a["nees_within_95"] >= 0.85
     # the estimates are the tracker's own: its first estimate in a trial is the global fix
-    e = ests["synthetic/ekf"]
+    e = ests[K("synthetic/ekf")]
     assert np.all(np.isfinite(e.cov[e.valid])) and np.all(np.isnan(e.mean[~e.valid]))
 
 
@@ -115,8 +117,9 @@ def test_noise_free_synthetic_recovers_the_true_poses():
                            trials_scale=0.5)
     summary, ests = run_experiment(cfg, progress=False, propagation=False)
     json.dumps(summary, allow_nan=False)
-    assert set(ests) == {"synthetic/single", "synthetic/two"}  # no EKF with R = 0
+    assert {str(k) for k in ests} == {"synthetic/single", "synthetic/two"}  # no EKF, R = 0
     for name, e in ests.items():
+        assert e.method == name.method
         assert e.valid.sum() > 0.3 * len(e.valid), name
         assert np.max(np.abs(e.err[e.valid])) < 1e-9, name
         assert np.all(np.isnan(e.mean[~e.valid]))
@@ -144,7 +147,7 @@ def test_head_pointing_centres_the_targets():
     pair = target2[:, 1] >= 0
     assert pair.any() and np.all(np.abs(pan2) <= limit + 1e-12)
     both = rig.project_world(poses[pair, None, :], lm[target2[pair]], pan2[pair, None])
-    assert np.all(rig.in_image(both, margin=5))
+    assert np.all(rig.in_image(both, 5))
 
 
 def test_choose_landmarks_by_disparity():
@@ -202,18 +205,19 @@ def rendered_small():
 def test_rendered_small_run(rendered_small):
     cfg, (summary, ests) = rendered_small
     json.dumps(summary, allow_nan=False)
+    validate(json.loads(json.dumps(summary)))
     runs = summary["runs"]
     for mode in ("synthetic", "rendered", "rendered_calibrated"):
         _check_run(runs[f"{mode}/single"], 2)
         _check_run(runs[f"{mode}/two"], 3)
         _check_run(runs[f"{mode}/ekf"], 3)
-        _check_track_available(ests[f"{mode}/ekf"], ests[f"{mode}/single"])
+        _check_track_available(ests[RunKey(mode, "ekf")], ests[RunKey(mode, "single")])
         ekf, single = runs[f"{mode}/ekf"]["all"], runs[f"{mode}/single"]["all"]
         assert ekf["estimates"] >= single["estimates"]
         assert _pos_rmse(ekf) < _pos_rmse(single), mode
     assert runs["rendered_calibrated/ekf"]["sigma_u2"] == summary["calibrated_sigma_u2"]
     # the rendered EKF run fuses the single run's detections, not new ones
-    assert ests["rendered/ekf"].obs is ests["rendered/single"].obs
+    assert ests[K("rendered/ekf")].obs is ests[K("rendered/single")].obs
     for m in ("single", "two"):
         pe = runs[f"rendered/{m}"]["pixel_error"]
         assert pe["n"] > 0 and len(pe["mean"]) == 4
@@ -224,7 +228,7 @@ def test_rendered_small_run(rendered_small):
     assert 0 < pe["sigma_u2"] < 1.0          # sub-pixel centroids of a clean render
     assert runs["rendered_calibrated/single"]["sigma_u2"] == summary["calibrated_sigma_u2"]
     # detections vs the exact projections: recompute from the stored observations
-    o = ests["rendered/single"].obs
+    o = ests[K("rendered/single")].obs
     seen = np.all(np.isfinite(o.pixels), axis=-1)
     err = (o.pixels - o.true_pixels)[seen]
     assert runs["rendered/single"]["pixel_error"]["n"] == len(err)
@@ -252,6 +256,7 @@ def test_script_help_and_small_run(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
+    validate(summary)  # the written file has the schema's shape, key by key
     assert set(summary["runs"]) == {"synthetic/single", "synthetic/two", "synthetic/ekf"}
     for f in ("fig3_synthetic.png", "fig4_synthetic.png", "fig_propagation_coverage.png",
               "fig_ekf_synthetic.png", "report.md"):
@@ -262,3 +267,31 @@ def test_script_help_and_small_run(tmp_path):
     bad = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
                           "nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "modes" in bad.stderr
+
+
+def test_schema_rejects_what_it_does_not_declare(synthetic_full):
+    summary = json.loads(json.dumps(synthetic_full[0]))
+    validate(summary)
+    broken = json.loads(json.dumps(summary))
+    del broken["runs"]["synthetic/single"]["all"]["rmse"]
+    with pytest.raises(ValueError, match=r"runs\['synthetic/single'\]\.all.*rmse"):
+        validate(broken)
+    broken = json.loads(json.dumps(summary))
+    broken["runs"]["synthetic/two"]["all"]["steps"] = "many"
+    with pytest.raises(ValueError, match="steps: expected int"):
+        validate(broken)
+    broken = json.loads(json.dumps(summary))
+    broken["runs"]["synthetic/two"]["surprise"] = 1
+    with pytest.raises(ValueError, match="undeclared keys"):
+        validate(broken)
+
+
+def test_run_keys_round_trip_and_reject_strings_they_do_not_name():
+    for name in ("synthetic/single", "rendered/two", "rendered_calibrated/ekf"):
+        key = K(name)
+        assert str(key) == name and K(str(key)) == key
+    assert K("rendered_calibrated/ekf").observed_mode == "rendered"
+    assert K("synthetic/ekf").observed_method == "single"
+    for bad in ("synthetic", "synthetic/", "rendered/three", "x/single", "synthetic/single/x"):
+        with pytest.raises(ValueError, match="run name"):
+            K(bad)

@@ -1,58 +1,62 @@
-"""sim.pixel_error: the measured pixel-error model on a small, seeded pose set."""
+"""The rendered pixel error, measured through the one sensor layer and the experiment's own
+statistics (no separate pixel-error pipeline): random views, ``RenderedStereoSensor.observe``
+against the rig's exact projections, and ``pixel_error_stats``."""
 import numpy as np
 import pytest
 
-from sim.pixel_error import error_stats, fully_in_view, measure_pixel_error, random_pose
+from sim.experiment import pixel_error_stats
+from sim.sensors import RenderedStereoSensor
+from sim.views import fully_in_view, random_pose
+
+EDGES = (0.0, 1.0, 1.5, 2.0, 3.0)
 
 
 @pytest.fixture(scope="module")
-def scene():
-    from sim.scene import SoccerScene
-    with SoccerScene() as s:
-        yield s
+def views(scene):
+    rng = np.random.default_rng(5)
+    return [random_pose(scene, rng) for _ in range(60)]
 
 
 @pytest.fixture(scope="module")
-def result(scene):
-    return measure_pixel_error(scene, 60, np.random.default_rng(5))
+def observed(scene, views):
+    poses = np.array([p for p, _ in views])
+    pans = np.array([q for _, q in views])
+    true, measured = RenderedStereoSensor(scene).observe(poses, pans, np.random.default_rng(0))
+    full = np.array([fully_in_view(scene, p, q)[0] for p, q in views])       # (n, L)
+    ranges = np.array([fully_in_view(scene, p, q)[1] for p, q in views])     # (n, L)
+    return true, measured, full, ranges
 
 
-def test_error_stats_against_numpy():
-    e = np.array([-1.0, 0.5, 2.0, -0.25])
-    s = error_stats(e)
-    assert s["count"] == 4
-    assert s["mean"] == pytest.approx(e.mean()) and s["var"] == pytest.approx(e.var())
-    assert s["median_abs"] == pytest.approx(0.75)
-    assert s["p95_abs"] == pytest.approx(np.percentile(np.abs(e), 95))
-    assert error_stats([])["count"] == 0 and np.isnan(error_stats([])["mean"])
+def test_sensor_truth_is_the_rig_projection(scene, views, observed):
+    true, _, _, _ = observed
+    for k, (pose, pan) in enumerate(views):
+        tp = scene.true_pixels(pose, pan)
+        assert np.allclose(true[k], [tp[n] for n in scene.landmarks], equal_nan=True)
 
 
-def test_result_is_consistent_with_its_samples(result):
-    assert result["n_poses"] == 60
-    errs, rng_m = result["samples"]["errors"], result["samples"]["range_m"]
-    assert errs.shape == (result["n_detected"], 5) == (len(rng_m), 5)
-    assert result["n_detected"] >= 40  # aimed poses: most renders see a landmark
-    assert result["recall"] == pytest.approx(result["n_detected"] / result["n_visible"])
-    assert result["overall"]["ul"]["var"] == pytest.approx(errs[:, 0].var())
-    assert np.allclose(errs[:, 4], errs[:, 0] - errs[:, 2])  # disparity error
-    bins = result["by_range"]
-    assert [b["lo"] for b in bins] == [0.0, 1.0, 1.5, 2.0]
-    assert sum(b["ul"]["count"] for b in bins) == np.count_nonzero(rng_m < 3.0)
-    for b in bins:
-        sel = (rng_m >= b["lo"]) & (rng_m < b["hi"])
-        if sel.any():
-            assert b["disparity"]["median_abs"] == pytest.approx(np.median(np.abs(errs[sel, 4])))
+def test_recall_and_nothing_spurious(observed):
+    true, measured, full, _ = observed
+    seen = np.all(np.isfinite(measured), axis=-1)
+    assert full.sum() >= 40  # aimed views: most renders see a landmark
+    assert seen[full].mean() >= 0.95
+    # Every detection is of a landmark in view, within 3 px of its true projection.
+    err = np.abs(measured - true)[seen]
+    assert np.all(err < 3.0)
 
 
-def test_measured_error_is_small_and_nothing_spurious(result):
-    assert result["recall"] >= 0.95
-    assert result["n_spurious"] == 0
-    for q in ("ul", "ur", "vl", "vr", "disparity"):
-        s = result["overall"][q]
-        assert abs(s["mean"]) < 0.1
-        assert s["median_abs"] <= 0.3 and s["p95_abs"] <= 1.0
-    # Far below the paper's assumed sigma_u^2 = 0.9 px^2 for this ideal camera.
-    assert result["overall"]["ul"]["var"] < 0.1
+def test_stats_match_numpy_and_error_is_small(observed):
+    true, measured, full, ranges = observed
+    ok = full & np.all(np.isfinite(measured), axis=-1)
+    err, r = (measured - true)[ok], ranges[ok]
+    s = pixel_error_stats(err, r, EDGES)
+    u = err[:, [0, 2]]
+    assert s["n"] == len(err)
+    assert s["sigma_u2"] == pytest.approx(np.mean(u ** 2))
+    assert s["disparity_std"] == pytest.approx((err[:, 0] - err[:, 2]).std())
+    assert sum(b["n"] for b in s["by_range"].values()) == np.count_nonzero(r < 3.0)
+    assert all(abs(m) < 0.1 for m in s["mean"])
+    # Far below the paper's assumed sigma_u^2 = 0.9 px^2 for this camera.
+    assert s["sigma_u2"] < 0.1
 
 
 def test_fully_in_view_agrees_with_mujoco_masks(scene):
@@ -73,10 +77,6 @@ def test_fully_in_view_agrees_with_mujoco_masks(scene):
     assert n_in >= 10
 
 
-def test_bad_arguments(scene):
-    with pytest.raises(ValueError, match="n_poses"):
-        measure_pixel_error(scene, 0, np.random.default_rng(0))
-    with pytest.raises(ValueError, match="rng"):
-        measure_pixel_error(scene, 3, 42)
-    with pytest.raises(ValueError, match="range_bins"):
-        measure_pixel_error(scene, 3, np.random.default_rng(0), range_bins=(1.0, 0.5))
+def test_observe_rejects_bad_shapes(scene):
+    with pytest.raises(ValueError, match="poses"):
+        RenderedStereoSensor(scene).observe(np.zeros(3), 0.0)

@@ -20,12 +20,6 @@ from sim import SceneConfig, SoccerScene
 from sim.scene import assets_dir
 
 
-@pytest.fixture(scope="module")
-def scene():
-    with SoccerScene() as s:
-        yield s
-
-
 def _names(model, objtype, count):
     return [mujoco.mj_id2name(model, objtype, i) for i in range(count)]
 
@@ -64,7 +58,7 @@ def centroid_errors(scene, views, min_range=0.5, max_range=2.5, margin=4.0):
                 continue
             # Ignore landmarks whose disc could touch the border.
             disc = rig.f * radii[name] / head[0]
-            if not rig.in_image(uv, margin=margin + disc):
+            if not rig.in_image(uv, margin + disc):
                 continue
             candidates += 1
             err = []

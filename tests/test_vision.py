@@ -201,16 +201,9 @@ def pose_seeing(scene, name, dist, bearing, pan=0.0, approach=None):
     return np.array([centre[0], centre[1], theta])
 
 
-@pytest.fixture(scope="module")
-def scene():
-    from sim.scene import SoccerScene
-    with SoccerScene() as s:
-        yield s
-
-
 def ground_truth_run(scene, n_poses, seed):
     """Detections vs truth for landmarks fully in view within 2 m."""
-    from sim.pixel_error import fully_in_view, random_pose
+    from sim.views import fully_in_view, random_pose
     rng = np.random.default_rng(seed)
     errs, ious, hits, n_vis, spurious = [], [], 0, 0, 0
     for _ in range(n_poses):
@@ -218,7 +211,7 @@ def ground_truth_run(scene, n_poses, seed):
         left, right = scene.render_stereo(pose, pan)
         dets = detect_landmarks(left, right, scene.palette, rig=scene.rig)
         truth = scene.true_pixels(pose, pan)
-        in_view, rng_m = fully_in_view(scene, pose, pan)
+        in_view, ranges = fully_in_view(scene, pose, pan)
         masks = scene.landmark_masks(pose, pan)
         ours = segment(left, scene.palette)
         for i, name in enumerate(scene.landmarks):
@@ -226,7 +219,7 @@ def ground_truth_run(scene, n_poses, seed):
             if det is not None and not (in_view[i] and
                                         np.all(np.abs(np.array(det[:4]) - truth[name]) < 3)):
                 spurious += 1
-            if not (in_view[i] and rng_m[i] <= 2.0):
+            if not (in_view[i] and ranges[i] <= 2.0):
                 continue
             n_vis += 1
             mine, true_mask = ours.get(name), masks[name][0]

@@ -1,4 +1,7 @@
-"""The per-step localization pipeline: detections + measured heading -> pose estimates.
+"""The per-step localization loop a real robot runs: detections + heading + odometry -> pose.
+
+Imports neither MuJoCo nor ``sim``: the simulated environment, the paper's experiment and
+the video all localize through this one class, exactly as a robot would.
 
 Every step gives the **global fix** (:func:`localization.globalfix.global_fix`: every
 detected landmark alone with the measured heading, every pair of detected landmarks; the
@@ -19,9 +22,9 @@ from typing import Mapping
 
 import numpy as np
 
-from localization import StereoRig
-from localization.ekf import EKFTracker, StepReport
-from localization.globalfix import METHODS, Fix, fix_candidates, global_fix
+from .ekf import EKFTracker, StepReport
+from .globalfix import METHODS, Fix, fix_candidates, global_fix
+from .rig import StereoRig
 
 __all__ = ["Fix", "METHODS", "LocalizationPipeline"]
 

@@ -1,0 +1,98 @@
+"""What defines a run of the paper's experiment: :class:`ExperimentConfig`."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from localization.constants import (BORDER_MARGIN_PX, ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V,
+                                    SIGMA_THETA2_FIG3, SIGMA_U2_PAPER, rad2_to_deg2)
+
+from ..config import SceneConfig
+from ..trajectories import Trial, paper_trials
+from .keys import METHODS, MODES
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything that defines a run; the defaults are the paper's setup.
+
+    Attributes:
+        sigma_u2: pixel variance the estimators assume and (synthetic) add (px^2).
+        sigma_theta2: heading variance (rad^2); default (3.5 deg)^2 = 12.25 deg^2 (Fig. 3).
+            The paper's text says pi/20 (:data:`localization.constants.SIGMA_THETA2_TEXT`).
+        seed: root seed.
+        trials_scale: ``paper_trials(scale)`` (fewer trials and steps when < 1).
+        n_steps: steps per trial, overriding the scaled count (None: scaled 100).
+        modes: observation modes to run (``synthetic``, ``rendered``).
+        range_edges: range-bin edges (m) of the by-range statistics.
+        border_margin_px: the synthetic sensor's visibility rule
+            (:func:`localization.visibility.visible`).
+        fov_margin_deg: head pointing keeps landmarks this far inside the field of view.
+        odometry_dt: seconds between a trial's steps (for the odometry's velocities and the
+            motion during a rendered exposure).
+        odometry_sigma_v: odometry error (m/s) on each robot-frame velocity ``v_x``, ``v_y``.
+        odometry_sigma_omega: odometry error (rad/s) on the turn rate.
+        max_pan_rate: the head follows its target at up to this rate (rad/s) during a
+            rendered exposure; a faster change of pan between steps is a slew that ends
+            before the picture is taken.
+        scene: the SceneConfig of the rig and (rendered) scene.
+    """
+
+    sigma_u2: float = SIGMA_U2_PAPER
+    sigma_theta2: float = SIGMA_THETA2_FIG3
+    seed: int = 0
+    trials_scale: float = 1.0
+    n_steps: int | None = None
+    modes: tuple[str, ...] = MODES
+    range_edges: tuple[float, ...] = (0.0, 1.0, 1.5, 2.0, 2.5, math.inf)
+    border_margin_px: float = BORDER_MARGIN_PX
+    fov_margin_deg: float = 5.0
+    odometry_dt: float = 0.1
+    odometry_sigma_v: float = ODOMETRY_SIGMA_V
+    odometry_sigma_omega: float = ODOMETRY_SIGMA_OMEGA
+    max_pan_rate: float = 1.5
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+    def __post_init__(self):
+        for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega",
+                     "border_margin_px", "max_pan_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"ExperimentConfig.{name} must be a finite number >= 0, got {v!r}")
+        bad = [m for m in self.modes if m not in MODES]
+        if bad or not self.modes:
+            raise ValueError(f"ExperimentConfig.modes must be a non-empty subset of {MODES}, "
+                             f"got {self.modes!r}")
+        e = np.asarray(self.range_edges, dtype=float)
+        if e.ndim != 1 or len(e) < 2 or np.any(np.diff(e) <= 0) or e[0] < 0:
+            raise ValueError(f"ExperimentConfig.range_edges must increase from >= 0, got {e}")
+        if not (isinstance(self.odometry_dt, (int, float)) and math.isfinite(self.odometry_dt)
+                and self.odometry_dt > 0):
+            raise ValueError(f"ExperimentConfig.odometry_dt must be a number > 0, got "
+                             f"{self.odometry_dt!r}")
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"ExperimentConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if not isinstance(self.scene, SceneConfig):
+            raise ValueError(f"ExperimentConfig.scene must be a SceneConfig, got "
+                             f"{type(self.scene).__name__}")
+
+    @property
+    def tracking(self) -> bool:
+        """Whether the EKF runs (it needs R > 0)."""
+        return self.sigma_u2 > 0 and self.sigma_theta2 > 0
+
+    def trials(self) -> list[Trial]:
+        return paper_trials(self.trials_scale, self.n_steps)
+
+    def to_json(self) -> dict:
+        """The config as it is written into ``summary.json`` (``config``)."""
+        d = asdict(self)
+        d["scene"] = {k: v for k, v in d["scene"].items() if k != "landmarks"}
+        d["landmarks"] = {lm.name: list(lm.position) for lm in self.scene.landmarks}
+        d["sigma_theta2_deg2"] = rad2_to_deg2(self.sigma_theta2)
+        d["range_edges"] = [v if math.isfinite(v) else None for v in self.range_edges]
+        d["modes"] = list(self.modes)
+        d["methods"] = list(METHODS)
+        return d

@@ -1,0 +1,191 @@
+"""Observation in the paper's experiment: every trial seen through the shared sensors.
+
+Per trial and localization method the head is pointed (:mod:`.pointing`), then each mode
+observes through the one sensor layer of :mod:`sim.sensors` (the environment's):
+
+* ``synthetic``: :class:`sim.sensors.SyntheticStereoSensor` (exact projection, the one
+  visibility rule, Gaussian pixel noise of variance ``sigma_u2``);
+* ``rendered``: :class:`sim.sensors.RenderedStereoSensor` (MuJoCo images through the
+  scene's camera model, moving as the trial moves during the exposure, then
+  ``detect_landmarks(..., rig=)``);
+
+with the heading from :class:`sim.sensors.HeadingSensor` and the odometry from
+:class:`sim.sensors.OdometrySensor` (the exact robot-frame velocities between consecutive
+true poses over ``odometry_dt`` plus noise; the paper's trials move sideways, so the model
+is holonomic).
+
+Randomness: one ``SeedSequence(seed).spawn`` child per trial, and a fixed set of
+grandchildren per trial (one per mode and method, and one for the odometry noise, shared by
+the modes), so results do not depend on ``workers`` or on which modes run.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from localization import angle_residual
+from localization.motion import odometry_from_poses
+
+from ..sensors import (HeadingSensor, OdometrySensor, RenderedStereoSensor,
+                       SyntheticStereoSensor)
+from ..trajectories import CATEGORIES, Trial
+from .config import ExperimentConfig
+from .keys import METHODS
+from .pointing import point_head
+
+# Grandchild seed index per (mode, method): fixed so that streams never depend on what runs.
+_STREAM = {("synthetic", "single"): 0, ("synthetic", "two"): 1,
+           ("rendered", "single"): 2, ("rendered", "two"): 3}
+_ODOMETRY_STREAM = 4
+
+
+@dataclass
+class Observations:
+    """What the robot saw in a batch of steps (one method, one mode).
+
+    Attributes:
+        poses: true poses ``(n, 3)`` (mid-exposure).
+        pan: head pan ``(n,)`` (rad).
+        heading: measured heading ``(n,)`` (rad).
+        pixels: measured ``[u_l, v_l, u_r, v_r]`` ``(n, L, 4)``, NaN where not seen.
+        true_pixels: exact projections ``(n, L, 4)``.
+        target: landmarks the head pointed at ``(n, 2)`` (-1: none).
+        category: category index into :data:`sim.trajectories.CATEGORIES` ``(n,)``.
+        trial: trial index ``(n,)``.
+        odometry: ``(n, 3)`` measured ``[v_x, v_y, omega]`` over the interval that ends at
+            each step (NaN on a trial's first step).
+    """
+
+    poses: np.ndarray
+    pan: np.ndarray
+    heading: np.ndarray
+    pixels: np.ndarray
+    true_pixels: np.ndarray
+    target: np.ndarray
+    category: np.ndarray
+    trial: np.ndarray
+    odometry: np.ndarray
+
+    @staticmethod
+    def concatenate(parts: list["Observations"]) -> "Observations":
+        return Observations(**{k: np.concatenate([getattr(p, k) for p in parts])
+                               for k in Observations.__dataclass_fields__})
+
+
+def exposure_motion(poses, pan, dt: float, max_pan_rate: float) -> np.ndarray:
+    """``(n, 4)`` motion ``(v_x, v_y, omega, pan_rate)`` during each step's exposure.
+
+    The robot-frame velocities of the interval that ends at the step (the first step uses
+    the first interval); the head's pan rate likewise, except where the pan changes faster
+    than ``max_pan_rate`` (the head slewed to a new target and settled before the picture):
+    0 there.
+    """
+    poses = np.asarray(poses, dtype=float)
+    n = len(poses)
+    if n < 2:
+        return np.zeros((n, 4))
+    vel = odometry_from_poses(poses[:-1], poses[1:], dt)
+    rate = angle_residual(pan[1:], pan[:-1]) / dt
+    rate = np.where(np.abs(rate) <= max_pan_rate, rate, 0.0)
+    out = np.column_stack([vel, rate])
+    return np.concatenate([out[:1], out])
+
+
+def measured_odometry(poses, sensor: OdometrySensor, dt: float,
+                      rng: np.random.Generator) -> np.ndarray:
+    """``(n, 3)`` measured odometry of one trial, row ``k`` over the interval from pose
+    ``k - 1`` to pose ``k`` (row 0 NaN)."""
+    poses = np.asarray(poses, dtype=float)
+    odo = np.full((len(poses), 3), np.nan)
+    if len(poses) > 1:
+        odo[1:] = sensor.measure(poses[:-1], poses[1:], dt, rng)
+    return odo
+
+
+def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
+              cfg: ExperimentConfig, scene=None) -> dict:
+    """Observe one trial in every mode and method of ``cfg``.
+
+    ``scene`` (a ``SoccerScene``) is needed for the rendered mode; it is made from
+    ``cfg.scene`` (and closed again) if not given. Returns ``{(mode, method): Observations}``.
+    """
+    rig = cfg.scene.make_rig()
+    landmarks = cfg.scene.landmark_positions()
+    streams = seed_seq.spawn(len(_STREAM) + 1)
+    poses = np.asarray(trial.poses, dtype=float)
+    n = len(poses)
+    odometry = measured_odometry(poses, OdometrySensor(cfg.odometry_sigma_v,
+                                                       cfg.odometry_sigma_omega),
+                                 cfg.odometry_dt, np.random.default_rng(streams[_ODOMETRY_STREAM]))
+    heading_sensor = HeadingSensor(cfg.sigma_theta2)
+    own_scene = scene is None and "rendered" in cfg.modes
+    if own_scene:
+        from ..scene import SoccerScene
+        scene = SoccerScene(cfg.scene)
+    sensors = {"synthetic": SyntheticStereoSensor(rig, cfg.scene.landmarks, cfg.sigma_u2,
+                                                  cfg.border_margin_px)}
+    if "rendered" in cfg.modes:
+        sensors["rendered"] = RenderedStereoSensor(scene)
+    out = {}
+    try:
+        for method in METHODS:
+            pan, target = point_head(method, rig, poses, landmarks, cfg)
+            motion = exposure_motion(poses, pan, cfg.odometry_dt, cfg.max_pan_rate)
+            for mode in cfg.modes:
+                rng = np.random.default_rng(streams[_STREAM[mode, method]])
+                heading = heading_sensor.measure(poses[:, 2], rng)
+                true, meas = sensors[mode].observe(poses, pan, rng, motion)
+                out[mode, method] = Observations(
+                    poses, pan, heading, meas, true, target,
+                    np.full(n, CATEGORIES.index(trial.category)), np.full(n, trial_index),
+                    odometry)
+    finally:
+        if own_scene:
+            scene.close()
+    return out
+
+
+def _trial_task(args):
+    return run_trial(*args)
+
+
+def observe_all(cfg: ExperimentConfig, workers: int = 1, progress: bool = True) -> dict:
+    """Run every trial; ``{(mode, method): Observations}`` over all trials, in trial order.
+
+    ``workers > 1`` runs trials in separate processes (spawned, each with its own scene);
+    the result is identical to ``workers=1``.
+    """
+    from tqdm import tqdm
+
+    trials = cfg.trials()
+    seeds = np.random.SeedSequence(cfg.seed).spawn(len(trials))
+    if not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    bar = tqdm(total=len(trials), desc="trials", unit="trial", disable=not progress)
+    results = [None] * len(trials)
+    if workers == 1:
+        scene = None
+        if "rendered" in cfg.modes:
+            from ..scene import SoccerScene
+            scene = SoccerScene(cfg.scene)
+        try:
+            for i, (t, s) in enumerate(zip(trials, seeds)):
+                results[i] = run_trial(t, i, s, cfg, scene)
+                bar.update()
+        finally:
+            if scene is not None:
+                scene.close()
+    else:
+        ctx = mp.get_context("spawn")  # a fresh interpreter: no GL context crosses a fork
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_trial_task, (t, i, s, cfg)) for i, (t, s)
+                       in enumerate(zip(trials, seeds))]
+            for i, f in enumerate(futures):
+                results[i] = f.result()
+                bar.update()
+    bar.close()
+    keys = results[0].keys()
+    return {k: Observations.concatenate([r[k] for r in results]) for k in keys}

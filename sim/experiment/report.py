@@ -1,0 +1,253 @@
+"""The markdown report of the paper's experiment, and writing every output of a run.
+
+``report.md`` sets the measured numbers beside the paper's claims; every verdict is a pure
+function of the summary (:mod:`.verdicts`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+from localization.constants import SIGMA_U2_PAPER
+from localization.metrics import chi2_gate, chi2_median
+
+from ..config import SceneConfig
+from ..trajectories import CATEGORIES
+from .figures import fig3, fig4, fig_ekf, fig_error_vs_range, fig_pixel_error, fig_propagation
+from .keys import MODES, RUN_MODES, RunKey
+from .verdicts import (MIN_BIN, constant_pixel_noise_verdict, coverage_verdict,
+                       fewer_locations_verdict, pixel_verdict, pose_propagation_verdict,
+                       propagation_verdict, range_trend, trend_verdict)
+
+
+def _fmt(v, pct=False):
+    if v is None:
+        return "n/a"
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_fmt(x, pct) for x in v)
+    return f"{100 * v:.1f} %" if pct else f"{v:.3g}"
+
+
+def _pos_rmse(stats):
+    return math.hypot(*stats["rmse"][:2]) if stats["estimates"] else None
+
+
+def ekf_section(summary: dict) -> list[str]:
+    """Markdown lines: per mode and category, the EKF track against the single fixes."""
+    runs, cfg = summary["runs"], summary["config"]
+    modes = [m for m in RUN_MODES
+             if str(RunKey(m, "ekf")) in runs and str(RunKey(m, "single")) in runs]
+    if not modes:
+        return []
+    lines = ["", "## EKF tracking against the single-landmark global fixes", "",
+             "Run `<mode>/ekf`: an iterated EKF (`localization.ekf.EKFTracker`) per trial on "
+             "the *single* run's observations (same images, detections and heading "
+             "measurements; the head points at the nearest landmark, not by `best_pan`), "
+             "initialised from the first valid global fix (`localization.globalfix.global_fix`"
+             "), then each step predicted with odometry and updated with every detected "
+             "landmark's stereo pixels (u_l, u_r) and the measured heading, chi-square gated. "
+             "Odometry: the robot-frame velocities [v_x, v_y, ω] between consecutive true "
+             f"poses over {cfg.get('odometry_dt', 0.1)} s per step, plus N(0, "
+             f"({cfg.get('odometry_sigma_v', 0.02)} m/s)²) on v_x and v_y and N(0, "
+             f"({cfg.get('odometry_sigma_omega', 0.05)} rad/s)²) on ω (the tracker's Q uses "
+             "the same σ; holonomic, because the paper's rectangle trials move sideways). "
+             "Position RMSE = sqrt(RMSE_x² + RMSE_y²); NEES of the full pose (3 dof: median "
+             f"{chi2_median(3):.2f}, mean 3, 95 % gate {chi2_gate(3):.2f}). "
+             "rendered_calibrated/ekf assumes the calibrated σ_u²; rendered/ekf "
+             f"σ_u² = {cfg['sigma_u2']} px².", "",
+             "| Run | category | EKF position RMSE (m) | single position RMSE (m) | EKF / single "
+             "| EKF median / mean NEES | EKF NEES in 95 % gate | estimates: EKF / single / steps |",
+             "|---|---|---|---|---|---|---|---|"]
+    for mode in modes:
+        ek, si = runs[str(RunKey(mode, "ekf"))], runs[str(RunKey(mode, "single"))]
+        for cat in ("all",) + tuple(CATEGORIES):
+            a = ek["all"] if cat == "all" else ek["categories"][cat]
+            b = si["all"] if cat == "all" else si["categories"][cat]
+            re, rs = _pos_rmse(a), _pos_rmse(b)
+            ratio = f"{re / rs:.2f}" if re is not None and rs else "n/a"
+            lines.append(f"| {mode}/ekf | {cat} | {_fmt(re)} | {_fmt(rs)} | {ratio} | "
+                         f"{_fmt(a['median_nees'])} / {_fmt(a['mean_nees'])} | "
+                         f"{_fmt(a['nees_within_95'], True)} | {a['estimates']} / "
+                         f"{b['estimates']} / {a['steps']} |")
+    return lines
+
+
+def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = None,
+                    command: str | None = None, fig_prefix: str = "") -> str:
+    """The report: figures, and a table of the paper's claims beside this run's numbers."""
+    runs = summary["runs"]
+    cfg = summary["config"]
+    lines = ["# Reproduction of Bais et al., Section 3", ""]
+    lines.append(f"Trials: {cfg.get('n_trials', '?')} ({cfg.get('n_steps_total', '?')} steps), "
+                 f"sigma_u2 = {cfg['sigma_u2']} px^2, sigma_theta^2 = "
+                 f"{cfg['sigma_theta2_deg2']:.2f} deg^2, seed {cfg['seed']}, modes "
+                 f"{', '.join(cfg['modes'])}.")
+    if command:
+        lines.append(f"Command: `{command}`" + (
+            f" (experiment {wall_time_s:.1f} s wall time, {summary['config'].get('workers', 1)} "
+            "worker(s); figures and interpreter start-up come on top)."
+            if wall_time_s is not None else "."))
+    lines += ["", "Head pointing: for the single-landmark method the head pans to the nearest "
+              "landmark whose bearing is within the pan limits "
+              f"(±{cfg['scene']['pan_limit_deg']:.0f}°); for the two-landmark method to the "
+              "mid-bearing of the closest landmark pair (smallest range to its farther "
+              "landmark) whose angular separation fits the horizontal field of view less "
+              f"{cfg['fov_margin_deg']:.0f}° on each side (else as for single). The single method "
+              "uses the seen landmark with the largest disparity, the two-landmark method the "
+              "two with the largest disparities. Synthetic: exact projections + N(0, σ_u²) on "
+              "every pixel coordinate, seen when inside both images. Rendered: MuJoCo images -> "
+              "localization.vision.detect_landmarks; rendered_calibrated re-runs the estimators on "
+              "the same detections with σ_u² calibrated from their error against the true "
+              "projections (the larger of the u error second moment and half the disparity "
+              "error second moment, since u_l and u_r errors are correlated)."]
+    lines += ["", "## Claims and findings", "",
+              "| Paper's claim | Run | Measured | Verdict |", "|---|---|---|---|"]
+    for name, run in runs.items():
+        a = run["all"]
+        meas = (f"within 1σ {_fmt(a['within_1sigma'], True)} (expect 68.3); within 2σ "
+                f"{_fmt(a['within_2sigma'], True)} (expect 95.4); median NEES "
+                f"{_fmt(a['median_nees'])} (χ²({a['nees_dof']}) median "
+                f"{chi2_median(a['nees_dof']):.3g})")
+        if "median_nees_xy" in a:
+            meas += (f"; position-only median NEES {_fmt(a['median_nees_xy'])} (expect "
+                     f"{chi2_median(2):.3g})")
+        lines.append(f"| the error is well bounded by ±σ | {name} | {meas} | "
+                     f"{coverage_verdict(a)} |")
+    for name, run in runs.items():
+        tr = range_trend(run["all"])
+        verdict = trend_verdict(tr)
+        if tr is None:
+            lines.append(f"| error grows with distance and is captured by the uncertainty | "
+                         f"{name} | fewer than two range bins with >= {MIN_BIN} estimates | "
+                         f"{verdict} |")
+            continue
+        near, far, e0, e1, s0, s1, worst = tr
+        lines.append(f"| error grows with distance and is captured by the uncertainty | {name} | "
+                     f"position RMSE {e0:.3f} m ({near} m) -> {e1:.3f} m ({far} m); median σ "
+                     f"{s0:.3f} -> {s1:.3f} m; worst per-bin 2σ coverage "
+                     f"{100 * worst:.1f} % | {verdict} |")
+    for mode in MODES:
+        single, two = str(RunKey(mode, "single")), str(RunKey(mode, "two"))
+        if single in runs and two in runs:
+            n1 = runs[single]["all"]["estimates"]
+            n2 = runs[two]["all"]["estimates"]
+            steps = runs[single]["all"]["steps"]
+            lines.append(f"| two landmarks give estimates at fewer locations (Fig. 4) | {mode} | "
+                         f"single {n1} / two {n2} of {steps} steps | "
+                         f"{fewer_locations_verdict(n1, n2)} |")
+    pe = summary.get("pixel_error")
+    if pe and pe.get("n"):
+        s2 = pe["sigma_u2"]
+        d2 = pe["disparity_std"] ** 2 + pe["disparity_mean"] ** 2
+        lines.append(
+            f"| σ_u² = {SIGMA_U2_PAPER} px² (the pixel noise) | rendered detections vs true "
+            "projections | "
+            f"{pe['n']} detections: u error second moment {s2:.4f} px² (rms {math.sqrt(s2):.3f} px),"
+            f" disparity error second moment {d2:.4f} px² (independent model: 2σ_u²), "
+            f"corr(u_l, u_r) {_fmt(pe['corr_ul_ur'])}; calibrated σ_u² = "
+            f"{summary.get('calibrated_sigma_u2', float('nan')):.4f} px² | "
+            f"{pixel_verdict(s2, summary['config']['sigma_u2'])} |")
+        rows = [(b, v) for b, v in pe["by_range"].items() if v["n"] >= MIN_BIN]
+        if len(rows) >= 2:
+            vals = "; ".join(f"{b} m: {v['sigma_u2']:.4f} px² (n {v['n']})" for b, v in rows)
+            lines.append(f"| one constant σ_u² for all pixels | rendered, u error second moment by "
+                         f"range | {vals} | " + constant_pixel_noise_verdict(
+                             rows[0][1]["sigma_u2"], rows[-1][1]["sigma_u2"]) + " |")
+    prop = summary.get("propagation", {})
+    for name, res in prop.items():
+        fo, ut, mc = res["first_order"], res["unscented"], res["monte_carlo"]
+        far = [b for b in fo["by_range"] if fo["n"][b] >= MIN_BIN and mc["n"][b] >= MIN_BIN]
+        if not far:
+            continue
+        b = far[-1]
+        f, m = fo["by_range"][b], mc["by_range"][b]
+        verdict = propagation_verdict(f, m, synthetic=RunKey.parse(name).mode == "synthetic")
+        lines.append(f"| first-order propagation suffices (Taylor, eq. 4) | {name} | 95 % gate "
+                     f"coverage of position at {b} m: first-order {_fmt(f, True)}, unscented "
+                     f"{_fmt(ut['by_range'][b], True)}, Monte Carlo {_fmt(m, True)}; overall "
+                     f"first-order {_fmt(fo['all'], True)}, Monte Carlo {_fmt(mc['all'], True)} | "
+                     f"{verdict} |")
+        if "pose" in fo:
+            fp, up, mp = fo["pose"]["all"], ut["pose"]["all"], mc["pose"]["all"]
+            lines.append(
+                f"| (same, full pose x, y, θ) | {name} | 95 % gate coverage of the 3-D pose: "
+                f"first-order {_fmt(fp, True)}, unscented {_fmt(up, True)}, Monte Carlo "
+                f"{_fmt(mp, True)} | {pose_propagation_verdict(fp, mp)} |")
+    lines += ekf_section(summary)
+    lines += ["", "## Per run (all steps)", "",
+              "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
+              "RMSE | median abs error |", "|---|---|---|---|---|---|---|---|"]
+    for name, run in runs.items():
+        a = run["all"]
+        axes = "/".join(run["axes"])
+        lines.append(f"| {name} ({axes}) | {run['sigma_u2']:.4g} | {a['estimates']} / "
+                     f"{a['steps']} | {_fmt(a['within_1sigma'], True)} | "
+                     f"{_fmt(a['within_2sigma'], True)} | {_fmt(a['median_nees'])} | "
+                     f"{_fmt(a['rmse'])} | {_fmt(a['median_abs_error'])} |")
+    lines += ["", "Units: metres for x, y; radians for θ. Coverage counts |error| ≤ kσ per axis "
+              "with the marginal σ of the estimate's own covariance. Range bins use the true "
+              "distance from the pan axis to the landmark used (two-landmark: the farther; "
+              "ekf: the landmark the head points at).", "",
+              "## Figures", ""]
+    for cap, f in figures.items():
+        lines += [f"**{cap}**", "", f"![{cap}]({fig_prefix}{f})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
+                  wall_time_s=None, command=None, docs_dir=None) -> dict:
+    """Write ``summary.json``, the figures and ``report.md`` into ``out_dir``; return the
+    figure paths by caption. With ``docs_dir``, also copy the figures to
+    ``docs_dir/figures/`` and write ``docs_dir/report.md`` that links them there."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "summary.json", "w") as fh:
+        json.dump(summary, fh, indent=1, allow_nan=False)
+    figs = {}
+    for mode in RUN_MODES:
+        single, two = RunKey(mode, "single"), RunKey(mode, "two")
+        if single in ests and mode != "rendered_calibrated":
+            f = f"fig3_{mode}.png"
+            fig3(ests[single], scene_cfg, out / f,
+                 f"Fig. 3 ({mode}): single-landmark position error and ±σ bound")
+            figs[f"Fig. 3, {mode}: single landmark"] = f
+        if single in ests and mode == "rendered_calibrated":
+            f = "fig3_rendered_calibrated.png"
+            s2 = summary["runs"][str(single)]["sigma_u2"]
+            fig3(ests[single], scene_cfg, out / f,
+                 f"Fig. 3 (rendered, calibrated σ_u² = {s2:.4f} px²)")
+            figs["Fig. 3, rendered with calibrated σ_u²"] = f
+        if two in ests and mode != "rendered_calibrated":
+            f = f"fig4_{mode}.png"
+            fig4(ests[two], scene_cfg, out / f,
+                 f"Fig. 4 ({mode}): two-landmark estimates, true (+) and computed (·)")
+            figs[f"Fig. 4, {mode}: two landmarks"] = f
+    if summary.get("propagation"):
+        fig_propagation(summary, out / "fig_propagation_coverage.png")
+        figs["Coverage against range: first-order, unscented, Monte Carlo"] = \
+            "fig_propagation_coverage.png"
+    for mode in RUN_MODES:
+        ekf, single = RunKey(mode, "ekf"), RunKey(mode, "single")
+        if ekf in ests and single in ests:
+            f = f"fig_ekf_{mode}.png"
+            fig_ekf(ests[ekf], ests[single], out / f,
+                    f"EKF track vs single-landmark fixes ({mode}, σ_u² = "
+                    f"{summary['runs'][str(ekf)]['sigma_u2']:.4g} px²)")
+            figs[f"EKF tracking vs single-landmark fixes, {mode}"] = f
+    fig_error_vs_range(summary, out / "fig_error_vs_range.png")
+    figs["Error and predicted uncertainty against range"] = "fig_error_vs_range.png"
+    if any(key.mode == "rendered" for key in ests):
+        fig_pixel_error(ests, scene_cfg, out / "fig_pixel_error.png",
+                        summary.get("calibrated_sigma_u2"))
+        figs["Rendered pixel error against range"] = "fig_pixel_error.png"
+    (out / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command))
+    if docs_dir is not None:
+        docs = Path(docs_dir)
+        (docs / "figures").mkdir(parents=True, exist_ok=True)
+        for f in figs.values():
+            shutil.copyfile(out / f, docs / "figures" / f)
+        (docs / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command,
+                                                        fig_prefix="figures/"))
+    return figs

@@ -1,0 +1,81 @@
+"""The whole experiment: observe every trial, estimate, track, summarise."""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import ExperimentConfig
+from .estimation import Estimates, estimate, track
+from .keys import METHODS, RunKey
+from .observation import observe_all
+from .statistics import (calibrated_sigma_u2, pixel_error_stats, pixel_errors,
+                         propagation_coverage, summarise)
+
+
+def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = True,
+                   propagation: bool = True, n_mc_samples: int = 1000):
+    """Observe every trial, estimate with both methods, track with the EKF, summarise.
+
+    Returns ``(summary, estimates)``: ``summary`` is the JSON-ready dict of shape
+    :class:`sim.experiment.schema.Summary` (``config``, ``runs``: ``str(RunKey) -> Run``
+    with methods ``single``, ``two`` and ``ekf`` (:func:`track` on the single method's
+    observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs),
+    ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``) and ``estimates`` maps
+    :class:`RunKey` to :class:`Estimates` (for the figures).
+    """
+    rig = cfg.scene.make_rig()
+    lm = cfg.scene.landmark_positions()
+    names = [spec.name for spec in cfg.scene.landmarks]
+    obs = observe_all(cfg, workers=workers, progress=progress)
+    runs: dict[str, dict] = {}
+    ests: dict[RunKey, Estimates] = {}
+
+    def add(key: RunKey, sigma_u2: float):
+        o = obs[key.observed_mode, key.observed_method]
+        if key.method == "ekf":
+            e = track(o, rig, lm, names, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2,
+                      sigma_v=cfg.odometry_sigma_v, sigma_omega=cfg.odometry_sigma_omega,
+                      dt=cfg.odometry_dt)
+        else:
+            e = estimate(o, key.method, rig, lm, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2)
+        ests[key] = e
+        runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(sigma_u2)}
+
+    summary = {"config": {**cfg.to_json(), "n_trials": len(cfg.trials()),
+                          "n_steps_total": int(len(obs[cfg.modes[0], "single"].poses)),
+                          "workers": int(workers)}, "runs": runs}
+    for mode in cfg.modes:
+        for method in METHODS:
+            add(RunKey(mode, method), cfg.sigma_u2)
+        if cfg.tracking:
+            add(RunKey(mode, "ekf"), cfg.sigma_u2)
+    if "rendered" in cfg.modes:
+        per = {m: pixel_errors(obs["rendered", m], rig, lm) for m in METHODS}
+        for m in METHODS:
+            runs[str(RunKey("rendered", m))]["pixel_error"] = pixel_error_stats(
+                *per[m], cfg.range_edges)
+        pooled = pixel_error_stats(np.concatenate([per[m][0] for m in METHODS]),
+                                   np.concatenate([per[m][1] for m in METHODS]),
+                                   cfg.range_edges)
+        summary["pixel_error"] = pooled
+        if pooled["n"] > 0:
+            s2 = calibrated_sigma_u2(pooled)
+            summary["calibrated_sigma_u2"] = s2
+            for m in METHODS:
+                add(RunKey("rendered_calibrated", m), s2)
+                runs[str(RunKey("rendered_calibrated", m))]["pixel_error"] = \
+                    runs[str(RunKey("rendered", m))]["pixel_error"]
+            if cfg.tracking and s2 > 0:
+                add(RunKey("rendered_calibrated", "ekf"), s2)
+    if propagation:
+        snapshots = [k for k in ests if k.method != "ekf"]
+        seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(snapshots))
+        summary["propagation"] = {}
+        for i, key in enumerate(snapshots):
+            if key.mode == "rendered":  # same inputs as rendered_calibrated; skip
+                continue
+            summary["propagation"][str(key)] = propagation_coverage(
+                obs[key.observed_mode, key.method], key.method, rig, lm,
+                sigma_u2=runs[str(key)]["sigma_u2"], sigma_theta2=cfg.sigma_theta2,
+                rng=np.random.default_rng(seeds[i]), edges=cfg.range_edges,
+                n_samples=n_mc_samples)
+    return summary, ests

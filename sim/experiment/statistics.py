@@ -1,0 +1,200 @@
+"""Statistics of the paper's experiment: errors against the truth, coverage, NEES, pixel
+error, and the propagation comparison, overall, per category and per range bin.
+
+The range of a step is the true distance from the pan axis to the landmark used (for two
+landmarks, the farther one), or to the head's target when nothing was estimated (and always
+for ``ekf``). The shapes of what these functions return are declared in :mod:`.schema`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from localization.metrics import chi2_gate, mahalanobis2
+
+from ..trajectories import CATEGORIES
+from .estimation import Estimates, estimate, estimator_call
+from .keys import AXES
+from .observation import Observations
+from .pointing import landmark_bearings
+
+
+def nan_to_none(x):
+    """Floats (or lists of them) with NaN/inf replaced by None, for valid JSON."""
+    if isinstance(x, (list, tuple, np.ndarray)):
+        return [nan_to_none(v) for v in x]
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def error_stats(err, err_cov, valid) -> dict:
+    """STATS of one group: ``err (n, k)``, ``err_cov (n, k, k)``, ``valid (n,)``.
+
+    Coverage counts an axis as covered when ``|e| <= m sigma`` (marginal sigma). NEES is
+    ``e^T Sigma^-1 e`` with ``k`` degrees of freedom; ``nees_within_95`` is the fraction under
+    the 95 % chi-square gate.
+    """
+    k = err.shape[1]
+    e, c = err[valid], err_cov[valid]
+    out = {"steps": int(len(valid)), "estimates": int(valid.sum()), "nees_dof": k}
+    nan_k = [None] * k
+    if len(e) == 0:
+        out.update(within_1sigma=nan_k, within_2sigma=nan_k, median_nees=None, mean_nees=None,
+                   nees_within_95=None, rmse=nan_k, median_abs_error=nan_k, median_sigma=nan_k)
+        if k > 2:
+            out.update(median_nees_xy=None, nees_xy_within_95=None)
+        return out
+    sig = np.sqrt(np.diagonal(c, axis1=1, axis2=2))
+    q = mahalanobis2(e, c)
+    out.update(
+        within_1sigma=nan_to_none(np.mean(np.abs(e) <= sig, axis=0)),
+        within_2sigma=nan_to_none(np.mean(np.abs(e) <= 2 * sig, axis=0)),
+        median_nees=nan_to_none(np.median(q)), mean_nees=nan_to_none(np.mean(q)),
+        nees_within_95=nan_to_none(np.mean(q <= chi2_gate(k))),
+        rmse=nan_to_none(np.sqrt(np.mean(e ** 2, axis=0))),
+        median_abs_error=nan_to_none(np.median(np.abs(e), axis=0)),
+        median_sigma=nan_to_none(np.median(sig, axis=0)))
+    if k > 2:  # position-only NEES: the heading of the two-landmark method is nearly
+        # a deterministic function of the position, which makes the 3x3 cov near-singular
+        q2 = mahalanobis2(e[:, :2], c[:, :2, :2])
+        out.update(median_nees_xy=nan_to_none(np.median(q2)),
+                   nees_xy_within_95=nan_to_none(np.mean(q2 <= chi2_gate(2))))
+    return out
+
+
+def range_labels(edges) -> list[str]:
+    return [f"{a:.1f}-{b:.1f}" if math.isfinite(b) else f"{a:.1f}-inf"
+            for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _by_range(values_range, edges):
+    """Bin index per entry (-1 outside the edges)."""
+    b = np.digitize(values_range, edges) - 1
+    return np.where((b >= 0) & (b < len(edges) - 1), b, -1)
+
+
+def grouped_stats(est: Estimates, mask, edges) -> dict:
+    """STATS of ``mask``'s steps, with ``by_range``."""
+    s = error_stats(est.err[mask], est.err_cov[mask], est.valid[mask])
+    bins = _by_range(est.range, edges)
+    s["by_range"] = {lab: error_stats(est.err[mask & (bins == i)],
+                                      est.err_cov[mask & (bins == i)],
+                                      est.valid[mask & (bins == i)])
+                     for i, lab in enumerate(range_labels(edges))}
+    return s
+
+
+def summarise(est: Estimates, edges) -> dict:
+    """RUN: ``{"all": STATS, "categories": {name: STATS}, "axes": [...]}``."""
+    everything = np.ones(len(est.valid), bool)
+    return {"axes": list(AXES[est.method]),
+            "all": grouped_stats(est, everything, edges),
+            "categories": {c: grouped_stats(est, est.obs.category == i, edges)
+                           for i, c in enumerate(CATEGORIES)}}
+
+
+def pixel_errors(obs: Observations, rig, landmarks):
+    """Measured minus true ``[u_l, v_l, u_r, v_r]`` of every detection, with its range.
+
+    Returns ``(err (m, 4), ranges (m,))``.
+    """
+    seen = np.all(np.isfinite(obs.pixels), axis=-1) & np.all(np.isfinite(obs.true_pixels), -1)
+    _, ranges = landmark_bearings(rig, obs.poses, np.asarray(landmarks)[:, :2])
+    return (obs.pixels - obs.true_pixels)[seen], ranges[seen]
+
+
+def pixel_error_stats(err, ranges, edges) -> dict:
+    """Pixel error statistics: per coordinate mean/std/rms, pooled u variance, disparity.
+
+    ``sigma_u2`` is the pooled second moment of the u errors (left and right, bias
+    included): the number the estimators' ``sigma_u2`` stands for.
+    """
+    def one(e):
+        if len(e) == 0:
+            return {"n": 0, "sigma_u2": None}
+        u = e[:, [0, 2]]
+        d = e[:, 0] - e[:, 2]
+        return {"n": int(len(e)),
+                "mean": nan_to_none(e.mean(0)), "std": nan_to_none(e.std(0)),
+                "rms": nan_to_none(np.sqrt((e ** 2).mean(0))),
+                "sigma_u2": nan_to_none(np.mean(u ** 2)),
+                "var_u_about_mean": nan_to_none(u.var()),
+                "disparity_mean": nan_to_none(d.mean()), "disparity_std": nan_to_none(d.std()),
+                "corr_ul_ur": nan_to_none(np.corrcoef(u.T)[0, 1]) if len(e) > 2 else None,
+                "max_abs_u": nan_to_none(np.abs(u).max())}
+    out = one(err)
+    out["columns"] = ["ul", "vl", "ur", "vr"]
+    bins = _by_range(ranges, edges)
+    out["by_range"] = {lab: one(err[bins == i]) for i, lab in enumerate(range_labels(edges))}
+    return out
+
+
+def calibrated_sigma_u2(pixel_stats: dict) -> float:
+    """sigma_u2 that makes the estimators' model match the measured pixel error.
+
+    The estimators assume independent u_l, u_r errors of variance ``sigma_u2``, so the
+    disparity (which sets the range, the dominant error) has variance ``2 sigma_u2``. Rendered
+    u_l and u_r errors are correlated, so the larger of the pooled u second moment and half
+    the disparity second moment is taken: the model is then not overconfident on either.
+    """
+    d2 = pixel_stats["disparity_std"] ** 2 + pixel_stats["disparity_mean"] ** 2
+    return float(max(pixel_stats["sigma_u2"], d2 / 2))
+
+
+PROPAGATIONS = ("first_order", "unscented", "monte_carlo")
+
+
+def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_u2,
+                         sigma_theta2, rng, edges, n_samples: int = 1000,
+                         chunk: int = 200) -> dict:
+    """Coverage of the position error by the covariances of three propagation methods.
+
+    For every step the estimator runs on (the same measured inputs), the position (x, y)
+    covariance is computed by first-order propagation (the estimator's own), the unscented
+    transform and Monte Carlo (``n_samples`` draws), each centred on the first-order
+    estimate; coverage is the fraction of steps whose position NEES is within the 95 %
+    chi-square gate (2 dof), overall and by range; for the two-landmark method also of the
+    full pose (3 dof) under ``"pose"``. Returns
+    ``{propagation: {"all": frac, "by_range": {label: frac}, "n": {label: count}[, "pose":
+    {...}]}}``.
+    """
+    from localization.propagation import monte_carlo, unscented
+
+    est = estimate(obs, method, rig, landmarks, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2)
+    rows, _, fn, args, kwargs = estimator_call(obs, method, rig, landmarks, sigma_u2=sigma_u2,
+                                               sigma_theta2=sigma_theta2)
+    ax = len(AXES[method])
+    covs = {p: np.full((len(rows), ax, ax), np.nan) for p in PROPAGATIONS}
+    covs["first_order"] = est.err_cov[rows]
+    for a in range(0, len(rows), chunk):
+        sl = slice(a, a + chunk)
+        cargs = [x if isinstance(x, type(rig)) else x[sl] for x in args]
+        ckw = {k: (v[sl] if np.ndim(v) else v) for k, v in kwargs.items()}
+        covs["unscented"][sl] = unscented(fn, *cargs, **ckw).cov[:, :ax, :ax]
+        covs["monte_carlo"][sl] = monte_carlo(fn, *cargs, rng=rng, n_samples=n_samples,
+                                              **ckw).cov[:, :ax, :ax]
+    err = est.err[rows]
+    ok = est.valid[rows]
+    bins = _by_range(est.range[rows], edges)
+    labels = range_labels(edges)
+
+    def coverage(q, dof):
+        inside = np.where(np.isfinite(q), q <= chi2_gate(dof), False)
+        good = ok & np.isfinite(q)
+
+        def frac(m):
+            return nan_to_none(inside[m].mean()) if m.any() else None
+
+        return {"all": frac(good),
+                "by_range": {lab: frac(good & (bins == i)) for i, lab in enumerate(labels)},
+                "n": {lab: int((good & (bins == i)).sum()) for i, lab in enumerate(labels)}}
+
+    out = {}
+    for p, c in covs.items():
+        out[p] = coverage(mahalanobis2(err[:, :2], c[:, :2, :2]), 2)
+        if ax > 2:  # the full pose, heading included
+            out[p]["pose"] = coverage(mahalanobis2(err, c), ax)
+    return out
+
+
