@@ -41,13 +41,9 @@ _TOPDOWN_SIZE = (240, 320)  # default (H, W) of render_topdown
 
 
 def assets_dir() -> Path:
-    """The project's ``assets/`` folder (next to the installed ``sim`` package)."""
-    path = Path(__file__).resolve().parent.parent / "assets"
-    if not (path / "scene.xml").is_file():
-        raise FileNotFoundError(
-            f"MuJoCo assets not found: expected {path / 'scene.xml'}. Install the project "
-            "from its source tree (pip install -e .) so that assets/ sits next to sim/.")
-    return path
+    """The folder holding ``scene.xml``: :func:`sim._assets.assets_dir` (installed or checkout)."""
+    from ._assets import assets_dir as find  # local: keeps scene.py's imports as they are
+    return find()
 
 
 @dataclass(frozen=True)
