@@ -111,6 +111,47 @@ def test_config_keywords_and_bad_arguments():
         env.reset(options={"speed": 1.0})
 
 
+def test_keywords_come_from_the_configs_once():
+    # Every EnvConfig and SceneConfig field is a keyword; nothing else is.
+    env = StereoSoccerEnv(sensor="synthetic", obs_mode="features", baseline=0.06,
+                          border_margin_px=5.0)
+    assert env.config.scene.baseline == 0.06 and env.rig.baseline == 0.06
+    assert env.config.border_margin_px == 5.0 and env.sensor.border_margin_px == 5.0
+    with pytest.raises(ValueError, match="unknown keyword 'sigma_uu2'") as err:
+        StereoSoccerEnv(sigma_uu2=0.5)
+    for field_name in ("sigma_u2", "tracking", "baseline"):  # env and scene fields listed
+        assert field_name in str(err.value)
+    with pytest.warns(DeprecationWarning, match="pixel_var= is now sigma_u2="):
+        old = StereoSoccerEnv(sensor="synthetic", obs_mode="features", pixel_var=0.5)
+    assert old.config.sigma_u2 == 0.5
+    with pytest.raises(ValueError, match="sensor object"):
+        StereoSoccerEnv(sensor="custom")
+    with pytest.raises(ValueError, match="sensor must be"):
+        StereoSoccerEnv(sensor=object())
+
+
+def test_a_sensor_object_replaces_the_built_in_one():
+    """A user's sensor (here the synthetic one with a corruptor that shifts every u by +2 px)
+    is what the pipeline localizes from."""
+    from sim.sensors import SyntheticStereoSensor
+
+    cfg = SceneConfig()
+
+    def shift(uv, rng):
+        return uv + np.array([2.0, 0.0, 2.0, 0.0])
+
+    mine = SyntheticStereoSensor(cfg.make_rig(), cfg.landmarks, noise=shift)
+    env = StereoSoccerEnv(sensor=mine, obs_mode="features", sigma_theta2=1e-12)
+    assert env.sensor is mine and env.config.sensor == "custom"
+    _, info = env.reset(seed=4)
+    uv = env.rig.project_world(info["pose"], cfg.landmark_positions(), info["pan"])
+    for i, name in enumerate(env.landmark_names):
+        if name in info["detections"]:
+            d = info["detections"][name]
+            assert (d.ul, d.ur) == pytest.approx((uv[i, 0] + 2.0, uv[i, 2] + 2.0))
+    env.close()
+
+
 def test_synthetic_stereo_renders_images_but_uses_synthetic_detections():
     env = make(sensor="synthetic", obs_mode="stereo")
     obs, info = env.reset(seed=3)
