@@ -47,6 +47,10 @@ from .globalfix import Fix, detection_pixels, global_fix
 from .motion import motion_model, odometry_from_poses, odometry_Q  # noqa: F401
 
 
+#: Stereo-pixel update rules of :class:`EKFTracker`.
+UPDATES = ("iterated", "unscented")
+
+
 # --- prediction ------------------------------------------------------------------------
 
 def predict(x, P, u, dt, Q):
@@ -197,6 +201,59 @@ def iterated_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, g
     return x_new, P_new, nis
 
 
+def unscented_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, gate=None,
+                            alpha=1.0, beta=2.0, kappa=0.0):
+    """Stereo-pixel update of an unscented Kalman filter (sigma points of the prior).
+
+    The prior ``N(x, P)`` is represented by ``2n + 1`` sigma points (``n = 3``); each is
+    projected (``rig.project_world``), and the predicted pixels ``z_hat``, their covariance
+    ``S = P_zz + R`` and the cross-covariance ``P_xz`` come from the weighted points, so the
+    curvature of the inverse-depth pixel model over the prior's spread enters ``S`` (a
+    linearisation at one point misses it and, with a far landmark and a wide prior, makes the
+    posterior overconfident). ``K = P_xz S^-1``, ``x+ = x + K (z - z_hat)``,
+    ``P+ = P - K S K^T``. The NIS ``(z - z_hat)^T S^-1 (z - z_hat)`` gates the measurement.
+    Where a sigma point sees the landmark behind the camera, the iterated EKF update
+    (:func:`iterated_stereo_update`) is used instead.
+
+    Args and returns as :func:`iterated_stereo_update`; ``alpha, beta, kappa``: the usual
+    scaling parameters (defaults give non-negative weights).
+    """
+    x, P = _finite_state(x, P)
+    z = _vec(z, 2, "z")
+    R = _mat(R, 2, "R")
+    lm = _vec(landmark_world, 3, "landmark_world")
+    if not np.all(np.isfinite(z)):
+        return x.copy(), P.copy(), math.nan
+    n = 3
+    lam = alpha ** 2 * (n + kappa) - n
+    try:
+        L = np.linalg.cholesky((n + lam) * 0.5 * (P + P.T))
+    except np.linalg.LinAlgError:
+        return iterated_stereo_update(x, P, z, rig, lm, pan, R, gate=gate, iterations=10)
+    chi = np.concatenate([x[None], x[None] + L.T, x[None] - L.T])        # (7, 3)
+    zs = rig.project_world(chi, lm, pan)[:, [0, 2]]                       # (7, 2)
+    if not np.all(np.isfinite(zs)):
+        return iterated_stereo_update(x, P, z, rig, lm, pan, R, gate=gate, iterations=10)
+    wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    wc = wm.copy()
+    wm[0] = lam / (n + lam)
+    wc[0] = wm[0] + 1.0 - alpha ** 2 + beta
+    z_hat = wm @ zs
+    dz = zs - z_hat
+    dx = pose_residual(chi, x)  # the heading differences wrapped
+    S = (wc[:, None] * dz).T @ dz + R
+    Pxz = (wc[:, None] * dx).T @ dz
+    y = z - z_hat
+    nis = float(mahalanobis2(y, S))
+    if gate is not None and nis > gate:
+        return x.copy(), P.copy(), nis
+    K = np.linalg.solve(S, Pxz.T).T
+    x_new = x + K @ y
+    x_new[2] = wrap_angle(x_new[2])
+    P_new = P - K @ S @ K.T
+    return x_new, 0.5 * (P_new + P_new.T), nis
+
+
 # --- the stateful tracker --------------------------------------------------------------
 def _landmark_table(landmarks) -> dict[str, np.ndarray]:
     """``name -> (3,)`` world position from a mapping of positions or of objects with
@@ -254,7 +311,7 @@ class EKFTracker:
                  sigma_theta2=SIGMA_THETA2_FIG3, sigma_v=ODOMETRY_SIGMA_V,
                  sigma_omega=ODOMETRY_SIGMA_OMEGA,
                  floor_rate=1e-6, gate_prob=0.99, reinit_after=5, reinit_prob=0.999,
-                 iterations=10):
+                 iterations=10, update="iterated"):
         if not isinstance(rig, StereoRig):
             raise ValueError(f"rig must be a StereoRig, got {type(rig).__name__}")
         for name, val in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2)):
@@ -280,6 +337,9 @@ class EKFTracker:
         if not (isinstance(iterations, (int, np.integer)) and iterations >= 1):
             raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
         self.iterations = int(iterations)
+        if update not in UPDATES:
+            raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
+        self.update = update
         self.reset()
 
     def reset(self) -> None:
@@ -341,9 +401,14 @@ class EKFTracker:
         self._require_init()
         if name not in self.landmarks:
             raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
-        self.x, self.P, nis = iterated_stereo_update(
-            self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan,
-            self.sigma_u2 * np.eye(2), gate=self.gate_stereo, iterations=self.iterations)
+        if self.update == "unscented":
+            self.x, self.P, nis = unscented_stereo_update(
+                self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan,
+                self.sigma_u2 * np.eye(2), gate=self.gate_stereo)
+        else:
+            self.x, self.P, nis = iterated_stereo_update(
+                self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan,
+                self.sigma_u2 * np.eye(2), gate=self.gate_stereo, iterations=self.iterations)
         self.last_nis[name] = nis
         if math.isnan(nis):
             return False

@@ -26,6 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .estimate import PoseEstimate
+from .geometry import pose_residual
+from .propagation import unscented
 from .rig import StereoRig
 from .single import single_landmark_pose
 from .two import two_landmark_pose
@@ -72,8 +75,32 @@ def detection_pixels(det) -> tuple[float, float]:
     return float(ul), float(ur)
 
 
+PROPAGATIONS = ("first_order", "unscented")
+
+
+def _estimate(estimator, propagation, *args, **kwargs) -> PoseEstimate:
+    """``estimator(*args, **kwargs)`` with its covariance from ``propagation``.
+
+    ``"unscented"``: the estimator's own mean, and the unscented transform's second moment of
+    the pose about it (its covariance plus the outer product of its mean's offset), which
+    keeps the curvature the first-order covariance drops (the range x heading term of the
+    single-landmark pose, the near-singular 3x3 of the two-landmark pose). Where a sigma
+    point is invalid (an input near the rig's minimum disparity) the first-order covariance
+    is kept.
+    """
+    first = estimator(*args, **kwargs)
+    if propagation == "first_order":
+        return first
+    ut = unscented(estimator, *args, **kwargs)
+    d = pose_residual(ut.mean, first.mean)
+    cov = np.where((ut.valid & first.valid)[..., None, None],
+                   ut.cov + d[..., :, None] * d[..., None, :], first.cov)
+    return PoseEstimate(first.mean, cov, first.valid)
+
+
 def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan,
-                   *, sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0) -> list[Fix]:
+                   *, sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0,
+                   propagation: str = "first_order") -> list[Fix]:
     """All valid single-landmark and pair estimates of one observation (in no set order).
 
     Args:
@@ -83,9 +110,14 @@ def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, h
         heading: measured absolute heading (rad), or None (then no single-landmark fixes).
         pan: head pan (rad); sigma_u2 (px^2), sigma_theta2 (rad^2), sigma_pan2 (rad^2): the
             noise the estimators assume.
+        propagation: how each candidate's covariance is computed: ``"first_order"`` (the
+            paper's ``J Sigma_i J^T``) or ``"unscented"`` (see :func:`_estimate`).
 
-    Raises ValueError for a detection of a landmark not in ``landmarks_xy``.
+    Raises ValueError for a detection of a landmark not in ``landmarks_xy`` or an unknown
+    propagation.
     """
+    if propagation not in PROPAGATIONS:
+        raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
     names = list(detections)
     unknown = [n for n in names if n not in landmarks_xy]
     if unknown:
@@ -97,14 +129,16 @@ def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, h
     xy = np.array([np.asarray(landmarks_xy[n], dtype=float)[:2] for n in names])
     out = []
     if heading is not None:
-        single = single_landmark_pose(rig, px[:, 0], px[:, 1], heading, xy, sigma_u2=sigma_u2,
-                                      sigma_theta2=sigma_theta2, pan=pan, sigma_pan2=sigma_pan2)
+        single = _estimate(single_landmark_pose, propagation, rig, px[:, 0], px[:, 1], heading,
+                           xy, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, pan=pan,
+                           sigma_pan2=sigma_pan2)
         out += [Fix(single.mean[k], single.cov[k], "single", (names[k],))
                 for k in np.flatnonzero(single.valid)]
     if len(names) >= 2:
         i, j = np.triu_indices(len(names), k=1)
-        two = two_landmark_pose(rig, px[i, 0], px[i, 1], px[j, 0], px[j, 1], xy[i], xy[j],
-                                sigma_u2=sigma_u2, pan=pan, sigma_pan2=sigma_pan2)
+        two = _estimate(two_landmark_pose, propagation, rig, px[i, 0], px[i, 1], px[j, 0],
+                        px[j, 1], xy[i], xy[j], sigma_u2=sigma_u2, pan=pan,
+                        sigma_pan2=sigma_pan2)
         out += [Fix(two.mean[k], two.cov[k], "two", (names[i[k]], names[j[k]]))
                 for k in np.flatnonzero(two.valid)]
     return out
@@ -124,8 +158,9 @@ def best_fix(candidates) -> Fix:
 
 
 def global_fix(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan, *,
-               sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0) -> Fix:
+               sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0,
+               propagation: str = "first_order") -> Fix:
     """:func:`best_fix` of :func:`fix_candidates` (same arguments)."""
     return best_fix(fix_candidates(rig, detections, landmarks_xy, heading, pan,
                                    sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
-                                   sigma_pan2=sigma_pan2))
+                                   sigma_pan2=sigma_pan2, propagation=propagation))

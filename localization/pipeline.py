@@ -23,7 +23,7 @@ from typing import Mapping
 import numpy as np
 
 from .ekf import EKFTracker, StepReport
-from .globalfix import METHODS, Fix, fix_candidates, global_fix
+from .globalfix import METHODS, PROPAGATIONS, Fix, fix_candidates, global_fix
 from .rig import StereoRig
 
 __all__ = ["Fix", "METHODS", "LocalizationPipeline"]
@@ -40,11 +40,13 @@ class LocalizationPipeline:
         sigma_pan2: pan-encoder variance (rad^2).
         tracker: an :class:`EKFTracker` to run each step (None: global fixes only). Its
             global fixes come from this pipeline (``fix=`` of :meth:`EKFTracker.step`).
+        propagation: how the global fixes' covariances are computed, ``"first_order"`` (the
+            paper's) or ``"unscented"`` (:func:`localization.globalfix.fix_candidates`).
     """
 
     def __init__(self, rig: StereoRig, landmarks: Mapping[str, np.ndarray], *, sigma_u2: float,
                  sigma_theta2: float, sigma_pan2: float = 0.0,
-                 tracker: EKFTracker | None = None):
+                 tracker: EKFTracker | None = None, propagation: str = "first_order"):
         for name, v in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2),
                         ("sigma_pan2", sigma_pan2)):
             if not (math.isfinite(v) and v >= 0):
@@ -58,6 +60,9 @@ class LocalizationPipeline:
         self.sigma_u2 = float(sigma_u2)
         self.sigma_theta2 = float(sigma_theta2)
         self.sigma_pan2 = float(sigma_pan2)
+        if propagation not in PROPAGATIONS:
+            raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
+        self.propagation = propagation
         self.tracker = tracker
         self.last_report: StepReport | None = None
 
@@ -69,7 +74,7 @@ class LocalizationPipeline:
 
     def _noise(self):
         return dict(sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2,
-                    sigma_pan2=self.sigma_pan2)
+                    sigma_pan2=self.sigma_pan2, propagation=self.propagation)
 
     def candidates(self, detections: Mapping, heading: float, pan: float) -> list[Fix]:
         """All valid single-landmark and pair estimates (in no particular order)."""

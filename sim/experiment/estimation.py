@@ -113,7 +113,8 @@ def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float,
 
 
 def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_theta2: float,
-          sigma_v: float, sigma_omega: float, dt: float) -> Estimates:
+          sigma_v: float, sigma_omega: float, dt: float,
+          propagation: str = "first_order", update: str = "iterated") -> Estimates:
     """Run the localization pipeline with an EKF through every trial of ``obs`` (method
     ``ekf``; a fresh track per trial).
 
@@ -126,9 +127,9 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
     names = list(names)
     table = dict(zip(names, np.asarray(landmarks, dtype=float)))
     pipeline = LocalizationPipeline(
-        rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
+        rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, propagation=propagation,
         tracker=EKFTracker(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
-                           sigma_v=sigma_v, sigma_omega=sigma_omega))
+                           sigma_v=sigma_v, sigma_omega=sigma_omega, update=update))
     n = len(obs.poses)
     mean = np.full((n, 3), np.nan)
     cov = np.full((n, 3, 3), np.nan)
