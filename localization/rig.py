@@ -34,6 +34,9 @@ class StereoRig:
         width, height: image size in pixels.
         min_disparity: observations with ``u_l - u_r`` at or below this (pixels)
             are geometrically unusable and flagged invalid by the estimators.
+        dist_coeffs: lens distortion of both cameras, OpenCV order ``(k1, k2, p1, p2,
+            k3)``; zeros = none. :meth:`project` stays the ideal pinhole projection;
+            :meth:`distort_pixels` maps it to where the lens images a point.
     """
 
     f: float
@@ -45,6 +48,7 @@ class StereoRig:
     width: int = 320
     height: int = 240
     min_disparity: float = 2.0
+    dist_coeffs: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self):
         for name in ("f", "baseline", "ou", "ov", "xc", "cam_height", "min_disparity"):
@@ -61,6 +65,14 @@ class StereoRig:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"StereoRig.{name} must be a positive integer, got {v!r}")
+        try:
+            d = tuple(float(c) for c in self.dist_coeffs)
+        except (TypeError, ValueError):
+            d = ()
+        if len(d) != 5 or not all(math.isfinite(c) for c in d):
+            raise ValueError(f"StereoRig.dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, "
+                             f"k3), got {self.dist_coeffs!r}")
+        object.__setattr__(self, "dist_coeffs", d)  # floats: the frozen rig stays hashable
 
     @classmethod
     def from_fovy(cls, fovy_deg, baseline, xc, cam_height, width=320, height=240, **kwargs):
@@ -90,6 +102,30 @@ class StereoRig:
     def max_range(self) -> float:
         """Depth (m) at which the disparity equals ``min_disparity`` (inf if 0)."""
         return math.inf if self.min_disparity == 0 else self.f * self.baseline / self.min_disparity
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """``(3, 3)`` pinhole matrix ``[[f, 0, ou], [0, f, ov], [0, 0, 1]]`` (a new array)."""
+        return np.array([[self.f, 0.0, self.ou], [0.0, self.f, self.ov], [0.0, 0.0, 1.0]])
+
+    @property
+    def has_distortion(self) -> bool:
+        return any(c != 0.0 for c in self.dist_coeffs)
+
+    def distort_pixels(self, uv):
+        """Ideal pinhole pixels ``(..., 2)`` ``[u, v]`` (of either camera) -> where the
+        lens images them (OpenCV's radial-tangential model); the identity without
+        distortion."""
+        uv = np.asarray(uv, dtype=float)
+        if uv.shape[-1:] != (2,):
+            raise ValueError(f"uv must have shape (..., 2), got {uv.shape}")
+        k1, k2, p1, p2, k3 = self.dist_coeffs
+        x, y = (uv[..., 0] - self.ou) / self.f, (uv[..., 1] - self.ov) / self.f
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.stack([self.ou + self.f * xd, self.ov + self.f * yd], axis=-1)
 
     # --- frames -----------------------------------------------------------
     def robot_to_head(self, points_robot, pan=0.0):
