@@ -292,7 +292,7 @@ class CameraModel:
         n = _normal_table().take(rng.integers(0, 1 << _NORMAL_BITS, size=sig.shape,
                                               dtype=np.uint16))
         # cv2 element-wise ops: several times faster than numpy's on these small images.
-        std = cv2.sqrt(cv2.max(sig, 0.0) * np.float32(g) + np.float32((self.read_noise_e * g) ** 2))
+        std = cv2.sqrt(cv2.max(sig, (0.0,) * 4) * np.float32(g) + np.float32((self.read_noise_e * g) ** 2))
         return cv2.add(cv2.multiply(std, n), sig)
 
 
@@ -353,19 +353,51 @@ def _bayer_maps(width: int, height: int, k: tuple, dist: tuple, margin: int):
                  for i, j, _ in _RGGB)
 
 
+_TOE = 0.018  # BT.709: the transfer curve is linear below this linear level
+
+
+@lru_cache(maxsize=16)
+def _oetf_params(gamma: float) -> tuple[float, float]:
+    """``(alpha, slope)`` of the BT.709-form transfer curve with exponent ``1 / gamma``:
+    ``V = (1 + alpha) L ** (1 / gamma) - alpha`` above ``_TOE``, ``V = slope L`` below,
+    continuous in value and slope (``gamma = 1 / 0.45`` gives BT.709's 0.099 and 4.5;
+    ``gamma = 1`` the identity). The linear toe bounds the noise gain in the blacks,
+    which a pure power law makes infinite."""
+    p = 1.0 / gamma
+    tp = _TOE ** p * (1.0 - p)
+    alpha = tp / (1.0 - tp)
+    return alpha, (1.0 + alpha) * p * _TOE ** (p - 1.0)
+
+
+def _oetf(lin: np.ndarray, gamma: float) -> np.ndarray:
+    """Linear light in [0, 1] -> encoded value in [0, 1]."""
+    alpha, slope = _oetf_params(gamma)
+    lin = np.asarray(lin, dtype=float)
+    return np.where(lin < _TOE, slope * lin,
+                    (1.0 + alpha) * np.maximum(lin, _TOE) ** (1.0 / gamma) - alpha)
+
+
+def _inverse_oetf(v: np.ndarray, gamma: float) -> np.ndarray:
+    """Encoded value in [0, 1] -> linear light in [0, 1]."""
+    alpha, slope = _oetf_params(gamma)
+    v = np.asarray(v, dtype=float)
+    return np.where(v < slope * _TOE, v / slope,
+                    ((np.maximum(v, slope * _TOE) + alpha) / (1.0 + alpha)) ** gamma)
+
+
 @lru_cache(maxsize=16)
 def _decode_lut(gamma: float, scale: float) -> np.ndarray:
-    """``(256,)`` float32: display value -> linear raw DN, ``scale * (v / 255) ** gamma``."""
-    lut = (scale * (np.arange(256) / 255.0) ** gamma).astype(np.float32)
+    """``(256,)`` float32: display value -> linear raw DN, ``scale * L(v / 255)``."""
+    lut = (scale * _inverse_oetf(np.arange(256) / 255.0, gamma)).astype(np.float32)
     lut.flags.writeable = False
     return lut
 
 
 @lru_cache(maxsize=16)
 def _encode_lut(gamma: float, raw_bits: int) -> np.ndarray:
-    """``(2**raw_bits,)`` uint8: raw DN -> display value ``255 (y / FS) ** (1 / gamma)``."""
+    """``(2**raw_bits,)`` uint8: raw DN -> display value ``255 V(y / FS)``."""
     fs = (1 << raw_bits) - 1
-    lut = np.rint(255.0 * (np.arange(fs + 1) / fs) ** (1.0 / gamma)).astype(np.uint8)
+    lut = np.rint(255.0 * _oetf(np.arange(fs + 1) / fs, gamma)).astype(np.uint8)
     lut.flags.writeable = False
     return lut
 
@@ -374,7 +406,8 @@ def _quantise(sig: np.ndarray, raw_bits: int, clip: float) -> np.ndarray:
     """Round and clip the raw signal to ``[0, clip]``: uint8 for 8 bits, else uint16."""
     raw = cv2.add(sig, 0.0, dtype=cv2.CV_8U if raw_bits == 8 else cv2.CV_16U)  # saturating
     top = int(math.floor(clip))
-    return cv2.min(raw, top) if raw_bits != 8 or top < 255 else raw
+    # A bare number is cv2.Scalar(top, 0, 0, 0): pass it for every channel.
+    return cv2.min(raw, (top,) * 4) if raw_bits != 8 or top < 255 else raw
 
 
 def _encode(raw: np.ndarray, gamma: float, raw_bits: int) -> np.ndarray:
