@@ -53,6 +53,12 @@ __all__ = ["ColourClass", "Palette", "Detection", "Blob", "classify", "find_blob
            "detect_landmarks"]
 
 _COARSE_STEP = 2
+# A coarse sample's 3x3 full-resolution neighbourhood (row, column offsets, flattened) and
+# the four 2x2 squares of it that contain its centre (indices into the nine).
+_NB_OFFSETS = np.mgrid[-1:2, -1:2].reshape(2, 9)
+_SQUARES = np.array([[0, 1, 3, 4], [1, 2, 4, 5], [3, 4, 6, 7], [4, 5, 7, 8]])
+# cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners.
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
 
 
 # --------------------------------------------------------------------------- colours
@@ -320,7 +326,12 @@ def classify(image: np.ndarray, palette: Palette) -> np.ndarray:
 
 def _coarse_rois(image, palette):
     """``{class index k: (x0, y0, x1, y1)}`` full-resolution ROIs (exclusive ends)
-    around every coarse pixel of class k."""
+    around every coarse pixel of class k.
+
+    Where a class's coarse pixels are scattered (sensor noise, demosaicing fringes along
+    lines), only those that lie in a 2x2 full-resolution square of their class count:
+    isolated pixels and one-pixel lines cannot belong to a blob the shape gate accepts,
+    and would otherwise stretch the ROI over the whole image."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
     coarse = cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s),
@@ -335,11 +346,31 @@ def _coarse_rois(image, palette):
     for k1 in np.unique(vals):
         sel = vals == k1
         yk, xk = ys[sel], xs[sel]
+        x0, x1, y0, y1 = int(xk.min()), int(xk.max()), int(yk.min()), int(yk.max())
+        if (x1 - x0 + 1) * (y1 - y0 + 1) > 4 * len(xk) + 16:  # far sparser than a disc
+            keep = _in_square(image, palette, k1, xk, yk)
+            if not keep.any():
+                continue
+            xk, yk = xk[keep], yk[keep]
+            x0, x1, y0, y1 = int(xk.min()), int(xk.max()), int(yk.min()), int(yk.max())
         # A blob pixel lies within s - 1 pixels of a sampled pixel of its blob
         # (for blobs of convex-ish shape); one more for safety.
-        rois[int(k1) - 1] = (max(0, int(xk.min()) * s - s), max(0, int(yk.min()) * s - s),
-                             min(W, int(xk.max()) * s + 2 * s), min(H, int(yk.max()) * s + 2 * s))
+        rois[int(k1) - 1] = (max(0, x0 * s - s), max(0, y0 * s - s),
+                             min(W, x1 * s + 2 * s), min(H, y1 * s + 2 * s))
     return rois
+
+
+def _in_square(image, palette, k1, xs, ys):
+    """Which coarse samples ``(xs, ys)`` of class ``k1`` lie in a 2x2 full-resolution
+    square of that class (any blob with such a square contains such a sample)."""
+    H, W = image.shape[:2]
+    s = _COARSE_STEP
+    # Out-of-image neighbours read some other pixel ('clip', row wrap): that can only keep
+    # a sample, never drop one whose square lies inside the image.
+    flat = np.ascontiguousarray(image).reshape(-1, 3)
+    idx = (ys * (s * W) + xs * s)[:, None] + _NB_OFFSETS[0] * W + _NB_OFFSETS[1]
+    same = palette.classify(flat.take(idx, axis=0, mode="clip")) == k1
+    return same[:, _SQUARES].all(axis=2).any(axis=1)
 
 
 def _fill_holes(mask):
@@ -383,7 +414,7 @@ def _blobs_in_roi(image, palette, k, roi, gate):
     inner edge (a thin shape the coarse pass under-sampled)."""
     H, W = image.shape[:2]
     x0, y0, x1, y1 = roi
-    for _ in range(4):
+    for attempt in range(4):
         mask = (palette.classify(image[y0:y1, x0:x1]) == k + 1).astype(np.uint8)
         mask = _fill_holes(mask)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -393,7 +424,7 @@ def _blobs_in_roi(image, palette, k, roi, gate):
             if ((bx == 0 and x0 > 0) or (by == 0 and y0 > 0)
                     or (bx + bw == x1 - x0 and x1 < W) or (by + bh == y1 - y0 and y1 < H)):
                 grow = (max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8))
-        if grow is None:
+        if grow is None or attempt == 3:  # the labels below belong to this ROI
             break
         x0, y0, x1, y1 = grow
     blobs = []
@@ -490,6 +521,23 @@ def segment(image: np.ndarray, palette: Palette, **gate) -> dict[str, np.ndarray
     return out
 
 
+def _centroids(blobs, rig):
+    """``{name: [(u, v), ...]}`` parallel to ``blobs``: the blob centroids, undistorted to
+    the ideal pinhole image when ``rig`` has lens distortion (``rig.dist_coeffs``)."""
+    out = {name: [(b.u, b.v) for b in bs] for name, bs in blobs.items()}
+    dist = getattr(rig, "dist_coeffs", None)
+    if dist is None or not any(c != 0.0 for c in dist) or not out:
+        return out
+    names = [(name, i) for name, cs in out.items() for i in range(len(cs))]
+    pts = np.array([out[name][i] for name, i in names], dtype=float).reshape(-1, 1, 2)
+    K = np.array([[rig.f, 0.0, rig.ou], [0.0, rig.f, rig.ov], [0.0, 0.0, 1.0]])
+    ideal = cv2.undistortPoints(pts, K, np.asarray(dist, dtype=float), P=K,
+                                criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
+    for (name, i), (u, v) in zip(names, ideal):
+        out[name][i] = (float(u), float(v))
+    return out
+
+
 def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                      max_dv: float = 1.5, min_area_ratio: float = 0.6, rig=None,
                      return_blobs: bool = False, **gate):
@@ -502,7 +550,10 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
         min_area_ratio: smaller / larger blob area must be at least this.
         rig: optional camera intrinsics (anything with ``f``, ``ou``, ``ov``, e.g. a
             :class:`~localization.rig.StereoRig`): if given, centroids are corrected
-            to the image of the sphere's centre (:func:`sphere_centre`).
+            to the image of the sphere's centre (:func:`sphere_centre`); if it has
+            non-zero ``dist_coeffs`` (OpenCV order), centroids are first undistorted to
+            the ideal pinhole image (``cv2.undistortPoints``), and the epipolar and
+            disparity checks use those coordinates.
         return_blobs: also return the chosen ``{name: (Blob_left, Blob_right)}``.
         **gate: shape-gate options of :func:`find_blobs`.
 
@@ -520,22 +571,22 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
         raise ValueError(f"rig must have f, ou and ov (e.g. a StereoRig), got {type(rig).__name__}")
     bl = find_blobs(left, palette, **gate)
     br = find_blobs(right, palette, **gate)
+    cl, cr = _centroids(bl, rig), _centroids(br, rig)
     dets, chosen = {}, {}
     for name in palette.names:
         cands = []
-        for a in bl.get(name, ()):
+        for a, (au, av) in zip(bl.get(name, ()), cl.get(name, ())):
             if not a.ok:
                 continue
-            for b in br.get(name, ()):
-                if (b.ok and abs(a.v - b.v) <= max_dv and a.u - b.u > 0
+            for b, (bu, bv) in zip(br.get(name, ()), cr.get(name, ())):
+                if (b.ok and abs(av - bv) <= max_dv and au - bu > 0
                         and min(a.area, b.area) >= min_area_ratio * max(a.area, b.area)):
-                    cands.append((a.area + b.area, a, b))
+                    cands.append((a.area + b.area, a, b, (au, av), (bu, bv)))
         if cands:
-            _, a, b = max(cands, key=lambda t: t[0])
-            (ul, vl), (ur, vr) = (a.u, a.v), (b.u, b.v)
+            _, a, b, (ul, vl), (ur, vr) = max(cands, key=lambda t: t[0])
             if rig is not None:
-                ul, vl = sphere_centre(a.u, a.v, a.moments, rig.f, rig.ou, rig.ov)
-                ur, vr = sphere_centre(b.u, b.v, b.moments, rig.f, rig.ou, rig.ov)
+                ul, vl = sphere_centre(ul, vl, a.moments, rig.f, rig.ou, rig.ov)
+                ur, vr = sphere_centre(ur, vr, b.moments, rig.f, rig.ou, rig.ov)
             dets[name] = Detection(float(ul), float(vl), float(ur), float(vr), a.area, b.area)
             chosen[name] = (a, b)
     return (dets, chosen) if return_blobs else dets
