@@ -119,6 +119,8 @@ class StereoRig:
         uv = np.asarray(uv, dtype=float)
         if uv.shape[-1:] != (2,):
             raise ValueError(f"uv must have shape (..., 2), got {uv.shape}")
+        if not self.has_distortion:
+            return uv.copy()
         k1, k2, p1, p2, k3 = self.dist_coeffs
         x, y = (uv[..., 0] - self.ou) / self.f, (uv[..., 1] - self.ov) / self.f
         r2 = x * x + y * y

@@ -20,14 +20,16 @@ The chain, in physical order; each stage is configurable and "off" is exactly no
    (``yuv422``), JPEG (``jpeg_quality``).
 
 Signal model of :meth:`CameraModel.process`. The ideal render is display-referred: a value
-``v`` is decoded to linear light ``x = (v / 255) ** gamma``. Optics act on linear light
+``v`` is decoded to linear light ``x = L(v / 255)`` with the inverse of the camera's transfer
+curve (BT.709's form, exponent ``1 / gamma``, linear toe). Optics act on linear light
 (PSF, then the distortion map). The sensor collects ``e = x * white_fill * full_well_e``
 electrons and reads ``y = e * gain * FS / full_well_e`` raw DN (``FS = 2**raw_bits - 1``;
 unit gain maps the full well to full scale) with Gaussian noise of variance
 ``gain * FS / full_well_e * y + (read_noise_e * gain * FS / full_well_e) ** 2``; the raw is
 clipped to ``[0, min(1, gain) * FS]`` (ADC range, full well) and rounded. The image pipeline
-encodes the raw mosaic with ``1 / gamma`` to 8 bits and demosaics it (cheap ISPs do it in
-this order; it only shapes colour edges), then applies 4:2:2 and JPEG.
+encodes the raw mosaic with the transfer curve to 8 bits and demosaics it (cheap ISPs do it
+in this order; it only shapes colour edges), then applies 4:2:2 and JPEG. Without noise and
+with every other stage off the chain returns the render (to a DN where ``raw_bits > 8``).
 :meth:`CameraModel.noise_coefficients` gives ``a, b`` on the 8-bit scale.
 """
 from __future__ import annotations
@@ -84,7 +86,9 @@ class CameraModel:
         read_noise_e: stage 4, read noise (electrons rms, before the gain).
         gain: stage 4, analog gain; 1 maps the full well to the raw full scale.
         raw_bits: stage 4, bits of the raw signal (8..12).
-        gamma: stage 5 (and the render's decoding), display gamma; 1 = linear.
+        gamma: stage 5 (and the render's decoding): the transfer curve's exponent is
+            ``1 / gamma``, in BT.709's form with a linear toe below 1.8 % (gamma = 1/0.45
+            is BT.709 itself; 1 = linear, no curve).
         yuv422: stage 5, average the chroma of each horizontal pixel pair (BT.601 YUYV).
         jpeg_quality: stage 5, JPEG quality 1..100; 0 = no JPEG.
     """

@@ -57,3 +57,33 @@ def test_frame_helpers_reject_other_trailing_sizes():
             fn(pose[:2], np.ones((2, 2)))
         assert fn(pose, np.ones((5, 2))).shape == (5, 2)
         assert fn(pose, np.ones(3)).shape == (3,)
+
+
+def test_camera_matrix_and_distortion_coefficients():
+    rig = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1)
+    assert rig.dist_coeffs == (0.0,) * 5 and not rig.has_distortion
+    np.testing.assert_array_equal(rig.camera_matrix,
+                                  [[rig.f, 0, rig.ou], [0, rig.f, rig.ov], [0, 0, 1]])
+    rig.camera_matrix[0, 0] = 1.0  # a new array each time: the rig cannot be changed
+    assert rig.camera_matrix[0, 0] == rig.f
+    d = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1, dist_coeffs=np.array([-0.1, 0.01, 0, 0, 0]))
+    assert d.dist_coeffs == (-0.1, 0.01, 0.0, 0.0, 0.0) and d.has_distortion
+    assert all(type(c) is float for c in d.dist_coeffs)
+    assert hash(d) != hash(rig) and d != rig
+    # The ideal projection does not depend on the lens; distort_pixels maps it.
+    p = [rig.xc + 1.0, 0.3, rig.cam_height + 0.2]
+    np.testing.assert_array_equal(d.project(p), rig.project(p))
+    uv = d.project(p)[:2]
+    r2 = np.sum(((uv - [d.ou, d.ov]) / d.f) ** 2)
+    np.testing.assert_allclose(d.distort_pixels(uv) - [d.ou, d.ov],
+                               (uv - [d.ou, d.ov]) * (1 - 0.1 * r2 + 0.01 * r2 * r2))
+    with pytest.raises(ValueError, match="uv"):
+        d.distort_pixels(np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("dist", [(0.1, 0.0, 0.0, 0.0), (0.1, 0, 0, 0, float("nan")), "abcde",
+                                  None, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)])
+def test_bad_dist_coeffs_raise(dist):
+    with pytest.raises(ValueError, match="dist_coeffs"):
+        StereoRig(f=290.0, baseline=0.03, ou=159.5, ov=119.5, xc=0.0, cam_height=0.1,
+                  dist_coeffs=dist)
