@@ -21,6 +21,19 @@ import numpy as np
 from .geometry import world_to_robot
 
 
+def as_dist_coeffs(value, owner: str = "dist_coeffs") -> tuple[float, ...]:
+    """Validated lens distortion ``(k1, k2, p1, p2, k3)`` (OpenCV order) as a tuple of 5
+    floats; ``owner`` names the object in the error message."""
+    try:
+        d = tuple(float(c) for c in value)
+    except (TypeError, ValueError):
+        d = ()
+    if len(d) != 5 or not all(math.isfinite(c) for c in d):
+        raise ValueError(f"{owner}.dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, k3), "
+                         f"got {value!r}")
+    return d
+
+
 @dataclass(frozen=True)
 class StereoRig:
     """Parameters of an ideal, rectified, pivoted stereo pair.
@@ -65,14 +78,8 @@ class StereoRig:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"StereoRig.{name} must be a positive integer, got {v!r}")
-        try:
-            d = tuple(float(c) for c in self.dist_coeffs)
-        except (TypeError, ValueError):
-            d = ()
-        if len(d) != 5 or not all(math.isfinite(c) for c in d):
-            raise ValueError(f"StereoRig.dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, "
-                             f"k3), got {self.dist_coeffs!r}")
-        object.__setattr__(self, "dist_coeffs", d)  # floats: the frozen rig stays hashable
+        # A tuple of floats: the frozen rig stays hashable.
+        object.__setattr__(self, "dist_coeffs", as_dist_coeffs(self.dist_coeffs, "StereoRig"))
 
     @classmethod
     def from_fovy(cls, fovy_deg, baseline, xc, cam_height, width=320, height=240, **kwargs):

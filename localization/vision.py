@@ -57,8 +57,9 @@ _COARSE_STEP = 2
 # the four 2x2 squares of it that contain its centre (indices into the nine).
 _NB_OFFSETS = np.mgrid[-1:2, -1:2].reshape(2, 9)
 _SQUARES = np.array([[0, 1, 3, 4], [1, 2, 4, 5], [3, 4, 6, 7], [4, 5, 7, 8]])
-# cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners.
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
+# cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners
+# (sim.camera builds its distortion map with the same criteria).
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
 
 
 # --------------------------------------------------------------------------- colours
@@ -532,7 +533,7 @@ def _centroids(blobs, rig):
     pts = np.array([out[name][i] for name, i in names], dtype=float).reshape(-1, 1, 2)
     K = np.array([[rig.f, 0.0, rig.ou], [0.0, rig.f, rig.ov], [0.0, 0.0, 1.0]])
     ideal = cv2.undistortPoints(pts, K, np.asarray(dist, dtype=float), P=K,
-                                criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
+                                criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
     for (name, i), (u, v) in zip(names, ideal):
         out[name][i] = (float(u), float(v))
     return out

@@ -22,8 +22,9 @@ The chain, in physical order; each stage is configurable and "off" is exactly no
 Signal model of :meth:`CameraModel.process`. The ideal render is display-referred: a value
 ``v`` is decoded to linear light ``x = L(v / 255)`` with the inverse of the camera's transfer
 curve (BT.709's form, exponent ``1 / gamma``, linear toe). Optics act on linear light
-(PSF, then the distortion map). The sensor collects ``e = x * white_fill * full_well_e``
-electrons and reads ``y = e * gain * FS / full_well_e`` raw DN (``FS = 2**raw_bits - 1``;
+(the PSF in the ideal image, then the distortion map: the map's local scale is within ~10 %
+of 1 for robot_qvga, so the PSF's width changes little). The sensor collects
+``e = x * white_fill * full_well_e`` electrons and reads ``y = e * gain * FS / full_well_e`` raw DN (``FS = 2**raw_bits - 1``;
 unit gain maps the full well to full scale) with Gaussian noise of variance
 ``gain * FS / full_well_e * y + (read_noise_e * gain * FS / full_well_e) ** 2``; the raw is
 clipped to ``[0, min(1, gain) * FS]`` (ADC range, full well) and rounded. The image pipeline
@@ -31,6 +32,22 @@ encodes the raw mosaic with the transfer curve to 8 bits and demosaics it (cheap
 in this order; it only shapes colour edges), then applies 4:2:2 and JPEG. Without noise and
 with every other stage off the chain returns the render (to a DN where ``raw_bits > 8``).
 :meth:`CameraModel.noise_coefficients` gives ``a, b`` on the 8-bit scale.
+
+Presets (:data:`PRESETS`):
+
+* ``"ideal"``: every stage off, today's exact pinhole renders (bit-identical).
+* ``"robot_qvga"`` (the default): a global-shutter QVGA CMOS (6 um pixels, 10k e- well,
+  8 e- read noise, 10-bit ADC) behind a small M12 lens (mild barrel, ~0.5 px blur) in a
+  well-lit hall, where a 5 ms exposure fills 80 % of the well; its ISP delivers YUYV 4:2:2
+  like classic robot-soccer cameras.
+* ``"low_light"``: the same camera with 3x less light: auto-exposure doubles the exposure
+  (more motion blur) and adds 1.5x gain for the rest (1.5x fewer electrons, the same
+  brightness, 1.5x the shot-noise variance per DN).
+* ``"rolling_shutter"``: the same camera read out row by row over 20 ms (a rolling-shutter
+  CMOS at 30 fps reads its rows over most of the frame time).
+* ``"webcam_jpeg"``: two cheap, unsynchronised USB webcams: small pixels (4k e- well) at 2x
+  gain behind a wide plastic lens (strong barrel, softer PSF), longer indoor exposure,
+  rolling shutter, MJPEG at quality 75.
 """
 from __future__ import annotations
 
@@ -42,13 +59,14 @@ from statistics import NormalDist
 import cv2
 import numpy as np
 
+from localization.rig import as_dist_coeffs
+from localization.vision import UNDISTORT_CRITERIA
+
 __all__ = ["CameraModel", "PRESETS", "BAYER_TO_RGB"]
 
-# OpenCV names Bayer patterns by the 2x2 block starting at pixel (1, 1), so R at (0, 0)
+# OpenCV names a Bayer pattern by the second row's second and third pixels, so R at (0, 0)
 # (RGGB) is "BG"; cv2.COLOR_BayerRGGB2RGB is the same code under its OpenCV 5 name.
 BAYER_TO_RGB = cv2.COLOR_BayerBG2RGB
-# cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners.
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
 _NORMAL_BITS = 16  # noise draws: inverse normal CDF on 16-bit uniforms (tails to 4.4 sigma)
 _RGGB = ((0, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 2))  # (row, column, colour) of the 2x2 sites
 _STAGES_3_5 = ("dist_coeffs", "psf_sigma_px", "bayer", "full_well_e", "white_fill",
@@ -146,14 +164,7 @@ class CameraModel:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"CameraModel.{name} must be a bool, got "
                                  f"{getattr(self, name)!r}")
-        try:
-            d = tuple(float(c) for c in self.dist_coeffs)
-        except (TypeError, ValueError):
-            d = ()
-        if len(d) != 5 or not all(math.isfinite(c) for c in d):
-            raise ValueError(f"CameraModel.dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, "
-                             f"k3), got {self.dist_coeffs!r}")
-        object.__setattr__(self, "dist_coeffs", d)
+        object.__setattr__(self, "dist_coeffs", as_dist_coeffs(self.dist_coeffs, "CameraModel"))
         for name in ("bayer", "yuv422"):
             object.__setattr__(self, name, bool(getattr(self, name)))
         # process() is the identity when every field it reads has its default (not a
@@ -175,7 +186,6 @@ class CameraModel:
     def has_noise(self) -> bool:
         """True when :meth:`process` draws random numbers (needs an ``rng``)."""
         return self.full_well_e > 0
-
 
     @property
     def _full_scale(self) -> int:
@@ -260,7 +270,7 @@ class CameraModel:
         lut = _decode_lut(self.gamma, self.white_fill * self.gain * self._full_scale)
         kernel = _psf_kernel(self.psf_sigma_px) if self.psf_sigma_px > 0 else None
         planes = []
-        for p in cv2.split(image):
+        for p in cv2.split(np.ascontiguousarray(image)):
             p = cv2.LUT(p, lut)
             if kernel is not None:
                 p = cv2.sepFilter2D(p, -1, kernel, kernel, borderType=cv2.BORDER_REFLECT_101)
@@ -291,13 +301,17 @@ class CameraModel:
         return out
 
     def _add_noise(self, sig: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Shot + read noise on the raw signal ``sig`` (float32 DN, any shape)."""
+        """Shot + read noise added to the raw signal ``sig`` (float32 DN, ``(H, W)`` or
+        ``(H, W, 3)``), in place."""
         g = self.gain * self._full_scale / self.full_well_e  # DN per electron
-        n = _normal_table().take(rng.integers(0, 1 << _NORMAL_BITS, size=sig.shape,
-                                              dtype=np.uint16))
+        # 16-bit uniforms, drawn as full-range uint64 (the Generator's cheapest path here).
+        count = sig.size
+        u = rng.integers(0, 1 << 64, size=-(-count // 4), dtype=np.uint64, endpoint=False)
+        n = _normal_table().take(u.view(np.uint16)[:count].reshape(sig.shape))
         # cv2 element-wise ops: several times faster than numpy's on these small images.
-        std = cv2.sqrt(cv2.max(sig, (0.0,) * 4) * np.float32(g) + np.float32((self.read_noise_e * g) ** 2))
-        return cv2.add(cv2.multiply(std, n), sig)
+        var = cv2.addWeighted(cv2.max(sig, (0.0,) * 4), g, sig, 0.0, (self.read_noise_e * g) ** 2)
+        cv2.accumulateProduct(cv2.sqrt(var), n, sig)  # in place: sig is process()'s own array
+        return sig
 
 
 # --------------------------------------------------------------------------- helpers
@@ -327,7 +341,7 @@ def _ideal_coords(width: int, height: int, k: tuple, dist: tuple) -> tuple[np.nd
     xs, ys = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
     grid = np.stack([xs.ravel(), ys.ravel()], axis=-1).reshape(-1, 1, 2)
     ideal = cv2.undistortPoints(grid, K, np.array(dist), P=K,
-                                criteria=_UNDISTORT_CRITERIA).reshape(height, width, 2)
+                                criteria=UNDISTORT_CRITERIA).reshape(height, width, 2)
     mx, my = ideal[..., 0].copy(), ideal[..., 1].copy()
     mx.flags.writeable = my.flags.writeable = False
     return mx, my
@@ -483,25 +497,12 @@ _ROBOT_QVGA = CameraModel(
     full_well_e=10000.0, white_fill=0.8, read_noise_e=8.0, gain=1.0, raw_bits=10,
     gamma=2.2, yuv422=True)
 
-PRESETS: dict[str, CameraModel] = {
-    # Today's exact pinhole renders, bit-identical.
+PRESETS: dict[str, CameraModel] = {  # one line of physics each in the module docstring
     "ideal": CameraModel(name="ideal"),
-    # Global-shutter QVGA CMOS (6 um pixels, 10k e- well, 8 e- read noise, 10-bit ADC) behind
-    # a small M12 lens (mild barrel, ~0.5 px blur) in a well-lit hall: 5 ms exposure fills
-    # 80 % of the well; the ISP gamma-encodes and delivers YUYV 4:2:2 like classic
-    # robot-soccer cameras.
     "robot_qvga": _ROBOT_QVGA,
-    # The same camera with 3x less light: auto-exposure doubles the exposure (more motion
-    # blur) and adds 1.5x gain for the rest (same brightness, 1.5x the shot-noise variance
-    # per DN, 3x fewer electrons).
     "low_light": replace(_ROBOT_QVGA, name="low_light", exposure_s=0.010,
                          white_fill=0.8 * 2.0 / 3.0, gain=1.5),
-    # The same optics and sensor read out row by row over 20 ms (a rolling-shutter CMOS at
-    # 30 fps reads its rows over most of the frame time).
     "rolling_shutter": replace(_ROBOT_QVGA, name="rolling_shutter", readout_s=0.020),
-    # Two cheap USB webcams: small 2.8 um pixels (4k e- well) at high gain behind a wide
-    # plastic lens (strong barrel, softer PSF), longer indoor exposure, rolling shutter,
-    # unsynchronised by up to a frame fraction, MJPEG at quality 75.
     "webcam_jpeg": replace(_ROBOT_QVGA, name="webcam_jpeg", exposure_s=0.012,
                            readout_s=0.030, stereo_offset_s=0.008,
                            dist_coeffs=(-0.25, 0.08, 0.0, 0.0, 0.0), psf_sigma_px=0.8,

@@ -10,7 +10,7 @@ import pytest
 
 import sim.camera as camera
 from localization import StereoRig
-from localization.vision import Palette, detect_landmarks, sphere_centre
+from localization.vision import UNDISTORT_CRITERIA, Palette, detect_landmarks, sphere_centre
 from sim.camera import PRESETS, CameraModel
 from sim.config import default_landmarks
 
@@ -68,7 +68,8 @@ def test_low_light_is_noisier_by_its_gain_and_keeps_the_brightness():
     # 3x less light, 2x the exposure, 1.5x the gain: the same mean, 1.5x the shot noise.
     bright, dim = PRESETS["robot_qvga"], PRESETS["low_light"]
     assert dim.white_fill * dim.gain == pytest.approx(bright.white_fill * bright.gain)
-    assert dim.white_fill / dim.exposure_s == pytest.approx(bright.white_fill / bright.exposure_s / 3)
+    light = {c.name: c.white_fill / c.exposure_s for c in (bright, dim)}  # fill per second
+    assert light["low_light"] == pytest.approx(light["robot_qvga"] / 3)
     flat = np.full((240, 320, 3), 150, np.uint8)
     lin = {name: replace(PRESETS[name], dist_coeffs=(0.0,) * 5, psf_sigma_px=0.0, bayer=False,
                          gamma=1.0, yuv422=False)
@@ -197,7 +198,7 @@ def test_undistort_round_trip_and_the_map(dist):
     ideal = rng.uniform([-10, -10], [330, 250], (500, 2))
     seen = rig.distort_pixels(ideal).reshape(-1, 1, 2)
     back = cv2.undistortPoints(seen, K, np.array(dist), P=K,
-                               criteria=camera._UNDISTORT_CRITERIA).reshape(-1, 2)
+                               criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
     assert np.abs(back - ideal).max() < 1e-3
     # The map: each output pixel sees the ideal pixel that the lens images onto it.
     mx, my = camera._ideal_coords(320, 240, camera._camera_matrix_key(K), dist)
@@ -221,7 +222,7 @@ def test_render_margin_keeps_the_border_out():
     # Barrel distortion: the output corner sees the ideal ray through the farthest point.
     corner = replace(RIG, dist_coeffs=cam.dist_coeffs)
     ideal_corner = cv2.undistortPoints(np.array([[[-0.0, -0.0]]]), K, np.array(cam.dist_coeffs),
-                                       P=K, criteria=camera._UNDISTORT_CRITERIA).ravel()
+                                       P=K, criteria=UNDISTORT_CRITERIA).ravel()
     assert np.abs(corner.distort_pixels(ideal_corner)).max() < 1e-3
     assert m == math.ceil(-ideal_corner.min()) + 2
     white = np.full((240 + 2 * m, 320 + 2 * m, 3), 200, np.uint8)
