@@ -129,3 +129,140 @@ def global_fix(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, headi
     return best_fix(fix_candidates(rig, detections, landmarks_xy, heading, pan,
                                    sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
                                    sigma_pan2=sigma_pan2))
+
+
+#: ``METHODS[code]`` is the method of a :func:`global_fix_batch` code.
+METHOD_CODES = {name: code for code, name in enumerate(METHODS)}
+
+
+def global_fix_batch(rig: StereoRig, pixels, landmarks_xy, heading, pan, *, sigma_u2: float,
+                     sigma_theta2: float, sigma_pan2: float = 0.0):
+    """:func:`global_fix` of ``N`` observations at once, with the same rule and candidates.
+
+    The single-landmark candidates (of the ``N x L`` observation-landmark slots) are one
+    vectorised :func:`~localization.single_landmark_pose` call and the pairs (of the
+    ``N x P`` slots, ``P = L(L-1)/2`` in ``numpy.triu_indices`` order) one
+    :func:`~localization.two_landmark_pose` call, each over the detected slots only; the
+    choice is :func:`best_fix`'s (smallest finite position-covariance trace, pairs winning
+    ties, then the first candidate in :func:`fix_candidates`' order).
+
+    Args:
+        rig: the stereo rig.
+        pixels: ``(N, L, 4)`` ``[u_l, v_l, u_r, v_r]`` of each landmark (only ``u_l``,
+            ``u_r`` are used), NaN where the landmark is not detected (a row with any NaN
+            counts as not detected, like a missing entry in ``global_fix``'s detections).
+        landmarks_xy: ``(L, 2)`` (or ``(L, 3)``: only x, y are used) world positions, in the
+            order of ``pixels``' second axis.
+        heading: ``(N,)`` measured headings (rad), or None (then no single-landmark fixes).
+        pan: ``(N,)`` head pans (rad) (a scalar broadcasts).
+        sigma_u2, sigma_theta2, sigma_pan2: as for :func:`global_fix`.
+
+    Returns:
+        ``(mean (N, 3), cov (N, 3, 3), method (N,) int8, landmarks (N, 2) int)``: ``method``
+        indexes :data:`METHODS` (:data:`METHOD_CODES`), mean/cov are NaN for ``"none"``;
+        ``landmarks`` holds the indices into ``landmarks_xy`` of the landmarks used, ``-1``
+        where unused (``(k, -1)`` for a single landmark, ``(i, j)`` with ``i < j`` for a pair).
+    """
+    px = np.asarray(pixels, dtype=float)
+    if px.ndim != 3 or px.shape[2] != 4:
+        raise ValueError(f"pixels must have shape (N, L, 4) [u_l, v_l, u_r, v_r], got "
+                         f"{px.shape}")
+    n, n_lm = px.shape[:2]
+    lm = np.asarray(landmarks_xy, dtype=float)
+    if lm.ndim != 2 or lm.shape[0] != n_lm or lm.shape[1] not in (2, 3):
+        raise ValueError(f"landmarks_xy must have shape ({n_lm}, 2) to match pixels "
+                         f"{px.shape}, got {lm.shape}")
+    lm = lm[:, :2]
+    pan = np.broadcast_to(np.asarray(pan, dtype=float), (n,))
+    # (N, L); column by column: numpy reduces a short last axis about 10x slower
+    seen = ~(np.isnan(px[..., 0]) | np.isnan(px[..., 1]) | np.isnan(px[..., 2])
+             | np.isnan(px[..., 3]))
+    if np.isinf(px).any():
+        raise ValueError("pixels must be finite where detected (NaN marks 'not detected')")
+    ul, ur = px[..., 0], px[..., 2]
+    # Candidates in best_fix's tie order: pairs (in fix_candidates' order), then singles.
+    # Only detected ones are computed, as one flat batch per estimator: the rest could
+    # never be valid, and most observations of a batch see few landmarks.
+    i, j = np.triu_indices(n_lm, k=1)
+    used = [np.stack([i, j], axis=1)]                              # (C, 2) per column
+    rows, cols, ests = [], [], []
+    r, c = np.nonzero(seen[:, i] & seen[:, j])                     # (M,) rows, pair columns
+    if len(r):
+        a, b = i[c], j[c]
+        ests.append(two_landmark_pose(rig, ul[r, a], ur[r, a], ul[r, b], ur[r, b], lm[a],
+                                      lm[b], sigma_u2=sigma_u2, pan=pan[r],
+                                      sigma_pan2=sigma_pan2))
+        rows.append(r), cols.append(c)
+    if heading is not None:
+        heading = np.broadcast_to(np.asarray(heading, dtype=float), (n,))
+        used.append(np.stack([np.arange(n_lm), np.full(n_lm, -1)], axis=1))
+        r, k = np.nonzero(seen)
+        if len(r):
+            ests.append(single_landmark_pose(rig, ul[r, k], ur[r, k], heading[r], lm[k],
+                                             sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
+                                             pan=pan[r], sigma_pan2=sigma_pan2))
+            rows.append(r), cols.append(len(i) + k)
+    used = np.concatenate(used)                                    # (C, 2)
+    if not ests:
+        return (np.full((n, 3), np.nan), np.full((n, 3, 3), np.nan),
+                np.full(n, METHOD_CODES["none"], np.int8), np.full((n, 2), -1))
+    # Flat candidates, and a NaN sentinel at index M for the rows without any.
+    mean = np.concatenate([e.mean for e in ests] + [np.full((1, 3), np.nan)])
+    cov = np.concatenate([e.cov for e in ests] + [np.full((1, 3, 3), np.nan)])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    with np.errstate(invalid="ignore"):
+        tr = cov[:-1, 0, 0] + cov[:-1, 1, 1]
+    ok = np.concatenate([e.valid for e in ests]) & np.isfinite(tr)
+    trace = np.full((n, len(used)), np.inf)                        # (N, C); inf: no candidate
+    trace[rows[ok], cols[ok]] = tr[ok]
+    where = np.full((n, len(used)), len(rows))                     # (N, C) -> flat candidate
+    where[rows, cols] = np.arange(len(rows))
+    best = np.argmin(trace, axis=1)                                # first of the smallest
+    at = np.arange(n), best
+    found = trace[at] < np.inf
+    pick = np.where(found, where[at], len(rows))
+    col_method = np.where(np.arange(len(used)) < len(i), METHOD_CODES["two"],
+                          METHOD_CODES["single"])
+    method = np.where(found, col_method[best], METHOD_CODES["none"]).astype(np.int8)
+    landmarks = np.where(found[:, None], used[best], -1)
+    out_mean, out_cov = mean[pick], cov[pick]
+    return out_mean, out_cov, method, landmarks
+
+
+@dataclass(frozen=True)
+class FixBatch:
+    """``N`` global fixes: the batched :class:`Fix` (what :func:`global_fix_batch` returns).
+
+    Attributes:
+        mean: ``(N, 3)``, NaN where the method is ``"none"``.
+        cov: ``(N, 3, 3)``, NaN where the method is ``"none"``.
+        method: ``(N,)`` int8 codes into :data:`METHODS`.
+        landmarks: ``(N, 2)`` indices into ``names`` of the landmarks used, ``-1`` unused.
+        names: the landmark names, in the order of the indices.
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+    method: np.ndarray
+    landmarks: np.ndarray
+    names: tuple[str, ...] = ()
+
+    @property
+    def valid(self) -> np.ndarray:
+        """``(N,)`` bool: a fix exists."""
+        return self.method != METHOD_CODES["none"]
+
+    @property
+    def position_sigma(self) -> np.ndarray:
+        """``(N,)`` ``sqrt(trace Sigma_p)`` (m), NaN where none."""
+        return np.sqrt(self.cov[:, 0, 0] + self.cov[:, 1, 1])
+
+    def __len__(self) -> int:
+        return len(self.method)
+
+    def fix(self, k: int) -> Fix:
+        """Observation ``k``'s :class:`Fix` (landmark names from :attr:`names`)."""
+        if not self.valid[k]:
+            return Fix.none()
+        used = tuple(self.names[i] for i in self.landmarks[k] if i >= 0)
+        return Fix(self.mean[k].copy(), self.cov[k].copy(), METHODS[self.method[k]], used)

@@ -29,7 +29,8 @@ from localization.vision import detect_landmarks
 from sim.scene import SoccerScene
 
 GOALS = {"env_over_render": (">=", 0.8), "batch_estimates_per_s": (">=", 1e6),
-         "batch_over_loop": (">=", 100.0)}
+         "batch_over_loop": (">=", 100.0), "native_vector_steps_per_s": (">=", 2e5),
+         "native_vector_over_single": (">=", 40.0)}
 
 
 def rate(fn, n, repeats):
@@ -173,6 +174,36 @@ def bench_batch(scene, n_batch, n_loop, repeats, rng):
             "batch_over_loop": batch_rate / loop_rate}
 
 
+def bench_native_vector(n, repeats, num_envs=1024, seed=0):
+    """The native vector env (``sim.vector``, synthetic features) of ``num_envs`` robots
+    against the single synthetic features env, timed in alternating blocks (``n`` single
+    steps, ``n // 20`` batched steps): robot steps per second and their ratio."""
+    kw = dict(sensor="synthetic", obs_mode="features")
+    single = gym.make("sim:StereoSoccer-v0", **kw)
+    envs = gym.make_vec("sim:StereoSoccer-v0", num_envs=num_envs,
+                        vectorization_mode="vector_entry_point", **kw)
+    single.reset(seed=seed)
+    envs.reset(seed=seed)
+    m = max(n // 20, 5)
+    acts = np.random.default_rng(seed).uniform(-1, 1, size=(m, num_envs, 3)).astype(np.float32)
+
+    def one():
+        for k in range(n):  # resets like the vector env's autoreset
+            if any(single.step(acts[k % m, k % num_envs])[2:4]):
+                single.reset()
+
+    def batch():
+        for a in acts:
+            envs.step(a)
+
+    (r1, rn), (_, ratio) = interleaved([one, batch], 1, repeats)
+    envs.close()
+    single.close()
+    return {"native_vector_steps_per_s": rn * m * num_envs,
+            "native_vector_single_steps_per_s": r1 * n,
+            "native_vector_over_single": ratio * m * num_envs / n}
+
+
 def bench_vector(n, repeats, seed=0):
     """An async vector env of 2 against 1 env (rendered), timed in alternating blocks."""
     single = gym.make("sim:StereoSoccer-v0", sensor="rendered")
@@ -243,8 +274,8 @@ def main(argv=None):
     n, reps = (100, 5) if q else (300, 9)
     rng = np.random.default_rng(args.seed)
     res = {}
-    stages = ["render, env, detect", "env (synthetic)", "batch estimation",
-              "vector env", "memory"] + ([] if q else ["reproduction"])
+    stages = ["render, env, detect", "env (synthetic)", "native vector env",
+              "batch estimation", "vector env", "memory"] + ([] if q else ["reproduction"])
     from tqdm import tqdm
     bar = tqdm(stages, desc="benchmark", file=sys.stderr)
     with SoccerScene() as scene:
@@ -254,6 +285,8 @@ def main(argv=None):
                 res.update(bench_render(scene, n, reps, args.seed))
             elif stage == "env (synthetic)":
                 res["env_step_synthetic_per_s"] = bench_env("synthetic", 4 * n, reps)
+            elif stage == "native vector env":
+                res.update(bench_native_vector(4 * n, reps, seed=args.seed))
             elif stage == "batch estimation":
                 res.update(bench_batch(scene, 10**5 if q else 10**6, 200 if q else 1000, reps, rng))
             elif stage == "vector env":

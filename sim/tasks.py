@@ -4,6 +4,13 @@ A task sees the true robot state and the pipeline's estimate, never images, so a
 task is a small subclass of :class:`Task`, not a fork of the environment. The reward is
 the sum of the terms that :meth:`Task.reward` returns (the environment puts each term in
 ``info`` as ``"reward_<name>"``).
+
+The native vector env (:mod:`sim.vector`) calls the batched twins :meth:`Task.initial_states`,
+:meth:`Task.rewards` and :meth:`Task.terminations`. By default each loops over the
+one-robot method, so every task works there; :class:`ActiveLocalizationTask` has array
+versions. An array version is used only while the one-robot method it mirrors is the one
+of the class that wrote it, so a subclass that overrides ``reward`` alone is looped over,
+never scored by its parent's arrays.
 """
 from __future__ import annotations
 
@@ -13,8 +20,15 @@ import numpy as np
 
 from localization import wrap_angle
 
+from localization.globalfix import FixBatch
 from localization.pipeline import Fix
 from .robot import KinematicRobot, RobotState
+
+
+def _mirrors(task, method: str, owner: type) -> bool:
+    """True when ``task``'s one-robot ``method`` is ``owner``'s own, so that ``owner``'s
+    array version of it computes the same thing."""
+    return getattr(type(task), method) is getattr(owner, method)
 
 
 class Task:
@@ -38,6 +52,42 @@ class Task:
 
     def terminated(self, state: RobotState, estimate: Fix) -> bool:
         return False
+
+    # --- batched twins (sim.vector) -----------------------------------------------------
+    def initial_states(self, robot: KinematicRobot, landmarks_xy: np.ndarray,
+                       rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(poses (n, 3), pans (n,))`` drawn like :meth:`initial_state` (the same
+        distribution, not the same random stream)."""
+        if _mirrors(self, "initial_state", Task):
+            b = robot.bounds
+            poses = np.column_stack([rng.uniform(b[0, 0], b[0, 1], n),
+                                     rng.uniform(b[1, 0], b[1, 1], n),
+                                     rng.uniform(-math.pi, math.pi, n)])
+            return poses, np.zeros(n)
+        states = [self.initial_state(robot, landmarks_xy, rng) for _ in range(n)]
+        poses = np.array([np.asarray(p, dtype=float) for p, _ in states]).reshape(n, 3)
+        return poses, np.array([float(pan) for _, pan in states]).reshape(n)
+
+    def rewards(self, poses: np.ndarray, pans: np.ndarray, commands: np.ndarray,
+                fixes: FixBatch) -> dict[str, np.ndarray]:
+        """:meth:`reward` of ``n`` robots: term name -> ``(n,)`` floats. ``poses (n, 3)``,
+        ``pans (n,)``, ``commands (n, 3)`` (as in :class:`sim.robot.RobotState`) and their
+        fixes."""
+        if _mirrors(self, "reward", Task):
+            return {}
+        terms = [self.reward(RobotState(poses[k].copy(), float(pans[k]), commands[k].copy()),
+                             fixes.fix(k)) for k in range(len(poses))]
+        names = list(terms[0]) if terms else list(self.reward_terms)
+        return {name: np.array([float(t[name]) for t in terms]) for name in names}
+
+    def terminations(self, poses: np.ndarray, pans: np.ndarray, commands: np.ndarray,
+                     fixes: FixBatch) -> np.ndarray:
+        """:meth:`terminated` of ``n`` robots: ``(n,)`` bool (arguments as :meth:`rewards`)."""
+        if _mirrors(self, "terminated", Task):
+            return np.zeros(len(poses), bool)
+        return np.array([bool(self.terminated(
+            RobotState(poses[k].copy(), float(pans[k]), commands[k].copy()), fixes.fix(k)))
+            for k in range(len(poses))], dtype=bool)
 
 
 class ActiveLocalizationTask(Task):
@@ -90,3 +140,26 @@ class ActiveLocalizationTask(Task):
         return {"error": -min(err / self.error_scale, 1.0),
                 "uncertainty": -min(estimate.position_sigma / self.sigma_scale, 1.0),
                 "motion": motion}
+
+    def initial_states(self, robot, landmarks_xy, rng, n):
+        if not _mirrors(self, "initial_state", ActiveLocalizationTask):
+            return super().initial_states(robot, landmarks_xy, rng, n)
+        b = robot.bounds
+        xy = np.column_stack([rng.uniform(b[0, 0], b[0, 1], n), rng.uniform(b[1, 0], b[1, 1], n)])
+        pan = rng.uniform(-0.5, 0.5, n) * robot.pan_limit
+        d = np.asarray(landmarks_xy, dtype=float)[None] - xy[:, None]     # (n, L, 2)
+        near = d[np.arange(n), np.argmin(np.hypot(d[..., 0], d[..., 1]), axis=1)]
+        theta = wrap_angle(np.arctan2(near[:, 1], near[:, 0]) - pan)
+        return np.column_stack([xy, theta]), pan
+
+    def rewards(self, poses, pans, commands, fixes):
+        if not _mirrors(self, "reward", ActiveLocalizationTask):
+            return super().rewards(poses, pans, commands, fixes)
+        motion = self.motion_weight * np.minimum(np.abs(commands[:, 0]) / self.speed_scale, 1.0)
+        valid = fixes.valid
+        with np.errstate(invalid="ignore"):  # NaN where there is no fix, replaced by -1
+            err = np.hypot(fixes.mean[:, 0] - poses[:, 0], fixes.mean[:, 1] - poses[:, 1])
+            error = np.where(valid, -np.minimum(err / self.error_scale, 1.0), -1.0)
+            sigma = np.where(valid, -np.minimum(fixes.position_sigma / self.sigma_scale, 1.0),
+                             -1.0)
+        return {"error": error, "uncertainty": sigma, "motion": motion}
