@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from localization import StereoRig
+
+from .camera import PRESETS, CameraModel
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,11 @@ class SceneConfig:
     Defaults: a 2.2 m x 1.8 m small-league field, the paper's 3 cm baseline and
     320x240 images, MuJoCo's default 45 deg vertical field of view (f ~ 290 px).
     Give ``focal_px`` to set the focal length instead of ``fovy_deg``.
+
+    ``camera`` is a :class:`sim.camera.CameraModel` or the name of one in
+    ``sim.camera.PRESETS`` (a name is replaced by its model). ``seed`` seeds the scene's
+    own random generator, which the camera's noise draws from when ``render_stereo`` is
+    given no ``rng``: the same config and the same calls give the same images.
     """
 
     field_length: float = 2.2
@@ -66,8 +73,21 @@ class SceneConfig:
     min_disparity: float = 2.0
     light_level: float = 1.0
     pan_limit_deg: float = 120.0  # the pan hinge turns within +-pan_limit_deg
+    camera: CameraModel | str = "ideal"
+    seed: int = 0
 
     def __post_init__(self):
+        if isinstance(self.camera, str):
+            if self.camera not in PRESETS:
+                raise ValueError(f"SceneConfig.camera: unknown camera preset {self.camera!r}; "
+                                 f"the presets are {sorted(PRESETS)}")
+            object.__setattr__(self, "camera", PRESETS[self.camera])
+        elif not isinstance(self.camera, CameraModel):
+            raise ValueError("SceneConfig.camera must be a sim.camera.CameraModel or a preset "
+                             f"name ({sorted(PRESETS)}), got {type(self.camera).__name__}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
+                or self.seed < 0:
+            raise ValueError(f"SceneConfig.seed must be an integer >= 0, got {self.seed!r}")
         for name in ("field_length", "field_width", "baseline", "cam_height", "light_level"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -93,10 +113,14 @@ class SceneConfig:
         return float(self.fovy_deg)
 
     def make_rig(self) -> StereoRig:
-        """The StereoRig that both the rendered cameras and the estimators use."""
+        """The StereoRig that both the rendered cameras and the estimators use (with the
+        camera's lens distortion, where the rig carries one)."""
+        extra = {}
+        if "dist_coeffs" in {f.name for f in fields(StereoRig)}:
+            extra["dist_coeffs"] = self.camera.dist_coeffs
         return StereoRig.from_fovy(self.effective_fovy_deg, self.baseline, self.xc,
                                    self.cam_height, self.width, self.height,
-                                   min_disparity=self.min_disparity)
+                                   min_disparity=self.min_disparity, **extra)
 
     def landmark_positions(self) -> np.ndarray:
         """``(n, 3)`` feature points in config order."""

@@ -26,7 +26,12 @@ def fixed_camera(model: mujoco.MjModel, name: str) -> mujoco.MjvCamera:
 class StereoRenderer:
     """Renders two fixed cameras of ``model`` as an ``(H, W, 3)`` pair.
 
-    The model's off-screen buffer must be at least ``2W x H``.
+    ``height`` x ``width`` is the cameras' image size at the model's ``fovy``. A render
+    may also be made ``scale`` times larger (the same field of view: the focal length in
+    pixels scales by ``scale``) and with ``margin`` extra pixels of view on every side
+    (the same focal length: the frustum grows), for supersampling and lens distortion.
+    The model's off-screen buffer must hold the largest pair asked for, and at least
+    ``2W x H``.
     """
 
     def __init__(self, model: mujoco.MjModel, height: int, width: int, cameras,
@@ -40,28 +45,50 @@ class StereoRenderer:
         self.height, self.width = int(height), int(width)
         self._model = model
         self._cameras = [fixed_camera(model, c) for c in cameras]
-        self._gl = mujoco.GLContext(2 * width, height)
+        self._gl = mujoco.GLContext(int(glob.offwidth), int(glob.offheight))
         self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
         self._scn = mujoco.MjvScene(model, maxgeom=max_geom)
         self._opt = mujoco.MjvOption()
         self._pert = mujoco.MjvPerturb()
-        self._halves = [mujoco.MjrRect(0, 0, width, height), mujoco.MjrRect(width, 0, width, height)]
-        self._full = mujoco.MjrRect(0, 0, 2 * width, height)
-        self._rgb = np.empty((height, 2 * width, 3), np.uint8)
+        self._layouts = {}  # (scale, margin) -> (half rects, full rect, read-back buffer)
 
-    def _draw(self, data, segmentation: bool) -> np.ndarray:
+    def _layout(self, scale: int, margin: int):
+        key = (scale, margin)
+        if key not in self._layouts:
+            w = scale * (self.width + 2 * margin)
+            h = scale * (self.height + 2 * margin)
+            glob = self._model.vis.global_
+            if 2 * w > glob.offwidth or h > glob.offheight:
+                raise ValueError(
+                    f"a stereo pair at scale {scale} with a {margin} px margin needs an "
+                    f"off-screen buffer of {2 * w}x{h}; the model's is "
+                    f"{glob.offwidth}x{glob.offheight}")
+            halves = [mujoco.MjrRect(0, 0, w, h), mujoco.MjrRect(w, 0, w, h)]
+            self._layouts[key] = (halves, mujoco.MjrRect(0, 0, 2 * w, h),
+                                  np.empty((h, 2 * w, 3), np.uint8))
+        return self._layouts[key]
+
+    def _draw(self, datas, segmentation: bool, scale: int = 1, margin: int = 0):
         if self._con is None:
             raise RuntimeError("StereoRenderer used after close()")
+        halves, full, rgb = self._layout(scale, margin)
         self._gl.make_current()
         flags = self._scn.flags
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segmentation
         flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segmentation
+        # The margin widens the view at a fixed focal length: the frustum's vertical
+        # extent grows by (H + 2m) / H (its width follows the viewport's aspect ratio).
+        grow = (self.height + 2 * margin) / self.height
         segmap = []
-        for cam, rect in zip(self._cameras, self._halves):
+        for cam, rect, data in zip(self._cameras, halves, datas):
             mujoco.mjv_updateScene(self._model, data, self._opt, self._pert, cam,
                                    mujoco.mjtCatBit.mjCAT_ALL.value, self._scn)
+            if margin:
+                for glcam in self._scn.camera:
+                    glcam.frustum_bottom *= grow
+                    glcam.frustum_top *= grow
             if segmentation:  # segment ids are per scene update: keep each half's map
                 n = self._scn.ngeom
                 lut = np.full(n + 1, -1, np.int64)
@@ -70,19 +97,29 @@ class StereoRenderer:
                         lut[g.segid + 1] = g.objid
                 segmap.append(lut)
             mujoco.mjr_render(rect, self._scn, self._con)
-        mujoco.mjr_readPixels(self._rgb, None, self._full, self._con)
-        return self._rgb[::-1], segmap  # GL rows run bottom-up
+        mujoco.mjr_readPixels(rgb, None, full, self._con)
+        return rgb[::-1], segmap  # GL rows run bottom-up
 
-    def render(self, data) -> tuple[np.ndarray, np.ndarray]:
-        """``(left, right)``: two new ``uint8 (H, W, 3)`` arrays (row 0 at the top)."""
-        img, _ = self._draw(data, False)
-        w = self.width
+    def render(self, data, data_right=None, *, scale: int = 1,
+               margin: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """``(left, right)``: two new ``uint8`` arrays ``(scale (H + 2 margin),
+        scale (W + 2 margin), 3)``, row 0 at the top, in one read-back.
+
+        The left camera is drawn from ``data``, the right one from ``data_right``
+        (default: ``data`` too), so the two may show different instants. The principal
+        point stays at the centre: at ``((W + 2m) s - 1) / 2`` etc. in pixel-centre
+        coordinates, i.e. the ideal image's shifted by ``m`` and scaled about pixel
+        corners by ``s``.
+        """
+        img, _ = self._draw((data, data if data_right is None else data_right), False,
+                            int(scale), int(margin))
+        w = img.shape[1] // 2
         return np.ascontiguousarray(img[:, :w]), np.ascontiguousarray(img[:, w:])
 
     def render_geom_ids(self, data) -> tuple[np.ndarray, np.ndarray]:
         """``(left, right)``: ``int64 (H, W)`` id of the geom seen at each pixel, -1 where
-        there is none (MuJoCo's segmentation rendering)."""
-        img, maps = self._draw(data, True)
+        there is none (MuJoCo's segmentation rendering, at ``scale = 1``, no margin)."""
+        img, maps = self._draw((data, data), True)
         seg = (img[..., 0].astype(np.int64) | (img[..., 1].astype(np.int64) << 8)
                | (img[..., 2].astype(np.int64) << 16))
         w = self.width

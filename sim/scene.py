@@ -7,9 +7,16 @@ landmarks, light level, off-screen buffer) and compiles it. The same config give
 the estimators that use them share one set of parameters.
 
 Rendering uses ONE lazily created :class:`sim.render.StereoRenderer` (both cameras
-side by side in one off-screen buffer, read back once) and one ``MjData``: a pose is
-written into the robot joints' ``qpos`` and only ``mj_kinematics`` + ``mj_camlight`` run
-before the scene update (no dynamics are needed to take a picture).
+side by side in one off-screen buffer, read back once) and two ``MjData`` (the left and
+the right camera's instant): a pose is written into the robot joints' ``qpos`` and only
+``mj_kinematics`` + ``mj_camlight`` run before the scene update (no dynamics are needed
+to take a picture).
+
+``render_stereo`` is the camera of ``config.camera`` (:mod:`sim.camera`): stages 1-2
+(pixel integration by supersampling, the exposure along the motion; :mod:`sim.exposure`)
+happen while rendering, then :meth:`sim.camera.CameraModel.process` applies the optics,
+sensor and image pipeline. The ground truth (``segment_stereo``, ``landmark_masks``,
+``true_pixels``) stays the ideal pinhole view at the pose given, i.e. at mid-exposure.
 """
 from __future__ import annotations
 
@@ -27,6 +34,7 @@ except ModuleNotFoundError:
     raise
 except Exception as _err:  # mujoco loads its GL backend (MUJOCO_GL) on import
     raise RuntimeError(gl_help(_err)) from _err
+from . import exposure as xp
 from .config import SceneConfig
 from .render import StereoRenderer, fixed_camera
 
@@ -128,11 +136,21 @@ def _place_landmarks(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
                           fromto=[0, 0, -height, 0, 0, 0], material="pole")
 
 
+def render_layout(cfg: SceneConfig, rig=None) -> tuple[int, int]:
+    """``(scale, margin)`` of ``cfg.camera``'s colour renders: the supersampling factor and
+    the pixels rendered beyond each image border for the lens distortion."""
+    rig = cfg.make_rig() if rig is None else rig
+    cam = cfg.camera
+    return int(cam.supersample), int(cam.render_margin_px(rig.camera_matrix, rig.width,
+                                                           rig.height))
+
+
 def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
     """``assets/scene.xml`` edited for ``cfg`` (not yet compiled).
 
-    The off-screen buffer fits a side-by-side stereo pair, ``(H, 2W)`` at ``cfg``'s
-    resolution, or is ``buffer_size`` ``(H, W)``.
+    The off-screen buffer fits a side-by-side stereo pair at ``cfg``'s resolution, or its
+    camera's supersampled render with its distortion margin, ``(k (H + 2m), 2 k (W + 2m))``
+    (see :func:`render_layout`), or is ``buffer_size`` ``(H, W)``.
     """
     spec = mujoco.MjSpec.from_file(str(assets_dir() / "scene.xml"))
     rig = cfg.make_rig()
@@ -152,8 +170,11 @@ def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
     head = spec.visual.headlight
     head.ambient = _scale(head.ambient, k)
     head.diffuse = _scale(head.diffuse, k)
+    if buffer_size is None:
+        k, m = render_layout(cfg, rig)
+        buffer_size = (k * (cfg.height + 2 * m), 2 * k * (cfg.width + 2 * m))
     glob = spec.visual.global_
-    glob.offheight, glob.offwidth = buffer_size or (cfg.height, 2 * cfg.width)
+    glob.offheight, glob.offwidth = buffer_size
     return spec
 
 
@@ -191,6 +212,10 @@ class SoccerScene:
             self._geom_to_landmark[m.geom(f"{_LANDMARK_PREFIX}{lm.name}_sphere").id] = i
         self._top_camera = fixed_camera(m, TOP_CAMERA)
         self._data = mujoco.MjData(m)
+        self._data_right = mujoco.MjData(m)  # the right camera's instant (stage 2)
+        self._scale, self._margin = render_layout(config, self.rig)
+        self._camera_matrix = self.rig.camera_matrix
+        self._rng = np.random.default_rng(config.seed)
         self._renderer = None
         self._top = None  # (model, data, renderer) of the overhead view, made on demand
         self._palette = None
@@ -256,7 +281,8 @@ class SoccerScene:
         return p, phi
 
     def _set_state(self, pose, pan, model=None, data=None):
-        m, d = (self.model, self._data) if model is None else (model, data)
+        m = self.model if model is None else model
+        d = self._data if data is None else data
         d.qpos[self._pose_qpos] = pose
         d.qpos[self._pan_qpos] = pan
         # Positions and camera frames are all a picture needs.
@@ -287,13 +313,87 @@ class SoccerScene:
         return r.render_geom_ids(self._data) if segmentation else r.render(self._data)
 
     # --- rendering ------------------------------------------------------------
-    def render_stereo(self, pose, pan=0.0):
-        """Render both cameras from robot ``pose`` ``[x, y, theta]`` with head pan ``pan``.
+    def render_stereo(self, pose, pan=0.0, *, rng=None, motion=None):
+        """Both cameras' images, taken by ``config.camera``, of robot ``pose`` ``[x, y,
+        theta]`` with head pan ``pan``.
+
+        ``pose`` and ``pan`` are the state at the middle of the LEFT camera's exposure:
+        the ground truth to compare with (``true_pixels``, ``segment_stereo`` at the same
+        arguments). ``motion = (v_x, v_y, omega, pan_rate)`` is the robot's velocity in
+        its own frame and the head's pan rate during the exposure (m/s, m/s, rad/s,
+        rad/s), constant; ``None``: static. The right camera's exposure is centred
+        ``camera.stereo_offset_s`` later. ``rng``: the ``numpy.random.Generator`` the
+        camera's noise draws from; ``None``: the scene's own (seeded by ``config.seed``
+        when the scene is made, so the same scene and the same calls give the same
+        images).
+
+        With the ``"ideal"`` camera this is MuJoCo's pinhole render, bit for bit.
 
         Returns:
             ``(left, right)``: two new ``uint8`` arrays ``(H, W, 3)``, row 0 at the top.
         """
-        return self._render_pair(pose, pan, segmentation=False)
+        pose, pan = self._check(pose, pan)
+        motion = xp.check_motion(motion)
+        if rng is None:
+            rng = self._rng
+        elif not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator or None, got "
+                             f"{type(rng).__name__}")
+        cam = self.config.camera
+        if cam.is_ideal:  # exactly today's render: no conversions at all
+            return self._render_pair(pose, pan, segmentation=False)
+        left, right = self._expose(pose, pan, motion)
+        m, K = self._margin, self._camera_matrix
+        return (cam.process(left, rng, camera_matrix=K, margin=m),
+                cam.process(right, rng, camera_matrix=K, margin=m))
+
+    def _expose(self, pose, pan, motion):
+        """Stages 1-2: ``(left, right)`` uint8 ``(H + 2m, W + 2m, 3)`` with the margin."""
+        cam, rig = self.config.camera, self.rig
+        k, m = self._scale, self._margin
+        T, off = cam.exposure_s, cam.stereo_offset_s
+        rows = rig.height + 2 * m
+        t_rows = xp.row_times(rows, rig.height, cam.readout_s, m)
+        readout = float(t_rows[-1] - t_rows[0])
+        if motion is None or not np.any(motion) or (T == 0 and readout == 0 and off == 0):
+            motion, T, readout, off = None, 0.0, 0.0, 0.0  # a still picture
+        if cam.subframes == 0 or (T == 0 and readout == 0):
+            return self._expose_approx(pose, pan, motion, t_rows if readout else None)
+        times = xp.subframe_times(cam.subframes, T, readout)
+        weights = xp.row_weights(times, t_rows, T)  # (rows, n)
+        r = self._stereo_renderer()
+        acc = [np.zeros((rows, rig.width + 2 * m, 3), np.float32) for _ in range(2)]
+        for j, t in enumerate(times):
+            self._set_state(*xp.state_at(pose, pan, motion, t), data=self._data)
+            self._set_state(*xp.state_at(pose, pan, motion, t + off), data=self._data_right)
+            for a, img in zip(acc, r.render(self._data, self._data_right, scale=k, margin=m)):
+                a += weights[:, j, None, None] * self._integrate_pixels(img)
+        return tuple(xp.to_display(a, cam.gamma) for a in acc)
+
+    def _expose_approx(self, pose, pan, motion, t_rows):
+        """Stage 2 in image space: one render at mid-exposure per camera, blurred (and
+        for a rolling shutter sheared) along the image motion of its centre."""
+        cam, r = self.config.camera, self._stereo_renderer()
+        states = [(pose, pan)]
+        states.append(states[0] if motion is None else
+                      xp.state_at(pose, pan, motion, cam.stereo_offset_s))
+        self._set_state(*states[0], data=self._data)
+        self._set_state(*states[1], data=self._data_right)
+        images = r.render(self._data, self._data_right, scale=self._scale, margin=self._margin)
+        if motion is None and self._scale == 1:
+            return images  # nothing to integrate: the render as it is
+        out = []
+        for img, (_, phi), side in zip(images, states, (1.0, -1.0)):
+            lin = self._integrate_pixels(img)
+            if motion is not None:
+                speed = xp.image_speed(self.rig, phi, motion, side)
+                lin = xp.blur_and_shear(lin, speed, cam.exposure_s, t_rows)
+            out.append(xp.to_display(lin, cam.gamma))
+        return tuple(out)
+
+    def _integrate_pixels(self, img):
+        """Stage 1: a ``k``-times render -> linear light at the sensor's pixels."""
+        return xp.area_downsample(xp.to_linear(img, self.config.camera.gamma), self._scale)
 
     def segment_stereo(self, pose, pan=0.0):
         """Ground-truth landmark labels from MuJoCo's segmentation rendering.
