@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -113,14 +113,12 @@ class SceneConfig:
         return float(self.fovy_deg)
 
     def make_rig(self) -> StereoRig:
-        """The StereoRig that both the rendered cameras and the estimators use (with the
-        camera's lens distortion, where the rig carries one)."""
-        extra = {}
-        if "dist_coeffs" in {f.name for f in fields(StereoRig)}:
-            extra["dist_coeffs"] = self.camera.dist_coeffs
+        """The StereoRig that both the rendered cameras and the estimators use, with the
+        camera's lens distortion."""
         return StereoRig.from_fovy(self.effective_fovy_deg, self.baseline, self.xc,
                                    self.cam_height, self.width, self.height,
-                                   min_disparity=self.min_disparity, **extra)
+                                   min_disparity=self.min_disparity,
+                                   dist_coeffs=self.camera.dist_coeffs)
 
     def landmark_positions(self) -> np.ndarray:
         """``(n, 3)`` feature points in config order."""
