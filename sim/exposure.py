@@ -9,21 +9,25 @@ combine it:
   pan_rate)`` (robot frame; m/s, m/s, rad/s, rad/s), along the exact arc of
   :func:`localization.ekf.motion_model`, and the head pans at ``pan_rate``.
 * **Light.** Images are integrated in linear light. As in :meth:`sim.camera.CameraModel.process`
-  a render is display-referred with the camera's ``gamma`` (linear light
-  ``x = (v / 255) ** gamma``; ``gamma = 1``: the render is linear), so it is decoded before
-  it is averaged and encoded again after.
+  a render is display-referred, encoded with the camera's transfer curve of exponent
+  ``1 / gamma`` (``gamma = 1``: the render is linear), so it is decoded before it is
+  averaged and encoded again after.
 * **Rows.** With a rolling shutter of readout time ``R`` row ``r`` of an ``H``-row image
   is exposed around ``t_r = (r / (H - 1) - 1/2) R`` (the middle row at ``t = 0``).
 """
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from localization.ekf import motion_model
+
+# The camera's transfer curve (BT.709 form), so that "linear light" means the same here as
+# in CameraModel.process.
+from .camera import _TOE, _oetf_params
+from .camera import _decode_lut as _camera_decode_lut
 
 #: Depth (m) at which the image-space approximation evaluates the image motion caused by
 #: translation: landmarks are seen from about 0.5 to 3 m, and a translation's image speed
@@ -32,24 +36,24 @@ from localization.ekf import motion_model
 NOMINAL_DEPTH_M = 1.5
 
 
-@lru_cache(maxsize=8)
-def _decode_lut(gamma: float) -> np.ndarray:
-    lut = ((np.arange(256) / 255.0) ** gamma).astype(np.float32)
-    lut.setflags(write=False)
-    return lut
-
-
 def to_linear(image: np.ndarray, gamma: float) -> np.ndarray:
-    """``uint8 (H, W, 3)`` render -> ``float32 (H, W, 3)`` linear light in [0, 1]."""
-    return cv2.LUT(image, _decode_lut(float(gamma)))
+    """``uint8 (H, W, 3)`` render -> ``float32 (H, W, 3)`` linear light in [0, 1], decoded
+    with the camera's transfer curve (exactly as :meth:`CameraModel.process` decodes it)."""
+    return cv2.LUT(image, _camera_decode_lut(float(gamma), 1.0))
 
 
 def to_display(linear: np.ndarray, gamma: float) -> np.ndarray:
     """Inverse of :func:`to_linear`: ``float32 (H, W, 3)`` -> ``uint8``, rounded and clipped
     (``to_display(to_linear(x, g), g) == x`` exactly for every 8-bit value)."""
-    if gamma != 1.0:
-        linear = cv2.pow(linear, 1.0 / gamma)
-    return cv2.convertScaleAbs(linear, alpha=255.0)
+    if gamma == 1.0:
+        return cv2.convertScaleAbs(linear, alpha=255.0)
+    alpha, slope = _oetf_params(float(gamma))
+    # V = (1 + alpha) L^(1/gamma) - alpha above the toe, slope L below it, in one
+    # expression: the power branch at max(L, toe) plus the toe's line from min(L, toe).
+    high = cv2.pow(np.maximum(linear, np.float32(_TOE)), 1.0 / gamma)
+    low = np.minimum(linear, np.float32(_TOE))
+    v = cv2.addWeighted(high, 1.0 + alpha, low, slope, -alpha - slope * _TOE)
+    return cv2.convertScaleAbs(v, alpha=255.0)
 
 
 def check_motion(motion) -> np.ndarray | None:

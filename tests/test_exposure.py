@@ -18,7 +18,7 @@ import pytest  # noqa: E402
 from localization import world_to_robot  # noqa: E402
 from sim import LandmarkSpec, SceneConfig, SoccerScene  # noqa: E402
 from sim import exposure as xp  # noqa: E402
-from sim.camera import PRESETS, CameraModel  # noqa: E402
+from sim.camera import PRESETS, CameraModel, _inverse_oetf, _oetf  # noqa: E402
 from sim.render import StereoRenderer  # noqa: E402
 from sim.scene import build_spec  # noqa: E402
 
@@ -85,11 +85,12 @@ def _moments(w, box):
 
 
 def _redness(img, box, gamma=1.0):
-    """Red minus the larger of green and blue, in linear light: zero on black, on grey
+    """Red minus the larger of green and blue, in linear light (the camera's decoding of
+    its ``gamma``): zero on black, on grey
     (poles, goals) and on the carpet; a blur mixes it linearly where a red sphere meets
     black or grey."""
     v0, v1, u0, u1 = box
-    x = (img[v0:v1, u0:u1].astype(float) / 255.0) ** gamma
+    x = xp.to_linear(np.ascontiguousarray(img[v0:v1, u0:u1]), gamma).astype(float)
     return np.clip(x[..., 0] - np.maximum(x[..., 1], x[..., 2]), 0.0, None)
 
 
@@ -420,5 +421,13 @@ def test_row_weights_centre_each_row_on_its_time(exposure_s, readout_s):
 def test_linear_light_round_trip_is_exact(gamma):
     img = np.arange(256, dtype=np.uint8).reshape(16, 16, 1).repeat(3, axis=-1)
     lin = xp.to_linear(img, gamma)
-    np.testing.assert_allclose(lin, (img / 255.0) ** gamma, rtol=1e-6)
+    # The camera's decoding of a render (its transfer curve, linear toe and all).
+    np.testing.assert_allclose(lin, _inverse_oetf(img / 255.0, gamma), rtol=1e-6, atol=1e-9)
+    assert lin[0, 0, 0] == 0.0 and lin[-1, -1, 0] == pytest.approx(1.0)
+    assert np.all(np.diff(lin[..., 0].ravel()) > 0)
     np.testing.assert_array_equal(xp.to_display(lin, gamma), img)
+    # Between the codes: the camera's encoding curve, rounded (ties aside).
+    x = np.random.default_rng(0).random((64, 64, 3), dtype=np.float32) ** 3
+    want = np.rint(255.0 * _oetf(x.astype(float), gamma))
+    got = xp.to_display(x, gamma).astype(float)
+    assert np.abs(got - want).max() <= 1 and np.mean(got == want) > 0.999
