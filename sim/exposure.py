@@ -7,13 +7,24 @@ combine it:
   given to ``render_stereo`` are the state at that instant (the ground truth). During the
   exposure the robot moves at the constant body velocity of ``motion = (v_x, v_y, omega,
   pan_rate)`` (robot frame; m/s, m/s, rad/s, rad/s), along the exact arc of
-  :func:`localization.ekf.motion_model`, and the head pans at ``pan_rate``.
+  :func:`localization.motion.motion_model`, and the head pans at ``pan_rate``. The right
+  camera's exposure is centred ``stereo_offset_s`` later than the left one's.
 * **Light.** Images are integrated in linear light. As in :meth:`sim.camera.CameraModel.process`
   a render is display-referred, encoded with the camera's transfer curve of exponent
   ``1 / gamma`` (``gamma = 1``: the render is linear), so it is decoded before it is
   averaged and encoded again after.
 * **Rows.** With a rolling shutter of readout time ``R`` row ``r`` of an ``H``-row image
   is exposed around ``t_r = (r / (H - 1) - 1/2) R`` (the middle row at ``t = 0``).
+* **Exact: sub-frames.** ``n`` renders at the midpoints of ``n`` equal cells of the time
+  in which any row integrates light (:func:`subframe_times`); each row averages those in
+  its exposure window (:func:`row_weights`).
+* **Approximate: image space** (``subframes = 0``). One render at mid-exposure, blurred
+  along x by a line of the length the image centre moves during the exposure
+  (:func:`image_speed`, :func:`line_kernel`) and, for a rolling shutter, each row shifted
+  by that motion at its time. Its centroids are the mid-exposure ones; the exact
+  integration differs from them only to second order (the blob's magnification changing
+  across the blur, the curvature of its path): under 0.05 px for the env's fastest motion
+  with exposures up to 10 ms (tests/test_exposure.py).
 """
 from __future__ import annotations
 
@@ -22,7 +33,7 @@ import math
 import cv2
 import numpy as np
 
-from localization.ekf import motion_model
+from localization.motion import motion_model
 
 # The camera's transfer curve (BT.709 form), so that "linear light" means the same here as
 # in CameraModel.process.
@@ -36,24 +47,43 @@ from .camera import _decode_lut as _camera_decode_lut
 NOMINAL_DEPTH_M = 1.5
 
 
-def to_linear(image: np.ndarray, gamma: float) -> np.ndarray:
+class Workspace:
+    """Scratch arrays reused between calls, by name. (Here a fresh megabyte-sized array
+    costs more in page faults than the arithmetic done on it.)"""
+
+    def __init__(self):
+        self._arrays = {}
+
+    def get(self, name, shape, dtype=np.float32) -> np.ndarray:
+        """An uninitialised array ``shape``/``dtype``, the same one for the same name."""
+        a = self._arrays.get(name)
+        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+            a = self._arrays[name] = np.empty(shape, dtype)
+        return a
+
+
+def to_linear(image: np.ndarray, gamma: float, out: np.ndarray | None = None) -> np.ndarray:
     """``uint8 (H, W, 3)`` render -> ``float32 (H, W, 3)`` linear light in [0, 1], decoded
     with the camera's transfer curve (exactly as :meth:`CameraModel.process` decodes it)."""
-    return cv2.LUT(image, _camera_decode_lut(float(gamma), 1.0))
+    return cv2.LUT(image, _camera_decode_lut(float(gamma), 1.0), dst=out)
 
 
-def to_display(linear: np.ndarray, gamma: float) -> np.ndarray:
+def to_display(linear: np.ndarray, gamma: float, out: np.ndarray | None = None,
+               scratch: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Inverse of :func:`to_linear`: ``float32 (H, W, 3)`` -> ``uint8``, rounded and clipped
-    (``to_display(to_linear(x, g), g) == x`` exactly for every 8-bit value)."""
+    (``to_display(to_linear(x, g), g) == x`` exactly for every 8-bit value). ``scratch``:
+    two float32 arrays shaped like ``linear`` to work in."""
     if gamma == 1.0:
-        return cv2.convertScaleAbs(linear, alpha=255.0)
+        return cv2.convertScaleAbs(linear, dst=out, alpha=255.0)
     alpha, slope = _oetf_params(float(gamma))
+    high, low = (None, None) if scratch is None else scratch
+    toe = (_TOE,) * 4  # a bare number would be cv2.Scalar(toe, 0, 0, 0)
     # V = (1 + alpha) L^(1/gamma) - alpha above the toe, slope L below it, in one
     # expression: the power branch at max(L, toe) plus the toe's line from min(L, toe).
-    high = cv2.pow(np.maximum(linear, np.float32(_TOE)), 1.0 / gamma)
-    low = np.minimum(linear, np.float32(_TOE))
-    v = cv2.addWeighted(high, 1.0 + alpha, low, slope, -alpha - slope * _TOE)
-    return cv2.convertScaleAbs(v, alpha=255.0)
+    high = cv2.pow(cv2.max(linear, toe, dst=high), 1.0 / gamma, dst=high)
+    low = cv2.min(linear, toe, dst=low)
+    v = cv2.addWeighted(high, 1.0 + alpha, low, slope, -alpha - slope * _TOE, dst=high)
+    return cv2.convertScaleAbs(v, dst=out, alpha=255.0)
 
 
 def check_motion(motion) -> np.ndarray | None:
@@ -165,26 +195,32 @@ def image_speed(rig, pan: float, motion: np.ndarray, side: float,
 
 
 def blur_and_shear(linear: np.ndarray, speed_px_s: float, exposure_s: float,
-                   t_rows: np.ndarray | None = None) -> np.ndarray:
+                   t_rows: np.ndarray | None = None,
+                   scratch: np.ndarray | None = None) -> np.ndarray:
     """The image-space exposure: ``linear (H, W, 3)`` rendered at mid-exposure, blurred
     along x by a line of length ``|speed| T``, and, for a rolling shutter, each row ``r``
-    shifted by ``speed t_r`` (``t_rows (H,)``, linear interpolation). Returns float32."""
+    shifted by ``speed t_r`` (``t_rows (H,)``, linear interpolation). Returns float32:
+    ``linear`` itself if nothing moves, else a new array or ``scratch`` (shaped like
+    ``linear``)."""
     out = linear
     length = abs(speed_px_s) * exposure_s
     if length > 0:
-        out = cv2.filter2D(out, -1, line_kernel(length), borderType=cv2.BORDER_REPLICATE)
+        out = cv2.filter2D(out, -1, line_kernel(length), dst=scratch,
+                           borderType=cv2.BORDER_REPLICATE)
     if t_rows is not None and speed_px_s != 0:
         h, w = out.shape[:2]
         map_x = np.arange(w, dtype=np.float32)[None, :] - (speed_px_s * t_rows)[:, None]
         map_y = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
-        out = cv2.remap(out, map_x.astype(np.float32), np.ascontiguousarray(map_y),
-                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        src = out.copy() if out is scratch else out  # remap cannot work in place
+        out = cv2.remap(src, map_x.astype(np.float32), np.ascontiguousarray(map_y),
+                        cv2.INTER_LINEAR, dst=scratch, borderMode=cv2.BORDER_REPLICATE)
     return out
 
 
-def area_downsample(linear: np.ndarray, k: int) -> np.ndarray:
-    """Stage 1: average each ``k x k`` block (the pixel's area) of a ``k``-times render."""
+def area_downsample(linear: np.ndarray, k: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Stage 1: average each ``k x k`` block (the pixel's area) of a ``k``-times render
+    (``linear`` itself for ``k = 1``)."""
     if k == 1:
         return linear
     h, w = linear.shape[0] // k, linear.shape[1] // k
-    return cv2.resize(linear, (w, h), interpolation=cv2.INTER_AREA)
+    return cv2.resize(linear, (w, h), dst=out, interpolation=cv2.INTER_AREA)

@@ -100,10 +100,11 @@ class StereoRenderer:
         mujoco.mjr_readPixels(rgb, None, full, self._con)
         return rgb[::-1], segmap  # GL rows run bottom-up
 
-    def render(self, data, data_right=None, *, scale: int = 1,
-               margin: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, data, data_right=None, *, scale: int = 1, margin: int = 0,
+               out=None) -> tuple[np.ndarray, np.ndarray]:
         """``(left, right)``: two new ``uint8`` arrays ``(scale (H + 2 margin),
-        scale (W + 2 margin), 3)``, row 0 at the top, in one read-back.
+        scale (W + 2 margin), 3)``, row 0 at the top, in one read-back (or written into
+        ``out``, a pair of such arrays, and returned).
 
         The left camera is drawn from ``data``, the right one from ``data_right``
         (default: ``data`` too), so the two may show different instants. The principal
@@ -114,7 +115,11 @@ class StereoRenderer:
         img, _ = self._draw((data, data if data_right is None else data_right), False,
                             int(scale), int(margin))
         w = img.shape[1] // 2
-        return np.ascontiguousarray(img[:, :w]), np.ascontiguousarray(img[:, w:])
+        if out is None:
+            return np.ascontiguousarray(img[:, :w]), np.ascontiguousarray(img[:, w:])
+        np.copyto(out[0], img[:, :w])
+        np.copyto(out[1], img[:, w:])
+        return out
 
     def render_geom_ids(self, data) -> tuple[np.ndarray, np.ndarray]:
         """``(left, right)``: ``int64 (H, W)`` id of the geom seen at each pixel, -1 where

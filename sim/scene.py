@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ._gl import gl_help
@@ -212,6 +213,7 @@ class SoccerScene:
         self._scale, self._margin = render_layout(config, self.rig)
         self._camera_matrix = self.rig.camera_matrix
         self._rng = np.random.default_rng(config.seed)
+        self._work = xp.Workspace()  # stages 1-2's scratch arrays
         self._renderer = None
         self._top = None  # (model, data, renderer) of the overhead view, made on demand
         self._palette = None
@@ -344,12 +346,12 @@ class SoccerScene:
                 cam.process(right, rng, camera_matrix=K, margin=m))
 
     def _expose(self, pose, pan, motion):
-        """Stages 1-2: ``(left, right)`` uint8 ``(H + 2m, W + 2m, 3)`` with the margin."""
+        """Stages 1-2: ``(left, right)`` uint8 ``(H + 2m, W + 2m, 3)`` with the margin
+        (the scene's scratch arrays: valid until the next call)."""
         cam, rig = self.config.camera, self.rig
-        k, m = self._scale, self._margin
         T, off = cam.exposure_s, cam.stereo_offset_s
-        rows = rig.height + 2 * m
-        t_rows = xp.row_times(rows, rig.height, cam.readout_s, m)
+        rows = rig.height + 2 * self._margin
+        t_rows = xp.row_times(rows, rig.height, cam.readout_s, self._margin)
         readout = float(t_rows[-1] - t_rows[0])
         if motion is None or not np.any(motion) or (T == 0 and readout == 0 and off == 0):
             motion, T, readout, off = None, 0.0, 0.0, 0.0  # a still picture
@@ -357,39 +359,75 @@ class SoccerScene:
             return self._expose_approx(pose, pan, motion, t_rows if readout else None)
         times = xp.subframe_times(cam.subframes, T, readout)
         weights = xp.row_weights(times, t_rows, T)  # (rows, n)
-        r = self._stereo_renderer()
-        acc = [np.zeros((rows, rig.width + 2 * m, 3), np.float32) for _ in range(2)]
+        global_shutter = readout == 0  # then every row has the same weights
+        ws = self._work
+        acc = [ws.get(("acc", i), (rows, rig.width + 2 * self._margin, 3)) for i in (0, 1)]
         for j, t in enumerate(times):
             self._set_state(*xp.state_at(pose, pan, motion, t), data=self._data)
             self._set_state(*xp.state_at(pose, pan, motion, t + off), data=self._data_right)
-            for a, img in zip(acc, r.render(self._data, self._data_right, scale=k, margin=m)):
-                a += weights[:, j, None, None] * self._integrate_pixels(img)
-        return tuple(xp.to_display(a, cam.gamma) for a in acc)
+            for i, img in enumerate(self._render_colour()):
+                lin = self._integrate_pixels(img, i)
+                if global_shutter:
+                    if j == 0:
+                        cv2.multiply(lin, float(weights[0, 0]), dst=acc[i])
+                    else:
+                        cv2.scaleAdd(lin, float(weights[0, j]), acc[i], dst=acc[i])
+                else:
+                    tmp = np.multiply(lin, weights[:, j, None, None],
+                                      out=ws.get(("weighted", i), lin.shape))
+                    if j == 0:
+                        np.copyto(acc[i], tmp)
+                    else:
+                        acc[i] += tmp
+        return tuple(self._to_display(a, i) for i, a in enumerate(acc))
 
     def _expose_approx(self, pose, pan, motion, t_rows):
         """Stage 2 in image space: one render at mid-exposure per camera, blurred (and
         for a rolling shutter sheared) along the image motion of its centre."""
-        cam, r = self.config.camera, self._stereo_renderer()
+        cam = self.config.camera
         states = [(pose, pan)]
         states.append(states[0] if motion is None else
                       xp.state_at(pose, pan, motion, cam.stereo_offset_s))
         self._set_state(*states[0], data=self._data)
         self._set_state(*states[1], data=self._data_right)
-        images = r.render(self._data, self._data_right, scale=self._scale, margin=self._margin)
+        images = self._render_colour()
         if motion is None and self._scale == 1:
             return images  # nothing to integrate: the render as it is
         out = []
-        for img, (_, phi), side in zip(images, states, (1.0, -1.0)):
-            lin = self._integrate_pixels(img)
+        for i, (img, (_, phi)) in enumerate(zip(images, states)):
+            lin = self._integrate_pixels(img, i)
             if motion is not None:
-                speed = xp.image_speed(self.rig, phi, motion, side)
-                lin = xp.blur_and_shear(lin, speed, cam.exposure_s, t_rows)
-            out.append(xp.to_display(lin, cam.gamma))
+                speed = xp.image_speed(self.rig, phi, motion, 1.0 - 2.0 * i)  # left: +1
+                lin = xp.blur_and_shear(lin, speed, cam.exposure_s, t_rows,
+                                        scratch=self._work.get(("blurred", i), lin.shape))
+            out.append(self._to_display(lin, i))
         return tuple(out)
 
-    def _integrate_pixels(self, img):
-        """Stage 1: a ``k``-times render -> linear light at the sensor's pixels."""
-        return xp.area_downsample(xp.to_linear(img, self.config.camera.gamma), self._scale)
+    def _render_colour(self):
+        """The pair at the camera's scale and margin, left from ``_data``, right from
+        ``_data_right``, into the scene's scratch arrays."""
+        k, m, rig = self._scale, self._margin, self.rig
+        shape = (k * (rig.height + 2 * m), k * (rig.width + 2 * m), 3)
+        out = tuple(self._work.get(("render", i), shape, np.uint8) for i in (0, 1))
+        return self._stereo_renderer().render(self._data, self._data_right, scale=k,
+                                              margin=m, out=out)
+
+    def _integrate_pixels(self, img, i):
+        """Stage 1: camera ``i``'s ``k``-times render -> float32 linear light at the
+        sensor's pixels (with the margin)."""
+        ws, k = self._work, self._scale
+        lin = xp.to_linear(img, self.config.camera.gamma, out=ws.get(("linear", i), img.shape))
+        if k == 1:
+            return lin
+        small = (img.shape[0] // k, img.shape[1] // k, 3)
+        return xp.area_downsample(lin, k, out=ws.get(("pixels", i), small))
+
+    def _to_display(self, linear, i):
+        ws = self._work
+        return xp.to_display(linear, self.config.camera.gamma,
+                             out=ws.get(("display", i), linear.shape, np.uint8),
+                             scratch=(ws.get(("high", i), linear.shape),
+                                      ws.get(("low", i), linear.shape)))
 
     def segment_stereo(self, pose, pan=0.0):
         """Ground-truth landmark labels from MuJoCo's segmentation rendering.
