@@ -8,6 +8,7 @@ shutter's slant ``f omega t_readout``, and MuJoCo's own renderer, which every ca
 its stages off must reproduce bit for bit. Each test turns on only the stage under test.
 """
 import math
+import pickle
 
 import sim  # first: it chooses the headless GL backend before mujoco is imported
 
@@ -126,13 +127,15 @@ def test_stages_off_are_bit_identical_to_mujoco(camera, motion):
                 np.testing.assert_array_equal(a, b)
 
 
-def test_default_camera_is_ideal_and_presets_resolve():
-    assert SceneConfig().camera == PRESETS["ideal"]
+def test_camera_presets_resolve():
+    default = SceneConfig.__dataclass_fields__["camera"].default  # a preset's name
+    assert SceneConfig().camera is PRESETS[default]
     cfg = SceneConfig(camera="robot_qvga")
     assert cfg.camera is PRESETS["robot_qvga"]
     assert cfg.make_rig().dist_coeffs == PRESETS["robot_qvga"].dist_coeffs
-    assert SceneConfig().make_rig().dist_coeffs == (0.0,) * 5
+    assert SceneConfig(camera="ideal").make_rig().dist_coeffs == (0.0,) * 5
     assert cfg.replace(seed=3).camera is PRESETS["robot_qvga"]
+    assert pickle.loads(pickle.dumps(cfg)) == cfg
     with pytest.raises(ValueError, match="robot_qvga"):  # the message lists the presets
         SceneConfig(camera="no_such_camera")
     with pytest.raises(ValueError, match="camera"):
@@ -330,7 +333,7 @@ def test_distortion_margin_render_is_mujocos_wider_view():
 
 
 def test_stereo_renderer_draws_each_half_from_its_own_state():
-    with SoccerScene() as s:
+    with SoccerScene(SceneConfig(camera="ideal")) as s:  # a buffer for the 1x pair only
         m = s.model
         a, b = mujoco.MjData(m), mujoco.MjData(m)
         ref_a = _reference(m, [0.2, 0.0, 3.0], 0.1, 240, 320, a)
