@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._gl import gl_help
+from ._gl import before_gl_context, gl_help, register_gl_owner
 
 try:
     import mujoco
@@ -194,6 +194,7 @@ class SoccerScene:
         self._renderer = None
         self._top = None  # (model, data, renderer) of the overhead view, made on demand
         self._palette = None
+        register_gl_owner(self)  # close() before a fork: see sim._gl.ForkGuard
 
     # --- pickling: drop GL resources and MjData, rebuild from the config ---------
     def __getstate__(self):
@@ -267,6 +268,7 @@ class SoccerScene:
     def _gl(make):
         """``make()`` a renderer; a failing GL backend becomes a RuntimeError that says how
         to choose another (a ValueError, e.g. a too small buffer, passes unchanged)."""
+        before_gl_context()  # fork safety and worker thread limit: see sim._gl
         try:
             return make()
         except ValueError:
