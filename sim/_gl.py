@@ -110,11 +110,14 @@ class ForkGuard:
         if not is_egl and self._used:
             return (f"MUJOCO_GL={os.environ.get('MUJOCO_GL', 'glfw')} keeps its driver "
                     "state across a fork (only EGL's display can be released)")
-        if is_egl and getattr(egl, "EGL_DISPLAY", None) is None:
+        if is_egl and not hasattr(egl, "EGL_DISPLAY"):  # MuJoCo's internals changed
+            return "mujoco.egl no longer exposes EGL_DISPLAY, so it cannot be released"
+        if is_egl and egl.EGL_DISPLAY is None:
             return None  # no display, so no context and no raster threads
         for owner in list(self._owners):
             owner.close()
-        live = sum(1 for o in gc.get_objects() if isinstance(o, cls) and getattr(o, "_context", None))
+        # A context whose state we cannot read counts as open (never break a user's renderer).
+        live = sum(1 for o in gc.get_objects() if isinstance(o, cls) and getattr(o, "_context", True))
         if live:
             return (f"{live} OpenGL context(s) not made by sim (e.g. a mujoco.Renderer) "
                     "were open when the process forked")
