@@ -117,7 +117,8 @@ class ForkGuard:
         for owner in list(self._owners):
             owner.close()
         # A context whose state we cannot read counts as open (never break a user's renderer).
-        live = sum(1 for o in gc.get_objects() if isinstance(o, cls) and getattr(o, "_context", True))
+        live = sum(1 for o in gc.get_objects()
+                   if isinstance(o, cls) and getattr(o, "_context", True))
         if live:
             return (f"{live} OpenGL context(s) not made by sim (e.g. a mujoco.Renderer) "
                     "were open when the process forked")
