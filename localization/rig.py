@@ -187,6 +187,12 @@ class StereoRig:
         uv = np.asarray(uv, dtype=float)
         m = border_margin_px
         lo = -0.5 + m
-        ok_u = (uv[..., [0, 2]] >= lo) & (uv[..., [0, 2]] <= self.width - 0.5 - m)
-        ok_v = (uv[..., [1, 3]] >= lo) & (uv[..., [1, 3]] <= self.height - 0.5 - m)
-        return np.all(ok_u & ok_v, axis=-1) & np.all(np.isfinite(uv), axis=-1)
+        hi = (self.width - 0.5 - m, self.height - 0.5 - m, self.width - 0.5 - m,
+              self.height - 0.5 - m)
+        # Column by column: numpy reduces a length-4 last axis ~10x slower. NaN compares
+        # False, so a projection behind the camera is never inside.
+        with np.errstate(invalid="ignore"):
+            ok = (uv[..., 0] >= lo) & (uv[..., 0] <= hi[0])
+            for j in (1, 2, 3):
+                ok &= (uv[..., j] >= lo) & (uv[..., j] <= hi[j])
+        return ok

@@ -1,14 +1,14 @@
 #!/usr/bin/env python
 """Reproduce the experiment of Bais et al. (Section 3): 25 trials x 100 steps, single- and
-two-landmark localization, in synthetic (exact projections + Gaussian pixel noise) and rendered
-(MuJoCo images -> OpenCV vision) modes, plus EKF tracking (<mode>/ekf: odometry + stereo pixels
-+ heading, initialised from the global fix). Writes DIR/summary.json, the figures and
+two-landmark localization, in synthetic (exact projections + Gaussian pixel noise) and
+rendered (MuJoCo images through a camera model -> OpenCV vision) modes, plus EKF tracking
+(<mode>/ekf: odometry + stereo pixels + heading, initialised from the global fix), and with
+--camera a study of each camera's pixel error. Writes DIR/summary.json, the figures and
 DIR/report.md.
 """
 from __future__ import annotations
 
 import argparse
-import math
 import shlex
 import sys
 import time
@@ -16,6 +16,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout too
 
+from localization.constants import (SIGMA_THETA2_FIG3, SIGMA_THETA2_TEXT,  # noqa: E402
+                                    SIGMA_U2_PAPER, deg2_to_rad2, rad2_to_deg2)
+from sim.camera import PRESETS  # noqa: E402
+from sim.config import SceneConfig  # noqa: E402
 from sim.experiment import MODES, ExperimentConfig, run_experiment  # noqa: E402
 from sim.experiment.report import write_outputs  # noqa: E402
 
@@ -33,10 +37,16 @@ def main(argv=None):
                     help=f"comma-separated subset of {','.join(MODES)} (rendered also runs "
                          "rendered_calibrated)")
     ap.add_argument("--workers", type=int, default=1, help="trials in parallel processes")
-    ap.add_argument("--sigma-u2", type=float, default=0.9, help="pixel variance (px^2)")
-    ap.add_argument("--sigma-theta2-deg2", type=float, default=12.25,
+    ap.add_argument("--sigma-u2", type=float, default=SIGMA_U2_PAPER,
+                    help="pixel variance (px^2)")
+    ap.add_argument("--sigma-theta2-deg2", type=float, default=rad2_to_deg2(SIGMA_THETA2_FIG3),
                     help="heading variance (deg^2); the paper's text gives pi/20 rad^2 = "
-                         f"{math.degrees(math.sqrt(math.pi / 20)) ** 2:.0f} deg^2")
+                         f"{rad2_to_deg2(SIGMA_THETA2_TEXT):.0f} deg^2")
+    ap.add_argument("--camera", action="append", default=None, metavar="NAME",
+                    help="camera preset of the rendered modes (repeatable: the first renders "
+                         "the rendered runs, each further one adds its camera study "
+                         f"rendered[NAME]/...); presets: {', '.join(PRESETS)}; default: the "
+                         f"scene's ({SceneConfig().camera.name})")
     ap.add_argument("--mc-samples", type=int, default=1000,
                     help="Monte Carlo samples per estimate for the propagation figure")
     ap.add_argument("--no-propagation", action="store_true",
@@ -47,8 +57,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
     try:
+        cams = args.camera or [SceneConfig().camera.name]
+        unknown = [c for c in cams if c not in PRESETS]
+        if unknown:
+            raise ValueError(f"--camera: unknown preset(s) {unknown}; presets: {list(PRESETS)}")
         cfg = ExperimentConfig(sigma_u2=args.sigma_u2,
-                               sigma_theta2=math.radians(math.sqrt(args.sigma_theta2_deg2)) ** 2,
+                               sigma_theta2=deg2_to_rad2(args.sigma_theta2_deg2),
+                               scene=SceneConfig(camera=cams[0]),
+                               extra_cameras=tuple(cams[1:]),
                                seed=args.seed, trials_scale=args.trials_scale,
                                n_steps=args.steps, modes=modes)
         cfg.trials()

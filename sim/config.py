@@ -73,7 +73,7 @@ class SceneConfig:
     min_disparity: float = 2.0
     light_level: float = 1.0
     pan_limit_deg: float = 120.0  # the pan hinge turns within +-pan_limit_deg
-    camera: CameraModel | str = "ideal"
+    camera: CameraModel | str = "robot_qvga"
     seed: int = 0
 
     def __post_init__(self):

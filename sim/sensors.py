@@ -39,6 +39,7 @@ from localization.motion import odometry_from_poses
 from localization.visibility import visible
 
 from .config import LandmarkSpec, SceneConfig
+from .exposure import check_motion
 
 
 def _variance(name, v):
@@ -134,17 +135,6 @@ class OdometrySensor:
 
 
 # ----------------------------------------------------------------------------- helpers
-def check_motion(motion) -> np.ndarray | None:
-    """``motion`` as a ``(4,)`` float array ``(v_x, v_y, omega, pan_rate)``, or None."""
-    if motion is None:
-        return None
-    m = np.asarray(motion, dtype=float)
-    if m.shape != (4,) or not np.all(np.isfinite(m)):
-        raise ValueError(f"motion must be 4 finite numbers (v_x, v_y, omega, pan_rate) in the "
-                         f"robot frame, got {motion!r}")
-    return m
-
-
 def _poses_pans(poses, pans):
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 2 or poses.shape[1] != 3:

@@ -82,8 +82,11 @@ def fresh_venv(wheel, tmp_path_factory) -> Path:
           "--no-index", wheel], cwd=root, env=_clean_env())
     site = Path(_run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
                      cwd=root).strip())
+    # Every import directory of the running interpreter (a venv inside the checkout too, as
+    # the README makes one), except those holding this project's source packages.
     deps = [p for p in sys.path
-            if p and Path(p).is_dir() and not Path(p).resolve().is_relative_to(REPO)]
+            if p and Path(p).is_dir() and Path(p).resolve() != REPO
+            and not any((Path(p) / pkg / "__init__.py").exists() for pkg in ("sim", "localization"))]
     (site / "_running_env_deps.pth").write_text("\n".join(deps) + "\n")
     return env_dir
 
@@ -127,7 +130,7 @@ _INSTALLED_CHECK = textwrap.dedent("""
     scene = sim.SoccerScene()
     left, right = scene.render_stereo(pose)
     truth = {n: uv for n, uv in scene.true_pixels(pose).items() if np.all(np.isfinite(uv))}
-    dets = detect_landmarks(left, right, scene.palette)
+    dets = detect_landmarks(left, right, scene.palette, rig=scene.rig)  # undistorted
     errors = {n: float(np.max(np.abs(np.array([d.ul, d.vl, d.ur, d.vr]) - truth[n])))
               for n, d in dets.items()}
     scene.close()

@@ -54,7 +54,12 @@ def test_stats_match_numpy_and_error_is_small(observed):
     assert s["sigma_u2"] == pytest.approx(np.mean(u ** 2))
     assert s["disparity_std"] == pytest.approx((err[:, 0] - err[:, 2]).std())
     assert sum(b["n"] for b in s["by_range"].values()) == np.count_nonzero(r < 3.0)
-    assert all(abs(m) < 0.1 for m in s["mean"])
+    # No bias in u (what the estimators use). The realistic default camera does bias v by
+    # about -0.3 px: its PSF mixes the sphere's lower edge with the grey pole below it, so
+    # the blob's colour edge there moves up; v enters no estimator, only the epipolar check.
+    assert abs(s["mean"][0]) < 0.1 and abs(s["mean"][2]) < 0.1
+    assert abs(s["disparity_mean"]) < 0.1
+    assert all(abs(m) < 0.5 for m in s["mean"])
     # Far below the paper's assumed sigma_u^2 = 0.9 px^2 for this camera.
     assert s["sigma_u2"] < 0.1
 

@@ -19,6 +19,15 @@ from localization import world_to_robot
 from sim import SceneConfig, SoccerScene
 from sim.scene import assets_dir
 
+IDEAL = SceneConfig(camera="ideal")  # exact renders, for comparisons with MuJoCo's own
+
+
+@pytest.fixture(scope="module")
+def scene(ideal_scene):
+    """These tests check exact geometry against MuJoCo and the rig: the ideal camera (the
+    realistic default camera is measured in test_pixel_error, test_camera, test_exposure)."""
+    return ideal_scene
+
 
 def _names(model, objtype, count):
     return [mujoco.mj_id2name(model, objtype, i) for i in range(count)]
@@ -89,7 +98,7 @@ def test_compiles_without_warnings_and_everything_is_named():
     old = mujoco.get_mju_user_warning()
     mujoco.set_mju_user_warning(messages.append)
     try:
-        with SoccerScene() as s:
+        with SoccerScene(IDEAL) as s:
             m = s.model
             d = mujoco.MjData(m)
             mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
@@ -116,7 +125,7 @@ def test_assets_standalone_match_default_config():
     """field.xml/robot.xml carry the default config's numbers: compiling scene.xml
     as it is gives the same geometry as SoccerScene() builds through MjSpec."""
     raw = mujoco.MjModel.from_xml_path(str(assets_dir() / "scene.xml"))
-    with SoccerScene() as s:
+    with SoccerScene(IDEAL) as s:
         built = s.model
         for objtype, count, fields in [
                 (mujoco.mjtObj.mjOBJ_GEOM, raw.ngeom, ("geom_size", "geom_pos", "geom_rgba")),
@@ -247,7 +256,7 @@ def test_mask_centroids_match_rig_projection(scene):
 
 def test_config_change_changes_render_and_rig():
     cfg = SceneConfig(baseline=0.06, fovy_deg=60.0, width=160, height=120)
-    with SoccerScene(cfg) as s, SoccerScene() as ref:
+    with SoccerScene(cfg) as s, SoccerScene(IDEAL) as ref:
         assert s.rig.baseline == 0.06 and s.rig.width == 160 and s.rig.height == 120
         assert s.rig.f == pytest.approx(60 / math.tan(math.radians(30)))
         assert s.rig.f != ref.rig.f
@@ -277,7 +286,7 @@ def test_other_field_and_landmarks():
         assert m.geom("landmark_cyan_sphere").size[0] == pytest.approx(0.04)
         with pytest.raises(KeyError):
             m.body("landmark_red")
-        with SoccerScene() as ref:
+        with SoccerScene(IDEAL) as ref:
             assert m.light("sun").diffuse[0] == pytest.approx(0.5 * ref.model.light("sun").diffuse[0])
         pose = [0.0, 0.0, math.pi / 2]  # facing cyan
         uv = s.true_pixels(pose)["cyan"]
@@ -344,7 +353,7 @@ def test_bad_config_raises():
 
 
 def test_pan_limit_from_config():
-    with SoccerScene(SceneConfig(pan_limit_deg=90.0)) as s:
+    with SoccerScene(SceneConfig(pan_limit_deg=90.0, camera="ideal")) as s:
         assert s.model.jnt_range[s.model.joint("head_pan").id][1] == pytest.approx(math.pi / 2)
         s.true_pixels([0, 0, 0], math.radians(90))
         with pytest.raises(ValueError, match="pan"):

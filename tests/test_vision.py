@@ -17,6 +17,13 @@ SUB = 256  # cv2 drawing with shift=8: 1/256 px resolution
 
 
 @pytest.fixture(scope="module")
+def scene(ideal_scene):
+    """These tests check exact geometry against MuJoCo and the rig: the ideal camera (the
+    realistic default camera is measured in test_pixel_error, test_camera, test_exposure)."""
+    return ideal_scene
+
+
+@pytest.fixture(scope="module")
 def palette():
     return Palette.from_rgb(COLOURS)
 
@@ -251,7 +258,7 @@ def test_scene_ground_truth_recall_accuracy_and_masks(scene):
 @pytest.mark.parametrize("light", [0.5, 1.5])
 def test_scene_dim_and_bright_light(light):
     from sim.scene import SoccerScene
-    with SoccerScene(SceneConfig(light_level=light)) as s:
+    with SoccerScene(SceneConfig(light_level=light, camera="ideal")) as s:
         check_accuracy(*ground_truth_run(s, 50, seed=12))
 
 

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -37,7 +37,11 @@ class ExperimentConfig:
         max_pan_rate: the head follows its target at up to this rate (rad/s) during a
             rendered exposure; a faster change of pan between steps is a slew that ends
             before the picture is taken.
-        scene: the SceneConfig of the rig and (rendered) scene.
+        scene: the SceneConfig of the rig and (rendered) scene; its ``camera`` renders the
+            ``rendered`` runs.
+        extra_cameras: more cameras (:class:`sim.camera.CameraModel` or preset names) whose
+            rendered runs, pixel error and recall the camera study adds
+            (``rendered[<camera>]/<method>``).
     """
 
     sigma_u2: float = SIGMA_U2_PAPER
@@ -54,6 +58,7 @@ class ExperimentConfig:
     odometry_sigma_omega: float = ODOMETRY_SIGMA_OMEGA
     max_pan_rate: float = 1.5
     scene: SceneConfig = field(default_factory=SceneConfig)
+    extra_cameras: tuple = ()
 
     def __post_init__(self):
         for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega",
@@ -77,6 +82,13 @@ class ExperimentConfig:
         if not isinstance(self.scene, SceneConfig):
             raise ValueError(f"ExperimentConfig.scene must be a SceneConfig, got "
                              f"{type(self.scene).__name__}")
+        # Names become models (SceneConfig resolves and checks them, with its message).
+        cams = tuple(replace(self.scene, camera=c).camera for c in self.extra_cameras)
+        names = [self.scene.camera.name] + [c.name for c in cams]
+        if len(set(names)) != len(names):
+            raise ValueError(f"ExperimentConfig: every camera must have its own name, got "
+                             f"{names} (the scene's camera first)")
+        object.__setattr__(self, "extra_cameras", cams)
 
     @property
     def tracking(self) -> bool:
@@ -94,5 +106,6 @@ class ExperimentConfig:
         d["sigma_theta2_deg2"] = rad2_to_deg2(self.sigma_theta2)
         d["range_edges"] = [v if math.isfinite(v) else None for v in self.range_edges]
         d["modes"] = list(self.modes)
+        d["extra_cameras"] = [c.name for c in self.extra_cameras]
         d["methods"] = list(METHODS)
         return d

@@ -204,7 +204,7 @@ def fig_pixel_error(ests: dict, scene_cfg: SceneConfig, path, calibrated_sigma_u
     rig = scene_cfg.make_rig()
     lm = scene_cfg.landmark_positions()
     parts = [pixel_errors(e.obs, rig, lm) for key, e in ests.items()
-             if key.mode == "rendered" and key.method != "ekf"]  # ekf: the single run's obs
+             if key.mode == "rendered" and key.method != "ekf" and not key.camera]
     err = np.concatenate([p[0] for p in parts])
     ranges = np.concatenate([p[1] for p in parts])
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
@@ -251,4 +251,40 @@ def fig_ekf(ekf: Estimates, single: Estimates, path, title: str):
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("step")
     fig.suptitle(title, fontsize=13)
+    _save(fig, path)
+
+
+def fig_cameras(summary: dict, path):
+    """Per camera: the u error second moment and the disparity error variance against range,
+    and the detection recall against range."""
+    plt = _plt()
+    cams = summary.get("cameras", {})
+    centre = _bin_x(summary)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.6))
+    for i, (name, st) in enumerate(cams.items()):
+        pe, rec = st["pixel_error"], st["recall"]
+        labs = [b for b, v in pe["by_range"].items() if v["n"] >= MIN_BIN]
+        x = [centre[b] for b in labs]
+        col, mk = f"C{i}", "os^vD<>"[i % 7]
+        axes[0].plot(x, [pe["by_range"][b]["sigma_u2"] for b in labs], "-", marker=mk,
+                     color=col, label=name)
+        axes[1].plot(x, [pe["by_range"][b]["disparity_std"] ** 2 for b in labs], "-",
+                     marker=mk, color=col, label=name)
+        rl = [b for b, v in rec["by_range"].items() if v["visible"] >= MIN_BIN]
+        axes[2].plot([centre[b] for b in rl], [rec["by_range"][b]["recall"] for b in rl], "-",
+                     marker=mk, color=col, label=name)
+    for ax, title in zip(axes[:2], ("u error second moment (px²)",
+                                     "disparity error variance (px²)")):
+        ax.axhline(SIGMA_U2_PAPER * (2 if "disparity" in title else 1), color="k", ls=":",
+                   lw=1, label=f"paper ({SIGMA_U2_PAPER} px² per u)")
+        ax.set_yscale("log")
+        ax.set_title(title)
+    axes[2].set_title("recall (detected / visible by the visibility rule)")
+    axes[2].set_ylim(0, 1.02)
+    for ax in axes:
+        ax.set_xlabel("range (m)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    fig.suptitle("What each camera's pixels are worth: the full pipeline against the true "
+                 "projections")
     _save(fig, path)

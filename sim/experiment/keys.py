@@ -21,13 +21,20 @@ AXES = {"single": ("x", "y"), "two": ("x", "y", "theta"), "ekf": ("x", "y", "the
 
 
 class RunKey(NamedTuple):
-    """``(mode, method)`` of one run; ``str(key)`` is its name in ``summary.json``."""
+    """``(mode, method[, camera])`` of one run; ``str(key)`` is its name in ``summary.json``.
+
+    ``camera`` names an extra camera of a camera study (``ExperimentConfig.extra_cameras``):
+    ``"rendered[low_light]/single"``; it is empty for the scene's own camera, whose runs keep
+    the plain names (``"rendered/single"``).
+    """
 
     mode: str
     method: str
+    camera: str = ""
 
     def __str__(self) -> str:
-        return f"{self.mode}/{self.method}"
+        cam = f"[{self.camera}]" if self.camera else ""
+        return f"{self.mode}{cam}/{self.method}"
 
     @property
     def axes(self) -> tuple[str, ...]:
@@ -45,9 +52,13 @@ class RunKey(NamedTuple):
 
     @classmethod
     def parse(cls, name: str) -> "RunKey":
-        """The key of a run name ``"<mode>/<method>"``; ValueError for anything else."""
-        mode, sep, method = str(name).partition("/")
-        if not sep or mode not in RUN_MODES or method not in RUN_METHODS:
-            raise ValueError(f"run name must be '<mode>/<method>' with mode in {RUN_MODES} and "
-                             f"method in {RUN_METHODS}, got {name!r}")
-        return cls(mode, method)
+        """The key of a run name ``"<mode>[<camera>]/<method>"`` (camera optional);
+        ValueError for anything else."""
+        head, sep, method = str(name).partition("/")
+        mode, bracket, camera = head.partition("[")
+        ok_camera = not bracket or (camera.endswith("]") and len(camera) > 1
+                                    and "[" not in camera and mode != "synthetic")
+        if not sep or mode not in RUN_MODES or method not in RUN_METHODS or not ok_camera:
+            raise ValueError(f"run name must be '<mode>[<camera>]/<method>' with mode in "
+                             f"{RUN_MODES} and method in {RUN_METHODS}, got {name!r}")
+        return cls(mode, method, camera[:-1] if bracket else "")

@@ -15,7 +15,8 @@ from localization.metrics import chi2_gate, chi2_median
 
 from ..config import SceneConfig
 from ..trajectories import CATEGORIES
-from .figures import fig3, fig4, fig_ekf, fig_error_vs_range, fig_pixel_error, fig_propagation
+from .figures import (fig3, fig4, fig_cameras, fig_ekf, fig_error_vs_range, fig_pixel_error,
+                      fig_propagation)
 from .keys import MODES, RUN_MODES, RunKey
 from .verdicts import (MIN_BIN, constant_pixel_noise_verdict, coverage_verdict,
                        fewer_locations_verdict, pixel_verdict, pose_propagation_verdict,
@@ -71,6 +72,38 @@ def ekf_section(summary: dict) -> list[str]:
                          f"{_fmt(a['median_nees'])} / {_fmt(a['mean_nees'])} | "
                          f"{_fmt(a['nees_within_95'], True)} | {a['estimates']} / "
                          f"{b['estimates']} / {a['steps']} |")
+    return lines
+
+
+def camera_section(summary: dict) -> list[str]:
+    """Markdown lines: per camera, the pixel error of the full pipeline (render, camera model,
+    vision) against the true projections, the recall, and the verdict on sigma_u2 = 0.9."""
+    cams = summary.get("cameras", {})
+    if not cams:
+        return []
+    lines = ["", "## Is σ_u² = 0.9 px² right? Each camera's pixel error", "",
+             "The rendered modes through each camera model (`sim.camera.PRESETS`), over the "
+             "same trajectories: detected minus true pixels of every detection (u second "
+             "moment pooled over u_l and u_r, bias included; disparity u_l − u_r), recall of "
+             "the landmarks the visibility rule says are in view, and the σ_u² calibrated "
+             "from the measured error. The scene's own camera is the first row.", "",
+             "| camera | detections | recall (≤ 2 m) | u error second moment (px²) | "
+             "bias u_l, u_r (px) | disparity error mean / var (px, px²) | u second moment by "
+             "range (px²) | calibrated σ_u² | verdict on 0.9 px² |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, st in cams.items():
+        pe, rec = st["pixel_error"], st["recall"]
+        if not pe["n"]:
+            lines.append(f"| {name} | 0 | {_fmt(rec['recall_within'], True)} | n/a | n/a | n/a "
+                         "| n/a | n/a | no detections |")
+            continue
+        by = "; ".join(f"{b}: {v['sigma_u2']:.4f}" for b, v in pe["by_range"].items()
+                       if v["n"] >= MIN_BIN)
+        lines.append(
+            f"| {name} | {pe['n']} | {_fmt(rec['recall_within'], True)} | {pe['sigma_u2']:.4f} "
+            f"| {pe['mean'][0]:+.3f}, {pe['mean'][2]:+.3f} | {pe['disparity_mean']:+.3f} / "
+            f"{pe['disparity_std'] ** 2:.4f} | {by} | {st['calibrated_sigma_u2']:.4f} | "
+            f"{pixel_verdict(pe['sigma_u2'], SIGMA_U2_PAPER)} |")
     return lines
 
 
@@ -175,6 +208,7 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
                 f"| (same, full pose x, y, θ) | {name} | 95 % gate coverage of the 3-D pose: "
                 f"first-order {_fmt(fp, True)}, unscented {_fmt(up, True)}, Monte Carlo "
                 f"{_fmt(mp, True)} | {pose_propagation_verdict(fp, mp)} |")
+    lines += camera_section(summary)
     lines += ekf_section(summary)
     lines += ["", "## Per run (all steps)", "",
               "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
@@ -238,6 +272,9 @@ def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
             figs[f"EKF tracking vs single-landmark fixes, {mode}"] = f
     fig_error_vs_range(summary, out / "fig_error_vs_range.png")
     figs["Error and predicted uncertainty against range"] = "fig_error_vs_range.png"
+    if len(summary.get("cameras", {})) > 1:
+        fig_cameras(summary, out / "fig_cameras.png")
+        figs["Pixel error and recall of each camera against range"] = "fig_cameras.png"
     if any(key.mode == "rendered" for key in ests):
         fig_pixel_error(ests, scene_cfg, out / "fig_pixel_error.png",
                         summary.get("calibrated_sigma_u2"))

@@ -1,14 +1,16 @@
 """The whole experiment: observe every trial, estimate, track, summarise."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .config import ExperimentConfig
 from .estimation import Estimates, estimate, track
 from .keys import METHODS, RunKey
-from .observation import observe_all
-from .statistics import (calibrated_sigma_u2, pixel_error_stats, pixel_errors,
-                         propagation_coverage, summarise)
+from .observation import Observations, observe_all
+from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_stats,
+                         pixel_errors, propagation_coverage, summarise)
 
 
 def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = True,
@@ -19,8 +21,11 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     :class:`sim.experiment.schema.Summary` (``config``, ``runs``: ``str(RunKey) -> Run``
     with methods ``single``, ``two`` and ``ekf`` (:func:`track` on the single method's
     observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs),
-    ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``) and ``estimates`` maps
-    :class:`RunKey` to :class:`Estimates` (for the figures).
+    ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``, and with the rendered mode
+    ``cameras``: per camera, the scene's and each of ``cfg.extra_cameras``, its pixel error,
+    detection recall and calibrated sigma_u2; the extra cameras' rendered runs are
+    ``rendered[<camera>]/<method>`` and ``rendered_calibrated[<camera>]/<method>``) and
+    ``estimates`` maps :class:`RunKey` to :class:`Estimates` (for the figures).
     """
     rig = cfg.scene.make_rig()
     lm = cfg.scene.landmark_positions()
@@ -29,8 +34,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     runs: dict[str, dict] = {}
     ests: dict[RunKey, Estimates] = {}
 
-    def add(key: RunKey, sigma_u2: float):
-        o = obs[key.observed_mode, key.observed_method]
+    def add(key: RunKey, sigma_u2: float, o=None):
+        o = obs[key.observed_mode, key.observed_method] if o is None else o
         if key.method == "ekf":
             e = track(o, rig, lm, names, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2,
                       sigma_v=cfg.odometry_sigma_v, sigma_omega=cfg.odometry_sigma_omega,
@@ -44,30 +49,30 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                           "n_steps_total": int(len(obs[cfg.modes[0], "single"].poses)),
                           "workers": int(workers)}, "runs": runs}
     for mode in cfg.modes:
-        for method in METHODS:
-            add(RunKey(mode, method), cfg.sigma_u2)
+        if mode == "synthetic":
+            for method in METHODS:
+                add(RunKey(mode, method), cfg.sigma_u2)
+        else:  # rendered: its snapshot runs, calibrated ones, pixel error and recall
+            study = camera_study(cfg, {m: obs["rendered", m] for m in METHODS}, add, runs)
+            summary["cameras"] = {cfg.scene.camera.name: study}
+            summary["pixel_error"] = study["pixel_error"]
         if cfg.tracking:
             add(RunKey(mode, "ekf"), cfg.sigma_u2)
     if "rendered" in cfg.modes:
-        per = {m: pixel_errors(obs["rendered", m], rig, lm) for m in METHODS}
-        for m in METHODS:
-            runs[str(RunKey("rendered", m))]["pixel_error"] = pixel_error_stats(
-                *per[m], cfg.range_edges)
-        pooled = pixel_error_stats(np.concatenate([per[m][0] for m in METHODS]),
-                                   np.concatenate([per[m][1] for m in METHODS]),
-                                   cfg.range_edges)
-        summary["pixel_error"] = pooled
-        if pooled["n"] > 0:
-            s2 = calibrated_sigma_u2(pooled)
+        s2 = summary["cameras"][cfg.scene.camera.name]["calibrated_sigma_u2"]
+        if s2 is not None:
             summary["calibrated_sigma_u2"] = s2
-            for m in METHODS:
-                add(RunKey("rendered_calibrated", m), s2)
-                runs[str(RunKey("rendered_calibrated", m))]["pixel_error"] = \
-                    runs[str(RunKey("rendered", m))]["pixel_error"]
             if cfg.tracking and s2 > 0:
                 add(RunKey("rendered_calibrated", "ekf"), s2)
+        for cam in cfg.extra_cameras:
+            sub = replace(cfg, modes=("rendered",), scene=replace(cfg.scene, camera=cam),
+                          extra_cameras=())
+            extra = observe_all(sub, workers=workers, progress=progress)
+            summary["cameras"][cam.name] = camera_study(
+                cfg, {m: extra["rendered", m] for m in METHODS}, add, runs, camera=cam.name)
     if propagation:
-        snapshots = [k for k in ests if k.method != "ekf"]
+        # The scene camera's runs only: the camera study's extra cameras have no propagation.
+        snapshots = [k for k in ests if k.method != "ekf" and not k.camera]
         seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(snapshots))
         summary["propagation"] = {}
         for i, key in enumerate(snapshots):
@@ -79,3 +84,32 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                 rng=np.random.default_rng(seeds[i]), edges=cfg.range_edges,
                 n_samples=n_mc_samples)
     return summary, ests
+
+
+def camera_study(cfg: ExperimentConfig, observed: dict, add, runs: dict, camera: str = "") -> dict:
+    """The rendered runs of one camera and what its pixels are worth.
+
+    ``observed``: method -> rendered :class:`Observations`; ``add(key, sigma_u2, obs)`` makes
+    a run. Adds ``rendered[<camera>]/<method>`` at ``cfg.sigma_u2`` and
+    ``rendered_calibrated[<camera>]/<method>`` at the sigma_u2 calibrated from the measured
+    pixel error (``camera`` empty: the scene's own camera, plain run names). Returns
+    ``{"pixel_error", "recall", "calibrated_sigma_u2"}`` (the last None without detections).
+    """
+    rig = cfg.scene.make_rig()
+    lm = cfg.scene.landmark_positions()
+    per = {m: pixel_errors(observed[m], rig, lm) for m in METHODS}
+    for m in METHODS:
+        key = RunKey("rendered", m, camera)
+        add(key, cfg.sigma_u2, observed[m])
+        runs[str(key)]["pixel_error"] = pixel_error_stats(*per[m], cfg.range_edges)
+    pooled = pixel_error_stats(np.concatenate([per[m][0] for m in METHODS]),
+                               np.concatenate([per[m][1] for m in METHODS]), cfg.range_edges)
+    recall = detection_recall(Observations.concatenate([observed[m] for m in METHODS]), rig, lm,
+                              cfg.range_edges, cfg.border_margin_px)
+    s2 = calibrated_sigma_u2(pooled) if pooled["n"] > 0 else None
+    if s2 is not None:
+        for m in METHODS:
+            key = RunKey("rendered_calibrated", m, camera)
+            add(key, s2, observed[m])
+            runs[str(key)]["pixel_error"] = runs[str(RunKey("rendered", m, camera))]["pixel_error"]
+    return {"pixel_error": pooled, "recall": recall, "calibrated_sigma_u2": s2}

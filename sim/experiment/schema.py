@@ -92,6 +92,30 @@ class Coverage(_CoverageRequired, total=False):
     pose: _CoverageRequired
 
 
+class RecallBin(TypedDict):
+    """Landmarks visible by the visibility rule, and how many of them were detected."""
+
+    visible: int
+    detected: int
+    recall: Num
+
+
+class Recall(RecallBin):
+    """Detection recall overall, within ``max_range`` m and per range bin."""
+
+    recall_within: Num
+    max_range: float
+    by_range: dict[str, RecallBin]
+
+
+class CameraStudy(TypedDict):
+    """What one camera's pixels are worth: pixel error, recall, calibrated sigma_u2."""
+
+    pixel_error: PixelError
+    recall: Recall
+    calibrated_sigma_u2: Num
+
+
 class Config(TypedDict, total=False):
     """The :class:`~sim.experiment.config.ExperimentConfig` as written (plus run facts)."""
 
@@ -103,6 +127,7 @@ class Config(TypedDict, total=False):
     n_steps: int | None
     modes: list[str]
     methods: list[str]
+    extra_cameras: list[str]
     range_edges: list[Num]
     border_margin_px: float
     fov_margin_deg: float
@@ -127,6 +152,7 @@ class Summary(_SummaryRequired, total=False):
 
     pixel_error: PixelError
     calibrated_sigma_u2: float
+    cameras: dict[str, CameraStudy]
     propagation: dict[str, dict[str, Coverage]]
     wall_time_s: float
 

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from localization.metrics import chi2_gate, mahalanobis2
+from localization.visibility import visible
 
 from ..trajectories import CATEGORIES
 from .estimation import Estimates, estimate, estimator_call
@@ -127,6 +128,32 @@ def pixel_error_stats(err, ranges, edges) -> dict:
     out["columns"] = ["ul", "vl", "ur", "vr"]
     bins = _by_range(ranges, edges)
     out["by_range"] = {lab: one(err[bins == i]) for i, lab in enumerate(range_labels(edges))}
+    return out
+
+
+def detection_recall(obs: Observations, rig, landmarks, edges, border_margin_px: float,
+                     max_range: float = 2.0) -> dict:
+    """How many of the landmarks the robot could see were detected.
+
+    A landmark counts as visible where its exact projection passes the one visibility rule
+    (:func:`localization.visibility.visible`, ``border_margin_px``); detected where the
+    observation has its pixels. Returns ``{"visible", "detected", "recall", "recall_within":
+    recall of those within ``max_range`` m, "max_range", "by_range": {label: {"visible",
+    "detected", "recall"}}}`` (recall None where nothing was visible).
+    """
+    seen = visible(rig, obs.true_pixels, border_margin_px)              # (n, L)
+    found = seen & np.all(np.isfinite(obs.pixels), axis=-1)
+    _, ranges = landmark_bearings(rig, obs.poses, np.asarray(landmarks)[:, :2])
+
+    def one(mask):
+        v, d = int(seen[mask].sum()), int(found[mask].sum())
+        return {"visible": v, "detected": d, "recall": d / v if v else None}
+
+    bins = _by_range(ranges, edges)
+    out = one(np.ones_like(seen))
+    out["recall_within"] = one(ranges <= max_range)["recall"]
+    out["max_range"] = float(max_range)
+    out["by_range"] = {lab: one(bins == i) for i, lab in enumerate(range_labels(edges))}
     return out
 
 
