@@ -117,6 +117,11 @@ def test_keywords_come_from_the_configs_once():
                           border_margin_px=5.0)
     assert env.config.scene.baseline == 0.06 and env.rig.baseline == 0.06
     assert env.config.border_margin_px == 5.0 and env.sensor.border_margin_px == 5.0
+    cam = gym.make(ENV_ID, camera="low_light").unwrapped  # a scene field, by preset name
+    assert cam.config.scene.camera.name == "low_light"
+    assert cam.rig.dist_coeffs == cam.config.scene.camera.dist_coeffs  # one rig, distortion in it
+    with pytest.raises(ValueError, match="unknown camera preset"):
+        StereoSoccerEnv(camera="fisheye")
     with pytest.raises(ValueError, match="unknown keyword 'sigma_uu2'") as err:
         StereoSoccerEnv(sigma_uu2=0.5)
     for field_name in ("sigma_u2", "tracking", "baseline"):  # env and scene fields listed
