@@ -226,10 +226,12 @@ class CameraModel:
 
     # --- stages 3-5 --------------------------------------------------------------
     def process(self, image: np.ndarray, rng: np.random.Generator | None = None, *,
-                camera_matrix=None, margin: int = 0) -> np.ndarray:
+                camera_matrix=None, margin: int = 0, work: Workspace | None = None
+                ) -> np.ndarray:
         """Stages 3-5 on one ideal RGB uint8 image ``(H + 2 margin, W + 2 margin, 3)``;
         returns a new ``(H, W, 3)`` uint8 array. ``camera_matrix`` (3x3, of the output
         image) is needed only with distortion; without it the margin is cropped.
+        ``work``: a :class:`Workspace` for the intermediate arrays (only a speed-up).
 
         A pure function of its arguments: all randomness comes from ``rng`` (required
         when :attr:`has_noise`).
@@ -239,6 +241,41 @@ class CameraModel:
             raise ValueError(f"image must be an RGB uint8 array (H, W, 3), got "
                              f"{getattr(image, 'dtype', type(image).__name__)} "
                              f"{getattr(image, 'shape', '')}")
+        m, H, W = self._check_process(image, rng, camera_matrix, margin)
+        if self._identity:
+            return image[m:m + H, m:m + W].copy()
+        # Decode to linear raw DN straight into the colour planes.
+        work = Workspace() if work is None else work
+        lut = _decode_lut(self.gamma, self.white_fill * self.gain * self._full_scale)
+        planes = work.get("planes", (3,) + image.shape[:2])
+        for c, p in enumerate(cv2.split(np.ascontiguousarray(image))):
+            cv2.LUT(p, lut, dst=planes[c])
+        return self._stages_3_5(planes, 1.0, m, H, W, camera_matrix, rng, work)
+
+    def process_linear(self, linear: np.ndarray, rng: np.random.Generator | None = None, *,
+                       camera_matrix=None, margin: int = 0, work: Workspace | None = None
+                       ) -> np.ndarray:
+        """:meth:`process` for an image already in linear light: ``linear`` float32
+        ``(H + 2 margin, W + 2 margin, 3)`` in [0, 1], as
+        :func:`sim.exposure.to_linear` decodes a render (the scene hands its integrated
+        exposure over like this, saving an encode to 8 bits and a decode). Equal to
+        ``process(to_display(linear))`` but for that 8-bit rounding."""
+        if not isinstance(linear, np.ndarray) or linear.dtype != np.float32 \
+                or linear.ndim != 3 or linear.shape[2] != 3:
+            raise ValueError(f"linear must be a float32 array (H, W, 3), got "
+                             f"{getattr(linear, 'dtype', type(linear).__name__)} "
+                             f"{getattr(linear, 'shape', '')}")
+        m, H, W = self._check_process(linear, rng, camera_matrix, margin)
+        if self._identity:  # gamma 1: the display value is 255 x the linear light
+            return cv2.convertScaleAbs(linear[m:m + H, m:m + W], alpha=255.0)
+        work = Workspace() if work is None else work
+        planes = work.get("planes", (3,) + linear.shape[:2])
+        cv2.split(np.ascontiguousarray(linear), list(planes))  # written in place
+        return self._stages_3_5(planes, self.white_fill * self.gain * self._full_scale, m, H,
+                                W, camera_matrix, rng, work)
+
+    def _check_process(self, image, rng, camera_matrix, margin) -> tuple[int, int, int]:
+        """Validate process()'s arguments; ``(margin, H, W)`` of the output."""
         if not (_is_int(margin) and margin >= 0):
             raise ValueError(f"margin must be an integer >= 0, got {margin!r}")
         m = int(margin)
@@ -252,43 +289,47 @@ class CameraModel:
                              "(numpy.random.Generator)")
         if self.yuv422 and W % 2:
             raise ValueError(f"yuv422 needs an even image width, got {W}")
-        maps = None
         if self.has_distortion:
             if camera_matrix is None:
                 raise ValueError(f"camera {self.name!r} has lens distortion: process() needs "
                                  "the output image's camera_matrix")
-            k = _camera_matrix_key(camera_matrix)
-            need = _margin(W, H, k, self.dist_coeffs)
+            need = _margin(W, H, _camera_matrix_key(camera_matrix), self.dist_coeffs)
             if m < need:
                 raise ValueError(f"margin {m} px is too small for this distortion: render "
                                  f"with render_margin_px(...) = {need}")
-            maps = _remap_maps(W, H, k, self.dist_coeffs, m)
-        if self._identity:
-            return image[m:m + H, m:m + W].copy()
+        return m, H, W
 
-        # Stage 3, per colour plane, on linear light in raw DN (float32).
-        lut = _decode_lut(self.gamma, self.white_fill * self.gain * self._full_scale)
-        kernel = _psf_kernel(self.psf_sigma_px) if self.psf_sigma_px > 0 else None
-        planes = []
-        for p in cv2.split(np.ascontiguousarray(image)):
-            p = cv2.LUT(p, lut)
-            if kernel is not None:
-                p = cv2.sepFilter2D(p, -1, kernel, kernel, borderType=cv2.BORDER_REFLECT_101)
-            planes.append(p)
+    def _stages_3_5(self, planes, scale, m, H, W, camera_matrix, rng, work) -> np.ndarray:
+        """Stages 3-5 from the colour planes ``planes`` float32 ``(3, H + 2m, W + 2m)``
+        (overwritten) of linear light times ``1 / scale`` in raw DN."""
+        # Stage 3, per colour plane, on linear light (the PSF also applies ``scale``).
+        if self.psf_sigma_px > 0:
+            kernel = _psf_kernel(self.psf_sigma_px)
+            for p in planes:  # each plane on its own: its borders reflect
+                cv2.sepFilter2D(p, -1, kernel, kernel * np.float32(scale), dst=p,
+                                borderType=cv2.BORDER_REFLECT_101)
+            scale = 1.0
         # Stage 4: sample each output pixel through the distortion map (only the colour
         # its filter passes, with a Bayer mosaic), add noise, quantise.
+        k = _camera_matrix_key(camera_matrix) if self.has_distortion else None
         if self.bayer:
-            sig = np.empty((H, W), np.float32)
-            site_maps = _bayer_maps(W, H, k, self.dist_coeffs, m) if maps is not None else None
-            for s, (i, j, c) in enumerate(_RGGB):
-                sig[i::2, j::2] = (cv2.remap(planes[c], *site_maps[s], cv2.INTER_LINEAR)
-                                   if site_maps is not None
-                                   else planes[c][m + i:m + H:2, m + j:m + W:2])
+            sig = work.get("signal", (H, W))
+            if k is not None:  # one remap from the stacked planes samples the mosaic
+                stack = planes.reshape(-1, planes.shape[2])
+                cv2.remap(stack, *_bayer_stack_maps(W, H, k, self.dist_coeffs, m),
+                          cv2.INTER_LINEAR, dst=sig)
+            else:
+                for i, j, c in _RGGB:
+                    sig[i::2, j::2] = planes[c][m + i:m + H:2, m + j:m + W:2]
+        elif k is not None:
+            maps = _remap_maps(W, H, k, self.dist_coeffs, m)
+            sig = cv2.merge([cv2.remap(p, *maps, cv2.INTER_LINEAR) for p in planes])
         else:
-            sig = cv2.merge([cv2.remap(p, *maps, cv2.INTER_LINEAR) if maps is not None
-                             else p[m:m + H, m:m + W] for p in planes])
+            sig = cv2.merge([p[m:m + H, m:m + W] for p in planes])
+        if scale != 1.0:
+            cv2.multiply(sig, scale, dst=sig)
         if self.has_noise:
-            sig = self._add_noise(sig, rng)
+            sig = self._add_noise(sig, rng, work)
         raw = _quantise(sig, self.raw_bits, min(1.0, self.gain) * self._full_scale)
         # Stage 5.
         out = _encode(raw, self.gamma, self.raw_bits)
@@ -300,7 +341,8 @@ class CameraModel:
             out = _jpeg(out, self.jpeg_quality)
         return out
 
-    def _add_noise(self, sig: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def _add_noise(self, sig: np.ndarray, rng: np.random.Generator,
+                   work: Workspace) -> np.ndarray:
         """Shot + read noise added to the raw signal ``sig`` (float32 DN, ``(H, W)`` or
         ``(H, W, 3)``), in place."""
         g = self.gain * self._full_scale / self.full_well_e  # DN per electron
@@ -309,9 +351,26 @@ class CameraModel:
         u = rng.integers(0, 1 << 64, size=-(-count // 4), dtype=np.uint64, endpoint=False)
         n = _normal_table().take(u.view(np.uint16)[:count].reshape(sig.shape))
         # cv2 element-wise ops: several times faster than numpy's on these small images.
-        var = cv2.addWeighted(cv2.max(sig, (0.0,) * 4), g, sig, 0.0, (self.read_noise_e * g) ** 2)
-        cv2.accumulateProduct(cv2.sqrt(var), n, sig)  # in place: sig is process()'s own array
+        var = cv2.max(sig, (0.0,) * 4, dst=work.get("var", sig.shape))
+        cv2.addWeighted(var, g, sig, 0.0, (self.read_noise_e * g) ** 2, dst=var)
+        cv2.accumulateProduct(cv2.sqrt(var, dst=var), n, sig)  # in place: sig is process()'s own array
         return sig
+
+
+class Workspace:
+    """Scratch arrays reused between calls, by name. (Here a fresh megabyte-sized array
+    costs more in page faults than the arithmetic done on it.) Hold one per caller, e.g.
+    per scene: results never live in it, so only speed depends on it."""
+
+    def __init__(self):
+        self._arrays = {}
+
+    def get(self, name, shape, dtype=np.float32) -> np.ndarray:
+        """An uninitialised array ``shape``/``dtype``, the same one for the same name."""
+        a = self._arrays.get(name)
+        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+            a = self._arrays[name] = np.empty(shape, dtype)
+        return a
 
 
 # --------------------------------------------------------------------------- helpers
@@ -364,11 +423,17 @@ def _remap_maps(width: int, height: int, k: tuple, dist: tuple, margin: int):
 
 
 @lru_cache(maxsize=32)
-def _bayer_maps(width: int, height: int, k: tuple, dist: tuple, margin: int):
-    """The maps of :func:`_remap_maps` split by colour-filter site (``_RGGB`` order)."""
+def _bayer_stack_maps(width: int, height: int, k: tuple, dist: tuple, margin: int):
+    """The maps of :func:`_remap_maps` into the colour planes stacked vertically
+    (``(3 (H + 2m), W + 2m)``): each pixel samples the plane its filter passes. The
+    margin keeps every bilinear sample inside its own plane."""
     mx, my = _remap_maps(width, height, k, dist, margin)
-    return tuple((np.ascontiguousarray(mx[i::2, j::2]), np.ascontiguousarray(my[i::2, j::2]))
-                 for i, j, _ in _RGGB)
+    my = my.copy()
+    rows = height + 2 * margin
+    for i, j, c in _RGGB:
+        my[i::2, j::2] += c * rows
+    my.flags.writeable = False
+    return mx, my
 
 
 _TOE = 0.018  # BT.709: the transfer curve is linear below this linear level

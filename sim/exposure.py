@@ -29,6 +29,7 @@ combine it:
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -37,7 +38,7 @@ from localization.motion import motion_model
 
 # The camera's transfer curve (BT.709 form), so that "linear light" means the same here as
 # in CameraModel.process.
-from .camera import _TOE, _oetf_params
+from .camera import _TOE, Workspace, _oetf_params  # noqa: F401  (Workspace: re-exported)
 from .camera import _decode_lut as _camera_decode_lut
 
 #: Depth (m) at which the image-space approximation evaluates the image motion caused by
@@ -45,21 +46,6 @@ from .camera import _decode_lut as _camera_decode_lut
 #: goes with 1/depth, whose middle over that range is near 1.5 m. (The blur is symmetric
 #: about mid-exposure, so the depth sets the blur length, never a centroid.)
 NOMINAL_DEPTH_M = 1.5
-
-
-class Workspace:
-    """Scratch arrays reused between calls, by name. (Here a fresh megabyte-sized array
-    costs more in page faults than the arithmetic done on it.)"""
-
-    def __init__(self):
-        self._arrays = {}
-
-    def get(self, name, shape, dtype=np.float32) -> np.ndarray:
-        """An uninitialised array ``shape``/``dtype``, the same one for the same name."""
-        a = self._arrays.get(name)
-        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
-            a = self._arrays[name] = np.empty(shape, dtype)
-        return a
 
 
 def to_linear(image: np.ndarray, gamma: float, out: np.ndarray | None = None) -> np.ndarray:
@@ -224,3 +210,33 @@ def area_downsample(linear: np.ndarray, k: int, out: np.ndarray | None = None) -
         return linear
     h, w = linear.shape[0] // k, linear.shape[1] // k
     return cv2.resize(linear, (w, h), dst=out, interpolation=cv2.INTER_AREA)
+
+
+_U16 = 65535.0  # full scale of the 16-bit linear light of area_downsample_linear
+
+
+@lru_cache(maxsize=16)
+def _decode_lut16(gamma: float) -> np.ndarray:
+    """``(256,)`` uint16: display value -> linear light x 65535 (steps of 1.5e-5 of full
+    scale, 1/60 of a 10-bit DN; the darkest nonzero value is still ~60 steps)."""
+    lut = np.rint(_U16 * _camera_decode_lut(float(gamma), 1.0).astype(float)).astype(np.uint16)
+    lut.flags.writeable = False
+    return lut
+
+
+def area_downsample_linear(image: np.ndarray, gamma: float, k: int,
+                           out: np.ndarray | None = None, work: Workspace | None = None
+                           ) -> np.ndarray:
+    """Stage 1 from the render: ``uint8 (k H, k W, 3)`` -> float32 ``(H, W, 3)`` linear
+    light, each pixel the mean of its ``k x k`` block's linear light (as
+    ``area_downsample(to_linear(image, gamma), k)``, to 1.5e-5 of full scale).
+
+    Decodes to 16-bit linear light, whose block average OpenCV computes several times
+    faster than a float one (a speed-up of the whole camera)."""
+    work = Workspace() if work is None else work
+    lin = cv2.LUT(image, _decode_lut16(float(gamma)), dst=work.get("lin16", image.shape, np.uint16))
+    h, w = image.shape[0] // k, image.shape[1] // k
+    small = cv2.resize(lin, (w, h), dst=work.get("area16", (h, w, 3), np.uint16),
+                       interpolation=cv2.INTER_AREA)
+    # numpy: cv2.multiply converting uint16 to float32 is ~10x slower here.
+    return np.multiply(small, np.float32(1.0 / _U16), out=out, dtype=np.float32)

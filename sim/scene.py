@@ -213,7 +213,7 @@ class SoccerScene:
         self._scale, self._margin = render_layout(config, self.rig)
         self._camera_matrix = self.rig.camera_matrix
         self._rng = np.random.default_rng(config.seed)
-        self._work = xp.Workspace()  # stages 1-2's scratch arrays
+        self._work = xp.Workspace()  # scratch arrays of stages 1-5
         self._renderer = None
         self._top = None  # (model, data, renderer) of the overhead view, made on demand
         self._palette = None
@@ -342,14 +342,15 @@ class SoccerScene:
         cam = self.config.camera
         if cam.is_ideal:  # exactly today's render: no conversions at all
             return self._render_pair(pose, pan, segmentation=False)
-        left, right = self._expose(pose, pan, motion)
-        m, K = self._margin, self._camera_matrix
-        return (cam.process(left, rng, camera_matrix=K, margin=m),
-                cam.process(right, rng, camera_matrix=K, margin=m))
+        m, K, ws = self._margin, self._camera_matrix, self._work
+        # Integrated exposures come as linear light, a plain render as it is.
+        return tuple((cam.process if img.dtype == np.uint8 else cam.process_linear)(
+            img, rng, camera_matrix=K, margin=m, work=ws) for img in self._expose(pose, pan, motion))
 
     def _expose(self, pose, pan, motion):
-        """Stages 1-2: ``(left, right)`` uint8 ``(H + 2m, W + 2m, 3)`` with the margin
-        (the scene's scratch arrays: valid until the next call)."""
+        """Stages 1-2: ``(left, right)`` ``(H + 2m, W + 2m, 3)`` with the margin: the
+        uint8 render where there was nothing to integrate, else float32 linear light (the
+        scene's scratch arrays: valid until the next call)."""
         cam, rig = self.config.camera, self.rig
         T, off = cam.exposure_s, cam.stereo_offset_s
         rows = rig.height + 2 * self._margin
@@ -381,7 +382,7 @@ class SoccerScene:
                         np.copyto(acc[i], tmp)
                     else:
                         acc[i] += tmp
-        return tuple(self._to_display(a, i) for i, a in enumerate(acc))
+        return tuple(acc)
 
     def _expose_approx(self, pose, pan, motion, t_rows):
         """Stage 2 in image space: one render at mid-exposure per camera, blurred (and
@@ -402,7 +403,7 @@ class SoccerScene:
                 speed = xp.image_speed(self.rig, phi, motion, 1.0 - 2.0 * i)  # left: +1
                 lin = xp.blur_and_shear(lin, speed, cam.exposure_s, t_rows,
                                         scratch=self._work.get(("blurred", i), lin.shape))
-            out.append(self._to_display(lin, i))
+            out.append(lin)
         return tuple(out)
 
     def _render_colour(self):
@@ -417,19 +418,12 @@ class SoccerScene:
     def _integrate_pixels(self, img, i):
         """Stage 1: camera ``i``'s ``k``-times render -> float32 linear light at the
         sensor's pixels (with the margin)."""
-        ws, k = self._work, self._scale
-        lin = xp.to_linear(img, self.config.camera.gamma, out=ws.get(("linear", i), img.shape))
+        ws, k, gamma = self._work, self._scale, self.config.camera.gamma
         if k == 1:
-            return lin
+            return xp.to_linear(img, gamma, out=ws.get(("linear", i), img.shape))
         small = (img.shape[0] // k, img.shape[1] // k, 3)
-        return xp.area_downsample(lin, k, out=ws.get(("pixels", i), small))
-
-    def _to_display(self, linear, i):
-        ws = self._work
-        return xp.to_display(linear, self.config.camera.gamma,
-                             out=ws.get(("display", i), linear.shape, np.uint8),
-                             scratch=(ws.get(("high", i), linear.shape),
-                                      ws.get(("low", i), linear.shape)))
+        return xp.area_downsample_linear(img, gamma, k, out=ws.get(("pixels", i), small),
+                                         work=ws)
 
     def segment_stereo(self, pose, pan=0.0):
         """Ground-truth landmark labels from MuJoCo's segmentation rendering.
