@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import resource
@@ -26,9 +27,10 @@ import mujoco
 
 from localization import single_landmark_pose
 from localization.vision import detect_landmarks
-from sim.scene import SoccerScene
+from sim import exposure as xp
+from sim.scene import CAMERAS, PAN_JOINT, POSE_JOINTS, SoccerScene, build_spec, render_layout
 
-GOALS = {"env_over_render": (">=", 0.8), "batch_estimates_per_s": (">=", 1e6),
+GOALS = {"env_over_render": (">=", 0.8), "camera_process_pair_ms": ("<=", 1.0), "batch_estimates_per_s": (">=", 1e6),
          "batch_over_loop": (">=", 100.0), "native_vector_steps_per_s": (">=", 2e5),
          "native_vector_over_single": (">=", 40.0)}
 
@@ -75,27 +77,92 @@ def poses_seeing_landmarks(scene, rng, n):
     return out
 
 
+def _bare_renderer(scene):
+    """A bare mujoco.Renderer of what ``scene.render_stereo`` draws for one camera: the
+    supersampled size with the distortion margin, the frustum widened by the margin (a
+    model copy whose cameras' fovy covers it). Returns ``(model, renderer)``."""
+    rig, cfg = scene.rig, scene.config
+    k, m = render_layout(cfg, rig)
+    h, w = k * (rig.height + 2 * m), k * (rig.width + 2 * m)
+    spec = build_spec(cfg, buffer_size=(h, w))
+    for name in ("cam_left", "cam_right"):
+        spec.camera(name).fovy = math.degrees(2 * math.atan((rig.height / 2 + m) / rig.f))
+    model = spec.compile()
+    return model, mujoco.Renderer(model, height=h, width=w)
+
+
+def bench_camera(scene, states, repeats):
+    """Stages 3-5 (``CameraModel.process_linear``, what the scene runs, and the public
+    uint8 ``process``) on pairs of default-camera exposures: ms per pair, wall and CPU."""
+    model, r = _bare_renderer(scene)
+    d = mujoco.MjData(model)
+    cam, rig = scene.config.camera, scene.rig
+    k, m = render_layout(scene.config, rig)
+    qpos = [model.jnt_qposadr[model.joint(j).id] for j in POSE_JOINTS + (PAN_JOINT,)]
+    pairs = []
+    for pose, pan in states[:8]:
+        d.qpos[qpos] = (*pose, pan)
+        mujoco.mj_kinematics(model, d)
+        mujoco.mj_camlight(model, d)
+        pair = []
+        for c in CAMERAS:
+            r.update_scene(d, camera=c)
+            pair.append(xp.area_downsample_linear(r.render(), cam.gamma, k) if k > 1
+                        else xp.to_linear(r.render(), cam.gamma))
+        pairs.append(pair)
+    r.close()
+    K, rng, work = rig.camera_matrix, np.random.default_rng(0), xp.Workspace()
+    out = {}
+    for key, fn, inputs in (
+            ("camera_process_pair", cam.process_linear, pairs),
+            ("camera_process_u8_pair", cam.process,
+             [[xp.to_display(a, cam.gamma) for a in p] for p in pairs])):
+        it = iter(range(10**12))
+
+        def run():
+            for img in inputs[next(it) % len(inputs)]:
+                fn(img, rng, camera_matrix=K, margin=m, work=work)
+
+        wall, cpu = rate_both(run, 50, repeats)
+        out[key + "_ms"], out[key + "_cpu_ms"] = 1e3 / wall, 1e3 / cpu
+    return out
+
+
+def rate_both(fn, n, repeats):
+    """Median calls per second of ``fn`` over ``repeats`` blocks of ``n``: ``(wall, CPU)``
+    (CPU time: what other load on the machine inflates least)."""
+    fn()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        for _ in range(n):
+            fn()
+        wall.append(n / (time.perf_counter() - t))
+        cpu.append(n / max(time.process_time() - c, 1e-9))
+    return statistics.median(wall), statistics.median(cpu)
+
+
 def bench_render(scene, n, repeats, seed=0):
     """A rendered env step against a bare mujoco.Renderer drawing the same two cameras at
-    the same robot states (recorded from the env), and SoccerScene.render_stereo there too,
-    timed in alternating blocks; then detect_landmarks on those pairs."""
+    the same robot states (recorded from the env) at the same settings as the scene's
+    camera (supersampled size and distortion margin: what render_stereo draws), and
+    SoccerScene.render_stereo there too, timed in alternating blocks; then stages 3-5 of
+    the camera and detect_landmarks (with rig=scene.rig) on default-camera pairs."""
     env = gym.make("sim:StereoSoccer-v0", sensor="rendered", max_episode_steps=n + 1)
     acts = np.random.default_rng(seed).uniform(-1, 1, size=(n, 3)).astype(np.float32)
     env.reset(seed=seed)
     states = [(info["pose"], info["pan"]) for info in (env.step(a)[4] for a in acts)]
 
-    m = scene.model
+    m, r = _bare_renderer(scene)
     d = mujoco.MjData(m)
-    r = mujoco.Renderer(m, height=scene.rig.height, width=scene.rig.width)
-    cams = [m.camera(name).id for name in ("cam_left", "cam_right")]
-    qpos = [m.jnt_qposadr[m.joint(j).id] for j in ("robot_x", "robot_y", "robot_yaw", "head_pan")]
+    qpos = [m.jnt_qposadr[m.joint(j).id] for j in POSE_JOINTS + (PAN_JOINT,)]
 
     def bare():
         for pose, pan in states:
             d.qpos[qpos] = (*pose, pan)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
-            for c in cams:
+            for c in CAMERAS:
                 r.update_scene(d, camera=c)
                 r.render()
 
@@ -113,16 +180,17 @@ def bench_render(scene, n, repeats, seed=0):
     r.close()
     out = {"bare_render_pair_per_s": bare_r * n, "render_pair_per_s": ours_r * n,
            "env_step_per_s": env_r * n, "env_over_render": env_ratio}
+    out.update(bench_camera(scene, states, repeats))
     pairs = [scene.render_stereo(p, a) for p, a in states[:32]]
-    pal = scene.palette
+    pal, rig = scene.palette, scene.rig
     it = iter(range(10**12))
 
     def detect():
         left, right = pairs[next(it) % len(pairs)]
-        detect_landmarks(left, right, pal)
+        detect_landmarks(left, right, pal, rig=rig)
 
     out["detect_pair_ms"] = 1e3 / rate(detect, 4 * n, repeats)
-    out["landmarks_per_pair"] = float(np.mean([len(detect_landmarks(lp, rp, pal))
+    out["landmarks_per_pair"] = float(np.mean([len(detect_landmarks(lp, rp, pal, rig=rig))
                                                for lp, rp in pairs]))
     return out
 
@@ -304,7 +372,7 @@ def main(argv=None):
         mark = ""
         if goal:
             mark = "  goal " + " ".join(map(str, (goal[0], f"{goal[1]:g}")))
-            mark += "  OK" if v >= goal[1] else "  MISSED"
+            mark += "  OK" if (v >= goal[1] if goal[0] == ">=" else v <= goal[1]) else "  MISSED"
         val = f"{v:,.3f}" if isinstance(v, float) else str(v)
         print(f"{k:<{width}}  {val:>16}{mark}")
     if args.json:

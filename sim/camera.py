@@ -241,7 +241,7 @@ class CameraModel:
             raise ValueError(f"image must be an RGB uint8 array (H, W, 3), got "
                              f"{getattr(image, 'dtype', type(image).__name__)} "
                              f"{getattr(image, 'shape', '')}")
-        m, H, W = self._check_process(image, rng, camera_matrix, margin)
+        m, H, W, k = self._check_process(image, rng, camera_matrix, margin)
         if self._identity:
             return image[m:m + H, m:m + W].copy()
         # Decode to linear raw DN straight into the colour planes.
@@ -250,7 +250,7 @@ class CameraModel:
         planes = work.get("planes", (3,) + image.shape[:2])
         for c, p in enumerate(cv2.split(np.ascontiguousarray(image))):
             cv2.LUT(p, lut, dst=planes[c])
-        return self._stages_3_5(planes, 1.0, m, H, W, camera_matrix, rng, work)
+        return self._stages_3_5(planes, 1.0, m, H, W, k, rng, work)
 
     def process_linear(self, linear: np.ndarray, rng: np.random.Generator | None = None, *,
                        camera_matrix=None, margin: int = 0, work: Workspace | None = None
@@ -265,17 +265,18 @@ class CameraModel:
             raise ValueError(f"linear must be a float32 array (H, W, 3), got "
                              f"{getattr(linear, 'dtype', type(linear).__name__)} "
                              f"{getattr(linear, 'shape', '')}")
-        m, H, W = self._check_process(linear, rng, camera_matrix, margin)
+        m, H, W, k = self._check_process(linear, rng, camera_matrix, margin)
         if self._identity:  # gamma 1: the display value is 255 x the linear light
             return cv2.convertScaleAbs(linear[m:m + H, m:m + W], alpha=255.0)
         work = Workspace() if work is None else work
         planes = work.get("planes", (3,) + linear.shape[:2])
         cv2.split(np.ascontiguousarray(linear), list(planes))  # written in place
         return self._stages_3_5(planes, self.white_fill * self.gain * self._full_scale, m, H,
-                                W, camera_matrix, rng, work)
+                                W, k, rng, work)
 
-    def _check_process(self, image, rng, camera_matrix, margin) -> tuple[int, int, int]:
-        """Validate process()'s arguments; ``(margin, H, W)`` of the output."""
+    def _check_process(self, image, rng, camera_matrix, margin) -> tuple:
+        """Validate process()'s arguments; ``(margin, H, W, key)``: the output's size and
+        the camera matrix as a key of the map caches (None without distortion)."""
         if not (_is_int(margin) and margin >= 0):
             raise ValueError(f"margin must be an integer >= 0, got {margin!r}")
         m = int(margin)
@@ -289,19 +290,22 @@ class CameraModel:
                              "(numpy.random.Generator)")
         if self.yuv422 and W % 2:
             raise ValueError(f"yuv422 needs an even image width, got {W}")
+        k = None
         if self.has_distortion:
             if camera_matrix is None:
                 raise ValueError(f"camera {self.name!r} has lens distortion: process() needs "
                                  "the output image's camera_matrix")
-            need = _margin(W, H, _camera_matrix_key(camera_matrix), self.dist_coeffs)
+            k = _camera_matrix_key(camera_matrix)
+            need = _margin(W, H, k, self.dist_coeffs)
             if m < need:
                 raise ValueError(f"margin {m} px is too small for this distortion: render "
                                  f"with render_margin_px(...) = {need}")
-        return m, H, W
+        return m, H, W, k
 
-    def _stages_3_5(self, planes, scale, m, H, W, camera_matrix, rng, work) -> np.ndarray:
+    def _stages_3_5(self, planes, scale, m, H, W, k, rng, work) -> np.ndarray:
         """Stages 3-5 from the colour planes ``planes`` float32 ``(3, H + 2m, W + 2m)``
-        (overwritten) of linear light times ``1 / scale`` in raw DN."""
+        (overwritten) of linear light times ``1 / scale`` in raw DN; ``k``: the camera
+        matrix key (None: no distortion)."""
         # Stage 3, per colour plane, on linear light (the PSF also applies ``scale``).
         if self.psf_sigma_px > 0:
             kernel = _psf_kernel(self.psf_sigma_px)
@@ -311,7 +315,6 @@ class CameraModel:
             scale = 1.0
         # Stage 4: sample each output pixel through the distortion map (only the colour
         # its filter passes, with a Bayer mosaic), add noise, quantise.
-        k = _camera_matrix_key(camera_matrix) if self.has_distortion else None
         if self.bayer:
             sig = work.get("signal", (H, W))
             if k is not None:  # one remap from the stacked planes samples the mosaic
@@ -346,9 +349,10 @@ class CameraModel:
         """Shot + read noise added to the raw signal ``sig`` (float32 DN, ``(H, W)`` or
         ``(H, W, 3)``), in place."""
         g = self.gain * self._full_scale / self.full_well_e  # DN per electron
-        # 16-bit uniforms, drawn as full-range uint64 (the Generator's cheapest path here).
+        # 16-bit uniforms: the raw 64-bit output of the Generator's bit generator (its
+        # cheapest path here), four per draw.
         count = sig.size
-        u = rng.integers(0, 1 << 64, size=-(-count // 4), dtype=np.uint64, endpoint=False)
+        u = rng.bit_generator.random_raw(-(-count // 4))
         n = _normal_table().take(u.view(np.uint16)[:count].reshape(sig.shape))
         # cv2 element-wise ops: several times faster than numpy's on these small images.
         var = cv2.max(sig, (0.0,) * 4, dst=work.get("var", sig.shape))
