@@ -17,11 +17,20 @@ Pipeline, per image (robot-soccer style colour segmentation):
    moments at most ``max_elongation`` and, for blobs of at least
    ``shape_min_area`` pixels, overlap (IoU) with the ellipse of the same
    moments at least ``min_ellipse_iou``. Lines, bars, rectangles and heavily
-   occluded discs fail it.
+   occluded discs fail it. *Colour evidence*: at least ``min_core_fraction`` of the
+   blob's pixels must be strong members of the class (``Palette.core``); a landmark's
+   blob is, a speck of sensor noise that falls in a class mostly is not. (Not a large
+   ``min_area``: far landmarks are small.)
 5. *Sub-pixel centroid* from the binary image moments of the cleaned blob.
 6. *Stereo pairing by identity*: for each colour the left/right candidate pair
    with ``|v_l - v_r| <= max_dv``, disparity ``u_l - u_r > 0`` and area ratio
    at least ``min_area_ratio`` is kept (largest area wins if several pass).
+7. *Physical gates* (with ``rig=``; :class:`PhysicalGate`): the disparity lies in
+   ``[rig.min_disparity, f b / Z_min]``; with the landmark's :class:`LandmarkShape`
+   (``shapes=``) also the image radius ``sqrt(area / pi)`` of each blob agrees with the
+   sphere's ``f R / Z = R d / b`` and the row ``v`` with its height,
+   ``o_v + (h_cam - h) d / b`` (the head does not tilt), within tolerances that the
+   camera's blur and noise explain.
 
 Documented behaviour for hard cases:
 
@@ -48,9 +57,8 @@ from typing import Mapping, NamedTuple, Sequence
 import cv2
 import numpy as np
 
-__all__ = ["ColourClass", "Palette", "Detection", "Blob", "classify", "find_blobs", "segment",
-           "sphere_centre",
-           "detect_landmarks"]
+__all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "PhysicalGate",
+           "classify", "find_blobs", "segment", "sphere_centre", "detect_landmarks"]
 
 _COARSE_STEP = 2
 # A coarse sample's 3x3 full-resolution neighbourhood (row, column offsets, flattened) and
@@ -123,11 +131,17 @@ class Palette:
             RGB cell, indexed by ``(r >> s) << 2b | (g >> s) << b | (b >> s)``
             with ``s = 8 - bits``.
         bits: bits per channel of the quantisation.
+        core: ``(2 ** (3 * bits),)`` bool, read-only: the cell is a *strong* member of its
+            class (hue within half the class's tolerance, saturation at least halfway
+            from the class's floor to 1). Built from ``classes`` when not given. A real
+            landmark's blob is mostly core pixels; a speck of sensor noise that happens
+            to fall in a class is not (see :class:`Blob`, ``core_fraction``).
     """
 
     classes: tuple
     lut: np.ndarray
     bits: int = 6
+    core: np.ndarray | None = None
 
     def __post_init__(self):
         if not 1 <= len(self.classes) <= 254:
@@ -142,6 +156,13 @@ class Palette:
                 or lut.shape != (1 << (3 * self.bits),)):
             raise ValueError(f"Palette.lut must be a uint8 array of shape "
                              f"({1 << (3 * self.bits)},) for bits={self.bits}")
+        if not all(isinstance(c, ColourClass) for c in self.classes):
+            raise ValueError("Palette.classes must be ColourClass objects")
+        if self.core is None:
+            object.__setattr__(self, "core", _class_tables(self.classes, self.bits)[1])
+        elif (not isinstance(self.core, np.ndarray) or self.core.dtype != bool
+              or self.core.shape != lut.shape):
+            raise ValueError(f"Palette.core must be a bool array of shape {lut.shape}")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -157,19 +178,8 @@ class Palette:
             raise ValueError("classes must be a non-empty sequence of ColourClass")
         if not (isinstance(bits, int) and 3 <= bits <= 8):
             raise ValueError(f"bits must be an int in [3, 8], got {bits!r}")
-        n = 1 << bits
-        centres = (np.arange(n) * (1 << (8 - bits)) + ((1 << (8 - bits)) - 1) / 2.0) / 255.0
-        r, g, b = np.meshgrid(centres, centres, centres, indexing="ij")
-        h, s, v = rgb_to_hsv(np.stack([r, g, b], axis=-1).reshape(-1, 3))
-        best = np.full(h.shape, np.inf)
-        lut = np.zeros(h.shape, dtype=np.uint8)
-        for k, c in enumerate(classes):
-            d = _hue_distance(h, c.hue_deg)
-            take = c.contains(h, s, v) & (d < best)
-            lut[take] = k + 1
-            best[take] = d[take]
-        lut.flags.writeable = False
-        return cls(classes=classes, lut=lut, bits=bits)
+        lut, core = _class_tables(classes, bits)
+        return cls(classes=classes, lut=lut, bits=bits, core=core)
 
     @classmethod
     def from_rgb(cls, colours: Mapping[str, Sequence[float]], *, hue_tol_deg: float | None = None,
@@ -245,6 +255,15 @@ class Palette:
     # --- use -----------------------------------------------------------------------
     def classify(self, image: np.ndarray) -> np.ndarray:
         """Class image ``(H, W)`` uint8 of an RGB uint8 image ``(H, W, 3)`` (any strides)."""
+        return self.lut.take(self._cells(image))
+
+    def is_core(self, pixels: np.ndarray) -> np.ndarray:
+        """Bool ``(...)``: which RGB uint8 pixels ``(..., 3)`` are strong members of their
+        class (see ``core``)."""
+        return self.core.take(self._cells(pixels))
+
+    def _cells(self, image):
+        """Look-up table index ``(...)`` int32 of RGB uint8 pixels ``(..., 3)``."""
         shift = 8 - self.bits
         q = image >> shift if shift else image
         idx = q[..., 0].astype(np.int32)  # <= 24 bits; half the traffic of intp
@@ -252,7 +271,28 @@ class Palette:
         idx |= q[..., 1]
         idx <<= self.bits
         idx |= q[..., 2]
-        return self.lut.take(idx)
+        return idx
+
+
+def _class_tables(classes, bits):
+    """``(lut, core)`` over the ``2 ** (3 * bits)`` RGB cells (see :class:`Palette`)."""
+    n = 1 << bits
+    centres = (np.arange(n) * (1 << (8 - bits)) + ((1 << (8 - bits)) - 1) / 2.0) / 255.0
+    r, g, b = np.meshgrid(centres, centres, centres, indexing="ij")
+    h, s, v = rgb_to_hsv(np.stack([r, g, b], axis=-1).reshape(-1, 3))
+    best = np.full(h.shape, np.inf)
+    lut = np.zeros(h.shape, dtype=np.uint8)
+    core = np.zeros(h.shape, dtype=bool)
+    for k, c in enumerate(classes):
+        d = _hue_distance(h, c.hue_deg)
+        take = c.contains(h, s, v) & (d < best)
+        lut[take] = k + 1
+        best[take] = d[take]
+        strong = (d <= 0.5 * c.hue_tol_deg) & (s >= 0.5 * (1.0 + c.min_saturation))
+        core[take] = strong[take]
+    lut.flags.writeable = False
+    core.flags.writeable = False
+    return lut, core
 
 
 # --------------------------------------------------------------------------- blobs
@@ -265,7 +305,10 @@ class Blob(NamedTuple):
     blob is too small to judge); ``at_border``: bounding box touches the image
     border; ``ok``: passes the shape gate and is not at the border.
     ``mask``: bool ``(h, w)`` over ``bbox``; ``moments``: central second
-    moments ``(mu20, mu11, mu02) / area`` (pixels^2).
+    moments ``(mu20, mu11, mu02) / area`` (pixels^2); ``core_fraction``: the fraction
+    of its pixels that are strong members of the class (:meth:`Palette.is_core`; about
+    0.6-1 for a landmark, whatever its size, 0.3 on average for a speck of noise); NaN
+    where the blob already failed the shape or border check (not computed).
     """
 
     u: float
@@ -278,6 +321,7 @@ class Blob(NamedTuple):
     ok: bool
     mask: np.ndarray
     moments: tuple
+    core_fraction: float = 1.0
 
 
 class Detection(NamedTuple):
@@ -295,12 +339,101 @@ class Detection(NamedTuple):
         return self.ul - self.ur
 
 
+class LandmarkShape(NamedTuple):
+    """What the physical gates know of a landmark: its sphere's ``radius`` (m) and the
+    ``height`` (m) of its centre above the ground (world z of the feature point)."""
+
+    radius: float
+    height: float
+
+
+@dataclass(frozen=True)
+class PhysicalGate:
+    """Tolerances of the physical gates of :func:`detect_landmarks` (used with ``rig=``).
+
+    Attributes:
+        min_range: closest depth (m) of a landmark centre to the cameras; the largest
+            disparity accepted is ``f b / Z_min`` with ``Z_min`` this or, with the
+            landmark's shape, the depth at which its sphere just fills the image height
+            (a bigger image would touch the border and be dropped anyway).
+        radius_frac, radius_below_px, radius_above_px: the blob's radius
+            ``sqrt(area / pi)`` must lie in ``[(1 - frac) r - below, (1 + frac) r + above]``
+            around the sphere's ``r = R d / b`` (px). Blur, Bayer and 4:2:2 chroma grow a
+            blob by about 1.2 px of radius on robot_qvga; partial occlusion shrinks it.
+        height_px, height_frac: ``|v - v_expected| <= height_px + height_frac |v_expected
+            - o_v|`` in both images (the second term covers the disparity's error).
+    """
+
+    min_range: float = 0.06
+    radius_frac: float = 0.25
+    radius_below_px: float = 1.0
+    radius_above_px: float = 2.0
+    height_px: float = 4.0
+    height_frac: float = 0.2
+
+    def __post_init__(self):
+        for name in ("min_range", "radius_frac", "radius_below_px", "radius_above_px",
+                     "height_px", "height_frac"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v) \
+                    or v < 0:
+                raise ValueError(f"PhysicalGate.{name} must be a finite number >= 0, got {v!r}")
+        if self.min_range <= 0:
+            raise ValueError(f"PhysicalGate.min_range must be > 0 m, got {self.min_range}")
+        if self.radius_frac >= 1:
+            raise ValueError(f"PhysicalGate.radius_frac must be < 1, got {self.radius_frac}")
+
+
+def _check_shapes(shapes, palette):
+    """``{name: LandmarkShape}`` from ``shapes`` (None -> {}); ValueError if malformed."""
+    if shapes is None:
+        return {}
+    if not isinstance(shapes, Mapping):
+        raise ValueError("shapes must be a mapping name -> LandmarkShape(radius, height), got "
+                         f"{type(shapes).__name__}")
+    out = {}
+    for name, sh in shapes.items():
+        if name not in palette.names:
+            raise ValueError(f"shapes[{name!r}]: no such landmark in the palette "
+                             f"{palette.names}")
+        try:
+            sh = LandmarkShape(*(float(x) for x in sh))
+        except (TypeError, ValueError):
+            raise ValueError(f"shapes[{name!r}] must be (radius_m, height_m), got {sh!r}") \
+                from None
+        if not (math.isfinite(sh.radius) and sh.radius > 0 and math.isfinite(sh.height)):
+            raise ValueError(f"shapes[{name!r}]: radius must be > 0 and height finite, got {sh}")
+        out[name] = sh
+    return out
+
+
+def _physically_plausible(a, b, ul, vl, ur, vr, rig, shape, gate):
+    """The physical gates for one left/right candidate (ideal-pinhole coordinates)."""
+    d = ul - ur
+    z_min = gate.min_range
+    if shape is not None:
+        z_min = max(z_min, rig.f * shape.radius / (0.5 * rig.height))
+    if not rig.min_disparity <= d <= rig.f * rig.baseline / z_min:
+        return False
+    if shape is None:
+        return True
+    r = shape.radius * d / rig.baseline
+    lo = (1.0 - gate.radius_frac) * r - gate.radius_below_px
+    hi = (1.0 + gate.radius_frac) * r + gate.radius_above_px
+    if not all(lo <= math.sqrt(blob.area / math.pi) <= hi for blob in (a, b)):
+        return False
+    dv = (rig.cam_height - shape.height) * d / rig.baseline
+    tol = gate.height_px + gate.height_frac * abs(dv)
+    return abs(vl - rig.ov - dv) <= tol and abs(vr - rig.ov - dv) <= tol
+
+
 @dataclass(frozen=True)
 class _Gate:
     min_area: int
     max_elongation: float
     min_ellipse_iou: float
     shape_min_area: int
+    min_core_fraction: float
 
 
 def _check_image(image, name):
@@ -410,6 +543,19 @@ def _ellipse_iou(mask, cx, cy, cxx, cxy, cyy):
     return float(inter / union) if union else 0.0
 
 
+def _reaches_inner_edge(stats, roi, W, H):
+    """Whether any component (``stats`` rows of ``connectedComponentsWithStats``, ROI frame)
+    touches an edge of the ROI that is not the image border."""
+    x0, y0, x1, y1 = roi
+    if len(stats) <= 32:  # the usual case: a Python loop beats numpy's per-call overhead
+        return any((bx == 0 and x0 > 0) or (by == 0 and y0 > 0) or (bx + bw == x1 - x0 and x1 < W)
+                   or (by + bh == y1 - y0 and y1 < H) for bx, by, bw, bh, _ in stats.tolist())
+    # Vectorised: sensor noise can give thousands of one-pixel components.
+    bx, by, bw, bh = (stats[:, i] for i in range(4))
+    return bool((((bx == 0) & (x0 > 0)) | ((by == 0) & (y0 > 0))
+                 | ((bx + bw == x1 - x0) & (x1 < W)) | ((by + bh == y1 - y0) & (y1 < H))).any())
+
+
 def _blobs_in_roi(image, palette, k, roi, gate):
     """Blobs of class ``k`` inside ``roi``; grows the ROI when a blob reaches its
     inner edge (a thin shape the coarse pass under-sampled)."""
@@ -419,20 +565,12 @@ def _blobs_in_roi(image, palette, k, roi, gate):
         mask = (palette.classify(image[y0:y1, x0:x1]) == k + 1).astype(np.uint8)
         mask = _fill_holes(mask)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        grow = None
-        for i in range(1, n):
-            bx, by, bw, bh, _a = stats[i]
-            if ((bx == 0 and x0 > 0) or (by == 0 and y0 > 0)
-                    or (bx + bw == x1 - x0 and x1 < W) or (by + bh == y1 - y0 and y1 < H)):
-                grow = (max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8))
-        if grow is None or attempt == 3:  # the labels below belong to this ROI
-            break
-        x0, y0, x1, y1 = grow
+        if not _reaches_inner_edge(stats[1:], (x0, y0, x1, y1), W, H) or attempt == 3:
+            break  # the labels below belong to this ROI
+        x0, y0, x1, y1 = max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8)
     blobs = []
-    for i in range(1, n):
+    for i in (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= gate.min_area) + 1).tolist():
         bx, by, bw, bh, area = (int(a) for a in stats[i])
-        if area < gate.min_area:
-            continue
         m = labels[by:by + bh, bx:bx + bw] == i
         mo = cv2.moments(m.astype(np.uint8), binaryImage=True)
         cx, cy = mo["m10"] / mo["m00"], mo["m01"] / mo["m00"]
@@ -447,9 +585,14 @@ def _blobs_in_roi(image, palette, k, roi, gate):
         gx, gy = x0 + bx, y0 + by
         at_border = gx == 0 or gy == 0 or gx + bw == W or gy + bh == H
         shape_ok = elong <= gate.max_elongation and not (e_iou < gate.min_ellipse_iou)
+        core = math.nan  # only judged where it decides the verdict (it costs a look-up)
+        if shape_ok and not at_border:
+            # Filled holes (highlights) count as not core: a few percent of a landmark's blob.
+            core = np.count_nonzero(palette.is_core(image[gy:gy + bh, gx:gx + bw][m])) / area
+            shape_ok = core >= gate.min_core_fraction
         blobs.append(Blob(float(gx + cx), float(gy + cy), area, (gx, gy, bw, bh), elong, e_iou,
                           at_border,
-                          bool(shape_ok and not at_border), m, (mxx, mxy, myy)))
+                          bool(shape_ok and not at_border), m, (mxx, mxy, myy), core))
     return blobs
 
 
@@ -484,7 +627,8 @@ def sphere_centre(u, v, moments, f, ou, ov):
 
 def find_blobs(image: np.ndarray, palette: Palette, *, min_area: int = 6,
                max_elongation: float = 1.5, min_ellipse_iou: float = 0.85,
-               shape_min_area: int = 30) -> dict[str, list[Blob]]:
+               shape_min_area: int = 30,
+               min_core_fraction: float = 0.45) -> dict[str, list[Blob]]:
     """All blobs of every landmark colour in one RGB image, with their shape verdicts.
 
     Returns ``{name: [Blob, ...]}`` (names with no pixels are absent). See the
@@ -492,8 +636,10 @@ def find_blobs(image: np.ndarray, palette: Palette, *, min_area: int = 6,
     """
     _check_image(image, "image")
     _check_palette(palette)
+    if not 0.0 <= min_core_fraction <= 1.0:
+        raise ValueError(f"min_core_fraction must be in [0, 1], got {min_core_fraction!r}")
     gate = _Gate(int(min_area), float(max_elongation), float(min_ellipse_iou),
-                 int(shape_min_area))
+                 int(shape_min_area), float(min_core_fraction))
     out = {}
     for k, roi in _coarse_rois(image, palette).items():
         blobs = _blobs_in_roi(image, palette, k, roi, gate)
@@ -541,6 +687,8 @@ def _centroids(blobs, rig):
 
 def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                      max_dv: float = 1.5, min_area_ratio: float = 0.6, rig=None,
+                     shapes: Mapping[str, LandmarkShape] | None = None,
+                     physical: PhysicalGate = PhysicalGate(),
                      return_blobs: bool = False, **gate):
     """Detect the palette's landmarks in a rectified stereo pair.
 
@@ -554,7 +702,14 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
             to the image of the sphere's centre (:func:`sphere_centre`); if it has
             non-zero ``dist_coeffs`` (OpenCV order), centroids are first undistorted to
             the ideal pinhole image (``cv2.undistortPoints``), and the epipolar and
-            disparity checks use those coordinates.
+            disparity checks use those coordinates. With a rig the physical gates
+            apply (module docstring, 7): the disparity range always, radius and
+            height for the landmarks in ``shapes``. A full rig
+            (:class:`~localization.rig.StereoRig`) is needed for them.
+        shapes: ``{name: LandmarkShape(radius_m, height_m)}`` (or plain pairs) of the
+            landmarks, for the radius and height gates (e.g. from the scene config:
+            ``sim.vision_presets.landmark_shapes``); ignored without ``rig``.
+        physical: the gates' tolerances.
         return_blobs: also return the chosen ``{name: (Blob_left, Blob_right)}``.
         **gate: shape-gate options of :func:`find_blobs`.
 
@@ -570,6 +725,12 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                          f"{right.shape}")
     if rig is not None and not all(hasattr(rig, a) for a in ("f", "ou", "ov")):
         raise ValueError(f"rig must have f, ou and ov (e.g. a StereoRig), got {type(rig).__name__}")
+    _check_palette(palette)
+    shapes = _check_shapes(shapes, palette)
+    if not isinstance(physical, PhysicalGate):
+        raise ValueError(f"physical must be a PhysicalGate, got {type(physical).__name__}")
+    gated = rig is not None and all(hasattr(rig, a) for a in
+                                    ("baseline", "min_disparity", "cam_height", "height"))
     bl = find_blobs(left, palette, **gate)
     br = find_blobs(right, palette, **gate)
     cl, cr = _centroids(bl, rig), _centroids(br, rig)
@@ -581,7 +742,9 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                 continue
             for b, (bu, bv) in zip(br.get(name, ()), cr.get(name, ())):
                 if (b.ok and abs(av - bv) <= max_dv and au - bu > 0
-                        and min(a.area, b.area) >= min_area_ratio * max(a.area, b.area)):
+                        and min(a.area, b.area) >= min_area_ratio * max(a.area, b.area)
+                        and (not gated or _physically_plausible(
+                            a, b, au, av, bu, bv, rig, shapes.get(name), physical))):
                     cands.append((a.area + b.area, a, b, (au, av), (bu, bv)))
         if cands:
             _, a, b, (ul, vl), (ur, vr) = max(cands, key=lambda t: t[0])

@@ -327,3 +327,153 @@ def test_scene_red_distractors_drawn_into_the_image(scene):
     dets = detect_landmarks(left, right, scene.palette, rig=scene.rig)
     assert set(dets) == {"red"}
     assert np.allclose(np.array(dets["red"][:4]), t, atol=0.5)
+
+
+# --------------------------------------------------------------------------- physical gates
+from localization.vision import LandmarkShape, PhysicalGate  # noqa: E402
+
+IDEAL_RIG = SceneConfig(camera="ideal").make_rig()
+SHAPES = {lm.name: LandmarkShape(lm.radius, lm.position[2]) for lm in default_landmarks()}
+
+
+def landmark_view(d):
+    """Where the rig images a default landmark (R = 2.5 cm, centre 15 cm high) at disparity
+    ``d``: ``(v, radius_px)`` from Z = f b / d (the rig's projection, independently)."""
+    lm = default_landmarks()[0]
+    z = IDEAL_RIG.f * IDEAL_RIG.baseline / d
+    v = IDEAL_RIG.project_head(np.array([z, 0.0, lm.position[2] - IDEAL_RIG.cam_height]))[1]
+    return float(v), IDEAL_RIG.f * lm.radius / z
+
+
+def test_landmark_view_helper_matches_the_rig_projection():
+    # The sphere centre's two images differ by d, and its image radius is f R / Z.
+    v, r = landmark_view(9.0)
+    z = IDEAL_RIG.f * IDEAL_RIG.baseline / 9.0
+    uv = IDEAL_RIG.project_head(np.array([z, 0.0, 0.05]))
+    assert uv[0] - uv[2] == pytest.approx(9.0) and uv[1] == pytest.approx(v)
+    assert r == pytest.approx(0.025 * 9.0 / 0.03)
+
+
+def test_plausible_landmark_passes_every_gate(palette):
+    for d in (3.5, 9.0, 20.0):
+        v, r = landmark_view(d)
+        left, right = stereo_discs([("red", 160.0, v, r)], disparity=d)
+        det = detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes=SHAPES)
+        assert set(det) == {"red"}, d
+        assert det["red"].disparity == pytest.approx(d, abs=0.3)
+
+
+def test_gate_rejects_a_wrong_size_blob(palette):
+    v, r = landmark_view(9.0)  # r = 7.5 px
+    for wrong in (3.0, 13.0):
+        left, right = stereo_discs([("blue", 160.0, v, wrong)], disparity=9.0)
+        assert set(detect_landmarks(left, right, palette, rig=IDEAL_RIG)) == {"blue"}  # no shape
+        assert detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes=SHAPES) == {}
+    # A wrong-size blob beside the right one does not hide it.
+    left, right = stereo_discs([("blue", 100.0, v, r), ("red", 230.0, v, 3.0)], disparity=9.0)
+    assert set(detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes=SHAPES)) == {"blue"}
+
+
+def test_gate_rejects_an_impossible_disparity(palette):
+    # Too large for any landmark that fits in the image (> f b / Z_min): a near-field speck.
+    left = draw_disc(field_image(), 280.0, 100.0, 4, RGB8["yellow"])
+    right = draw_disc(field_image(), 280.0 - 170.0, 100.0, 4, RGB8["yellow"])
+    assert IDEAL_RIG.f * IDEAL_RIG.baseline / PhysicalGate().min_range < 170.0
+    assert set(detect_landmarks(left, right, palette)) == {"yellow"}
+    assert detect_landmarks(left, right, palette, rig=IDEAL_RIG) == {}
+    # Below the rig's minimum disparity (beyond its range): dropped, not passed on.
+    left, right = stereo_discs([("yellow", 160.0, 100.0, 4)], disparity=1.5)
+    assert set(detect_landmarks(left, right, palette)) == {"yellow"}
+    assert detect_landmarks(left, right, palette, rig=IDEAL_RIG) == {}
+
+
+def test_gate_rejects_an_impossible_height(palette):
+    v, r = landmark_view(9.0)  # a 15 cm high centre seen from 10 cm is 15 px above o_v
+    for dv in (-25.0, 12.0):
+        left, right = stereo_discs([("magenta", 160.0, v + dv, r)], disparity=9.0)
+        assert set(detect_landmarks(left, right, palette, rig=IDEAL_RIG)) == {"magenta"}
+        assert detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes=SHAPES) == {}
+
+
+def test_colour_evidence_rejects_weakly_coloured_specks(palette):
+    # A disc of pixels that are just inside the red class (hue at 0.8 of its tolerance,
+    # saturation just above the floor), as sensor noise makes them: shape-perfect, not core.
+    red = palette.classes[palette.names.index("red")]
+    h = (red.hue_deg + 0.8 * red.hue_tol_deg) / 60.0
+    s, val = red.min_saturation + 0.05, 0.9
+    rgb = (val, val * (1 - s * (1 - (h % 1))), val * (1 - s))  # HSV -> RGB for hue in [0, 60)
+    weak = tuple(int(round(255 * c)) for c in rgb)
+    assert classify(np.full((4, 4, 3), weak, np.uint8), palette)[0, 0] == 1
+    left = draw_disc(field_image(), 160.0, 100.0, 6, weak)
+    right = draw_disc(field_image(), 151.0, 100.0, 6, weak)
+    blob = find_blobs(left, palette)["red"][0]
+    assert blob.core_fraction < 0.1 and not blob.ok
+    assert find_blobs(left, palette, min_core_fraction=0.0)["red"][0].ok
+    assert detect_landmarks(left, right, palette) == {}
+    assert set(detect_landmarks(left, right, palette, min_core_fraction=0.0)) == {"red"}
+
+
+def test_no_ghosts_in_random_noise_or_flat_images(palette):
+    rng = np.random.default_rng(2024)
+    found = 0
+    for _ in range(20):
+        left, right = (rng.integers(0, 256, (240, 320, 3), dtype=np.uint8) for _ in range(2))
+        found += len(detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes=SHAPES))
+    assert found <= 2
+    flats = [(0, 0, 0), (255, 255, 255), (128, 128, 128)] + list(RGB8.values())
+    for colour in flats:
+        img = np.full((240, 320, 3), colour, np.uint8)
+        assert detect_landmarks(img, img.copy(), palette) == {}
+        assert detect_landmarks(img, img.copy(), palette, rig=IDEAL_RIG, shapes=SHAPES) == {}
+
+
+def test_gate_options_are_validated(palette):
+    left, right = stereo_discs([("red", 100, 100, 5)])
+    with pytest.raises(ValueError, match="no such landmark"):
+        detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes={"green": (0.02, 0.1)})
+    with pytest.raises(ValueError, match=r"shapes\['red'\]"):
+        detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes={"red": (-0.02, 0.1)})
+    with pytest.raises(ValueError, match="mapping"):
+        detect_landmarks(left, right, palette, rig=IDEAL_RIG, shapes=[(0.02, 0.1)])
+    with pytest.raises(ValueError, match="PhysicalGate"):
+        detect_landmarks(left, right, palette, physical={"min_range": 0.1})
+    with pytest.raises(ValueError, match="min_range"):
+        PhysicalGate(min_range=0.0)
+    with pytest.raises(ValueError, match="min_core_fraction"):
+        find_blobs(left, palette, min_core_fraction=1.5)
+
+
+@pytest.mark.parametrize("camera", ["robot_qvga", "low_light"])
+def test_scene_recall_with_the_physical_gates(camera, scene):
+    """Realistic cameras: every gate on (shapes from the config), recall within 2 m and no
+    spurious detection, against the rig's projection of the true landmark positions."""
+    from sim.scene import SoccerScene
+    from sim.views import fully_in_view, random_pose
+    from sim.vision_presets import landmark_shapes
+
+    own = None if camera == "robot_qvga" else SoccerScene(SceneConfig(camera=camera))
+    s = scene if own is None else own
+    try:
+        shapes = landmark_shapes(s.config)
+        rng = np.random.default_rng(31)
+        hits = n_vis = spurious = 0
+        for _ in range(40):
+            pose, pan = random_pose(s, rng)
+            left, right = s.render_stereo(pose, pan, rng=rng)
+            dets = detect_landmarks(left, right, s.palette, rig=s.rig, shapes=shapes)
+            truth = s.true_pixels(pose, pan)
+            in_view, ranges = fully_in_view(s, pose, pan)
+            for i, name in enumerate(s.landmarks):
+                det = dets.get(name)
+                if det is not None and not (in_view[i] and
+                                            np.all(np.abs(np.array(det[:4]) - truth[name]) < 3)):
+                    spurious += 1
+                if in_view[i] and ranges[i] <= 2.0:
+                    n_vis += 1
+                    hits += det is not None
+        assert n_vis >= 30
+        assert hits / n_vis >= (0.95 if camera == "robot_qvga" else 0.90)
+        assert spurious == 0
+    finally:
+        if own is not None:
+            own.close()
