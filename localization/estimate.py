@@ -93,6 +93,34 @@ def variance_array(name: str, value) -> np.ndarray:
     return a
 
 
+def pixel_cov_array(name: str, value) -> np.ndarray:
+    """A batch of ``(u_l, u_r)`` covariances ``(..., 2, 2)`` (px^2): finite, symmetric,
+    positive semi-definite."""
+    a = finite_array(name, value)
+    if a.ndim < 2 or a.shape[-2:] != (2, 2):
+        raise ValueError(f"{name} must have shape (..., 2, 2) over (u_l, u_r), got {a.shape}")
+    ll, lr, rl, rr = a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1]
+    scale = np.maximum(np.abs(ll) + np.abs(rr), 1e-300)
+    if (np.abs(lr - rl) > 1e-9 * scale).any():
+        raise ValueError(f"{name} must be symmetric")
+    if (ll < 0).any() or (rr < 0).any() or (ll * rr - lr * rl < -1e-9 * scale * scale).any():
+        raise ValueError(f"{name} must be positive semi-definite (a covariance)")
+    return a
+
+
+def pixel_noise(name: str, sigma_u2, pixel_cov):
+    """``(var_l, cov_lr, var_r)`` arrays from either a scalar-per-pixel ``sigma_u2`` or a
+    correlated ``pixel_cov (..., 2, 2)``; exactly one of them must be given."""
+    if (sigma_u2 is None) == (pixel_cov is None):
+        raise ValueError(f"{name}: give exactly one of sigma_u2 (px^2, each of u_l and u_r) and "
+                         "pixel_cov ((..., 2, 2) over (u_l, u_r))")
+    if pixel_cov is None:
+        su2 = variance_array("sigma_u2", sigma_u2)
+        return su2, np.zeros_like(su2), su2
+    pc = pixel_cov_array(name, pixel_cov)
+    return pc[..., 0, 0], 0.5 * (pc[..., 0, 1] + pc[..., 1, 0]), pc[..., 1, 1]
+
+
 def point_array(name: str, value) -> np.ndarray:
     """Planar points ``(..., 2)``."""
     a = finite_array(name, value)

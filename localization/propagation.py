@@ -56,6 +56,9 @@ def _bind(estimator, args, kwargs):
         raise ValueError(f"bad arguments for {estimator.__name__}: {exc}") from None
     bound.apply_defaults()
     values = dict(bound.arguments)
+    if any(values.get(k) is not None for k in ("pixel_cov", "pixel_cov1", "pixel_cov2")):
+        raise ValueError("pixel_cov is first-order only: the sampling methods perturb the "
+                         "inputs with sigma_u2 (a variance per pixel coordinate)")
     nominal = estimator(**values)           # validates every argument once
     shape = nominal.shape
     names = list(spec.noisy)

@@ -4,7 +4,9 @@ Eq. (2): the landmark seen at robot-frame ``(X, Y)`` (range ``r``, bearing ``ata
 lies at ``p_l = p + R(theta) [X, Y]``, so ``p = p_l - R(theta) [X, Y]``, which is the paper's
 ``[x_l - r c, y_l - r s]`` with ``c, s = cos, sin(atan2(Y, X) + theta)``. The heading of the
 estimate is the measured one. Inputs ``i = (u_l, u_r, theta, phi)`` with
-``Sigma_i = diag(sigma_u2, sigma_u2, sigma_theta2, sigma_pan2)`` (eq. 3, plus the pan angle);
+``Sigma_i = diag(sigma_u2, sigma_u2, sigma_theta2, sigma_pan2)`` (eq. 3, plus the pan angle),
+or with a correlated ``(u_l, u_r)`` block ``pixel_cov`` in place of ``sigma_u2 I_2`` (e.g. a
+detection's ``Detection.cov[[0, 2]][:, [0, 2]]``);
 ``Sigma = J Sigma_i J^T`` (eq. 4). The Jacobian is analytic: with ``w = R(theta) [X, Y]``,
 ``dp/dq = -R(theta) d[X, Y]/dq`` for ``q`` in ``(u_l, u_r, phi)`` and
 ``dp/dtheta = [w_y, -w_x]``.
@@ -14,21 +16,24 @@ from __future__ import annotations
 import numpy as np
 
 from .estimate import (NoiseSpec, PoseEstimate, batch_shape, check_rig, finite_array,
-                       invalid_to_nan, point_array, variance_array)
+                       invalid_to_nan, pixel_noise, point_array, variance_array)
 from .geometry import wrap_angle
 from .triangulation import triangulate_planar
 
 
-def _prepare(rig, ul, ur, theta, landmark_xy, sigma_u2, sigma_theta2, pan, sigma_pan2):
-    """Validate once, vectorised; returns the float arrays and the batch shape."""
+def _prepare(rig, ul, ur, theta, landmark_xy, sigma_u2, sigma_theta2, pan, sigma_pan2,
+             pixel_cov=None):
+    """Validate once, vectorised; returns the float arrays and the batch shape. ``a["pix"]``
+    is ``(var_l, cov_lr, var_r)`` of the pixel noise."""
     check_rig(rig)
     a = dict(ul=finite_array("ul", ul), ur=finite_array("ur", ur),
              theta=finite_array("theta", theta), pan=finite_array("pan", pan),
-             sigma_u2=variance_array("sigma_u2", sigma_u2),
              sigma_theta2=variance_array("sigma_theta2", sigma_theta2),
              sigma_pan2=variance_array("sigma_pan2", sigma_pan2))
+    pix = pixel_noise("pixel_cov", sigma_u2, pixel_cov)
     lm = point_array("landmark_xy", landmark_xy)
-    shape = batch_shape(landmark_xy=lm[..., 0], **a)
+    shape = batch_shape(landmark_xy=lm[..., 0], pixel_noise=pix[0], **a)
+    a["pix"] = pix
     return a, lm, shape
 
 
@@ -48,8 +53,8 @@ def _jacobian_columns(rig, t, ct, st, wx, wy):
     return jx, jy
 
 
-def single_landmark_pose(rig, ul, ur, theta, landmark_xy, *, sigma_u2, sigma_theta2, pan=0.0,
-                         sigma_pan2=0.0) -> PoseEstimate:
+def single_landmark_pose(rig, ul, ur, theta, landmark_xy, *, sigma_u2=None, sigma_theta2, pan=0.0,
+                         sigma_pan2=0.0, pixel_cov=None) -> PoseEstimate:
     """Pose ``[x, y, theta]`` from one landmark and the heading, with its 3x3 covariance.
 
     Args:
@@ -57,26 +62,31 @@ def single_landmark_pose(rig, ul, ur, theta, landmark_xy, *, sigma_u2, sigma_the
         ul, ur: the landmark's u in the left / right image (pixels), shape ``(...)``.
         theta: measured absolute heading (rad), ``(...)``.
         landmark_xy: the landmark's world position ``(..., 2)`` (m).
-        sigma_u2: pixel variance of each of ``u_l`` and ``u_r`` (px^2).
+        sigma_u2: pixel variance of each of ``u_l`` and ``u_r`` (px^2), independent.
         sigma_theta2: heading variance (rad^2).
         pan: head pan angle (rad); sigma_pan2 its variance (rad^2).
+        pixel_cov: instead of ``sigma_u2``, the covariance ``(..., 2, 2)`` of ``(u_l, u_r)``
+            (px^2), e.g. per detection from :class:`localization.vision.PixelNoiseModel`.
+            First-order only: :mod:`localization.propagation` perturbs ``sigma_u2``.
 
     All inputs broadcast. Returns a PoseEstimate with ``mean (..., 3)``, ``cov (..., 3, 3)``
     (first-order, its top-left 2x2 block is the paper's Sigma_p) and ``valid (...)``, False
     (with NaN) where the disparity is at or below ``rig.min_disparity``.
     """
     a, lm, shape = _prepare(rig, ul, ur, theta, landmark_xy, sigma_u2, sigma_theta2, pan,
-                            sigma_pan2)
+                            sigma_pan2, pixel_cov)
     with np.errstate(divide="ignore", invalid="ignore"):
         t, ct, st, wx, wy, x, y = _landmark_terms(rig, a["ul"], a["ur"], a["theta"], lm, a["pan"])
         (jxl, jxr, jxt, jxp), (jyl, jyr, jyt, jyp) = _jacobian_columns(rig, t, ct, st, wx, wy)
-        su2, st2, sp2 = a["sigma_u2"], a["sigma_theta2"], a["sigma_pan2"]
+        (pll, plr, prr), st2, sp2 = a["pix"], a["sigma_theta2"], a["sigma_pan2"]
         mean = np.empty(shape + (3,))
         mean[..., 0], mean[..., 1], mean[..., 2] = x, y, wrap_angle(a["theta"])
         cov = np.empty(shape + (3, 3))
-        cxx = su2 * (jxl * jxl + jxr * jxr) + st2 * (jxt * jxt)
-        cyy = su2 * (jyl * jyl + jyr * jyr) + st2 * (jyt * jyt)
-        cxy = su2 * (jxl * jyl + jxr * jyr) + st2 * (jxt * jyt)
+        # J_u P J_u^T with J_u the (u_l, u_r) columns, P = [[pll, plr], [plr, prr]].
+        cxx = pll * jxl * jxl + 2 * plr * jxl * jxr + prr * jxr * jxr + st2 * (jxt * jxt)
+        cyy = pll * jyl * jyl + 2 * plr * jyl * jyr + prr * jyr * jyr + st2 * (jyt * jyt)
+        cxy = (pll * jxl * jyl + plr * (jxl * jyr + jxr * jyl) + prr * jxr * jyr
+               + st2 * (jxt * jyt))
         if sp2.any():
             cxx = cxx + sp2 * (jxp * jxp)
             cyy = cyy + sp2 * (jyp * jyp)
@@ -93,7 +103,7 @@ def single_landmark_pose(rig, ul, ur, theta, landmark_xy, *, sigma_u2, sigma_the
 def single_landmark_jacobian(rig, ul, ur, theta, landmark_xy, *, pan=0.0):
     """Eq. (4)'s Jacobian ``(..., 3, 4)`` of ``(x, y, theta)`` with respect to
     ``(u_l, u_r, theta, phi)``, and ``valid (...)``; NaN where invalid."""
-    a, lm, shape = _prepare(rig, ul, ur, theta, landmark_xy, 0.0, 0.0, pan, 0.0)
+    a, lm, shape = _prepare(rig, ul, ur, theta, landmark_xy, 0.0, 0.0, pan, 0.0, None)
     with np.errstate(divide="ignore", invalid="ignore"):
         t, ct, st, wx, wy, _, _ = _landmark_terms(rig, a["ul"], a["ur"], a["theta"], lm, a["pan"])
         jx, jy = _jacobian_columns(rig, t, ct, st, wx, wy)
@@ -106,14 +116,16 @@ def single_landmark_jacobian(rig, ul, ur, theta, landmark_xy, *, pan=0.0):
     return J, valid
 
 
-def single_landmark_mean(rig, ul, ur, theta, landmark_xy, *, sigma_u2=0.0, sigma_theta2=0.0,
-                         pan=0.0, sigma_pan2=0.0):
+def single_landmark_mean(rig, ul, ur, theta, landmark_xy, *, sigma_u2=None, sigma_theta2=0.0,
+                         pan=0.0, sigma_pan2=0.0, pixel_cov=None):
     """Eq. (2) only: ``(mean (..., 3), valid (...))`` without the covariance (for sampling).
 
     Takes (and validates, then ignores) the variances so that it shares the estimator's call.
     """
+    if sigma_u2 is None and pixel_cov is None:
+        sigma_u2 = 0.0
     a, lm, shape = _prepare(rig, ul, ur, theta, landmark_xy, sigma_u2, sigma_theta2, pan,
-                            sigma_pan2)
+                            sigma_pan2, pixel_cov)
     with np.errstate(divide="ignore", invalid="ignore"):
         t, _, _, _, _, x, y = _landmark_terms(rig, a["ul"], a["ur"], a["theta"], lm, a["pan"])
     mean = np.empty(shape + (3,))

@@ -14,31 +14,40 @@ the one from which landmark 2 appears counter-clockwise of landmark 1: the world
 (rotations keep cross products). The heading is the world bearing of landmark 1 minus its
 robot-frame bearing, ``theta = atan2(y_l1 - y, x_l1 - x) - atan2(Y1, X1)``. Inputs
 ``(u_l1, u_r1, u_l2, u_r2, phi)``, ``Sigma_i = diag(sigma_u2 I_4, sigma_pan2)`` (eq. 6, plus the
-pan), ``Sigma = J Sigma_i J^T`` (eq. 7) with the analytic Jacobian below.
+pan), ``Sigma = J Sigma_i J^T`` (eq. 7) with the analytic Jacobian below; with per-landmark
+correlated pixel covariances ``pixel_cov1``, ``pixel_cov2`` (``(u_l, u_r)`` of each landmark)
+``Sigma_i = blockdiag(P_1, P_2, sigma_pan2)`` (the two landmarks' errors independent).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .estimate import (NoiseSpec, PoseEstimate, batch_shape, check_rig, finite_array,
-                       invalid_to_nan, point_array, variance_array)
+                       invalid_to_nan, pixel_noise, point_array, variance_array)
 from .geometry import angle_residual
 from .triangulation import triangulate_planar
 
 
-def _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan, sigma_pan2):
-    """Validate once, vectorised; returns the float arrays and the batch shape."""
+def _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan, sigma_pan2,
+             pixel_cov1=None, pixel_cov2=None):
+    """Validate once, vectorised; returns the float arrays and the batch shape. ``a["pix"]``
+    is ``((var_l, cov_lr, var_r) of landmark 1, the same of landmark 2)``."""
     check_rig(rig)
     a = dict(ul1=finite_array("ul1", ul1), ur1=finite_array("ur1", ur1),
              ul2=finite_array("ul2", ul2), ur2=finite_array("ur2", ur2),
-             pan=finite_array("pan", pan), sigma_u2=variance_array("sigma_u2", sigma_u2),
-             sigma_pan2=variance_array("sigma_pan2", sigma_pan2))
+             pan=finite_array("pan", pan), sigma_pan2=variance_array("sigma_pan2", sigma_pan2))
+    if (pixel_cov1 is None) != (pixel_cov2 is None):
+        raise ValueError("give both pixel_cov1 and pixel_cov2 (one per landmark), or neither")
+    pix = (pixel_noise("pixel_cov1", sigma_u2, pixel_cov1),
+           pixel_noise("pixel_cov2", sigma_u2, pixel_cov2))
     l1 = point_array("landmark1_xy", landmark1_xy)
     l2 = point_array("landmark2_xy", landmark2_xy)
-    shape = batch_shape(landmark1_xy=l1[..., 0], landmark2_xy=l2[..., 0], **a)
+    shape = batch_shape(landmark1_xy=l1[..., 0], landmark2_xy=l2[..., 0], pixel_noise1=pix[0][0],
+                        pixel_noise2=pix[1][0], **a)
     if (np.hypot(*np.moveaxis(l2 - l1, -1, 0)) == 0).any():
         raise ValueError("landmark1_xy and landmark2_xy coincide: two distinct landmarks "
                          "are needed")
+    a["pix"] = pix
     return a, l1, l2, shape
 
 
@@ -86,27 +95,38 @@ def _circle_terms(rig, a, l1, l2, with_jacobian):
     return x, y, theta, valid, J
 
 
-def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2, pan=0.0,
-                      sigma_pan2=0.0) -> PoseEstimate:
+def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2=None,
+                      pan=0.0, sigma_pan2=0.0, pixel_cov1=None, pixel_cov2=None) -> PoseEstimate:
     """Pose ``[x, y, theta]`` from two landmarks (no heading needed), with its 3x3 covariance.
 
     Args:
         rig: StereoRig.
         ul1, ur1, ul2, ur2: u of landmarks 1 and 2 in the left / right image (pixels), ``(...)``.
         landmark1_xy, landmark2_xy: world positions ``(..., 2)`` (m); they must differ.
-        sigma_u2: variance of each pixel coordinate (px^2).
+        sigma_u2: variance of each pixel coordinate (px^2), independent.
         pan: head pan angle (rad); sigma_pan2 its variance (rad^2).
+        pixel_cov1, pixel_cov2: instead of ``sigma_u2``, the covariance ``(..., 2, 2)`` of
+            ``(u_l, u_r)`` of landmark 1 and of landmark 2 (px^2), e.g. per detection from
+            :class:`localization.vision.PixelNoiseModel`. First-order only:
+            :mod:`localization.propagation` perturbs ``sigma_u2``.
 
     Returns a PoseEstimate (``mean (..., 3)``, first-order ``cov (..., 3, 3)``, ``valid (...)``);
     invalid with NaN where a disparity is at or below ``rig.min_disparity`` or the range
     circles do not meet.
     """
     a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
-                                sigma_pan2)
+                                sigma_pan2, pixel_cov1, pixel_cov2)
     with np.errstate(divide="ignore", invalid="ignore"):
         x, y, theta, valid, J = _circle_terms(rig, a, l1, l2, with_jacobian=True)
-        var = np.stack(np.broadcast_arrays(*([a["sigma_u2"]] * 4), a["sigma_pan2"]), axis=-1)
+        (p1l, p1c, p1r), (p2l, p2c, p2r) = a["pix"]
+        var = np.stack(np.broadcast_arrays(p1l, p1r, p2l, p2r, a["sigma_pan2"]), axis=-1)
         cov = (J * var[..., None, :]) @ np.swapaxes(J, -1, -2)
+        # The (u_l, u_r) cross terms of each landmark: J_a c J_b^T + J_b c J_a^T.
+        for c, (i, j) in ((p1c, (0, 1)), (p2c, (2, 3))):
+            if np.any(c != 0):
+                ji, jj = J[..., :, i], J[..., :, j]
+                cross = ji[..., :, None] * jj[..., None, :]
+                cov = cov + np.asarray(c)[..., None, None] * (cross + np.swapaxes(cross, -1, -2))
     # The variances may carry batch axes that the observations lack: broadcast to ``shape``.
     mean = np.broadcast_to(np.stack(np.broadcast_arrays(x, y, theta), axis=-1),
                            shape + (3,)).copy()
@@ -119,7 +139,8 @@ def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, si
 def two_landmark_jacobian(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, pan=0.0):
     """Eq. (7)'s Jacobian ``(..., 3, 5)`` of ``(x, y, theta)`` with respect to
     ``(u_l1, u_r1, u_l2, u_r2, phi)``, and ``valid (...)``; NaN where invalid."""
-    a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, 0.0, pan, 0.0)
+    a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, 0.0, pan, 0.0,
+                                None, None)
     with np.errstate(divide="ignore", invalid="ignore"):
         _, _, _, valid, J = _circle_terms(rig, a, l1, l2, with_jacobian=True)
     J = np.broadcast_to(J, shape + (3, 5)).copy()
@@ -128,11 +149,13 @@ def two_landmark_jacobian(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *
     return J, valid
 
 
-def two_landmark_mean(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2=0.0,
-                      pan=0.0, sigma_pan2=0.0):
+def two_landmark_mean(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2=None,
+                      pan=0.0, sigma_pan2=0.0, pixel_cov1=None, pixel_cov2=None):
     """Eq. (5) only: ``(mean (..., 3), valid (...))`` without the covariance (for sampling)."""
+    if sigma_u2 is None and pixel_cov1 is None and pixel_cov2 is None:
+        sigma_u2 = 0.0
     a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
-                                sigma_pan2)
+                                sigma_pan2, pixel_cov1, pixel_cov2)
     with np.errstate(divide="ignore", invalid="ignore"):
         x, y, theta, valid, _ = _circle_terms(rig, a, l1, l2, with_jacobian=False)
     mean = np.stack(np.broadcast_arrays(x, y, theta), axis=-1)

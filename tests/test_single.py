@@ -146,3 +146,92 @@ def test_malformed_calls_raise_naming_the_argument(kw, name):
     args.update(kw)
     with pytest.raises(ValueError, match=name):
         single_landmark_pose(**args)
+
+
+# --------------------------------------------------------------------------- correlated pixel noise
+def random_pixel_covs(rng, n):
+    """``(n, 2, 2)`` covariances of (u_l, u_r) with correlations in (-0.9, 0.9)."""
+    sl, sr = rng.uniform(0.05, 0.4, (2, n))
+    rho = rng.uniform(-0.9, 0.9, n)
+    return np.stack([np.stack([sl * sl, rho * sl * sr], -1),
+                     np.stack([rho * sl * sr, sr * sr], -1)], -2)
+
+
+def test_pixel_cov_is_j_p_jt_with_finite_difference_jacobians():
+    rng = np.random.default_rng(40)
+    rig = random_rig(rng)
+    pose, pan, world, uv = random_observations(rng, rig, 300)
+    P = random_pixel_covs(rng, 300)
+    st2 = 0.004
+    est = single_landmark_pose(rig, uv[:, 0], uv[:, 2], pose[:, 2], world[:, :2], pan=pan,
+                               sigma_theta2=st2, pixel_cov=P)
+    h = 1e-5
+    J = np.empty((300, 2, 3))
+    for k, (dl, dr, dt) in enumerate(((h, 0, 0), (0, h, 0), (0, 0, h))):
+        plus = single_landmark_mean(rig, uv[:, 0] + dl, uv[:, 2] + dr, pose[:, 2] + dt,
+                                    world[:, :2], pan=pan)[0]
+        minus = single_landmark_mean(rig, uv[:, 0] - dl, uv[:, 2] - dr, pose[:, 2] - dt,
+                                     world[:, :2], pan=pan)[0]
+        J[:, :, k] = (plus[:, :2] - minus[:, :2]) / (2 * h)
+    S = np.zeros((300, 3, 3))
+    S[:, :2, :2], S[:, 2, 2] = P, st2
+    want = J @ S @ np.swapaxes(J, 1, 2)
+    ok = est.valid
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(est.cov[ok, :2, :2], want[ok], rtol=1e-5,
+                               atol=1e-9 * np.abs(want[ok]).max())
+
+
+def test_pixel_cov_matches_monte_carlo():
+    """Correlated Gaussian (u_l, u_r) noise through eq. (2): the sample covariance of the
+    position against the first-order prediction (small noise, near range: linear regime)."""
+    rng = np.random.default_rng(41)
+    lm = np.array([1.1, 0.5])
+    theta, ul, ur = 0.3, 180.0, 165.0  # disparity 15 px: about 0.6 m
+    P = np.array([[0.04, 0.03], [0.03, 0.05]])
+    est = single_landmark_pose(RIG, ul, ur, theta, lm, sigma_theta2=0.0, pixel_cov=P)
+    e = rng.multivariate_normal([ul, ur], P, 40000)
+    m, ok = single_landmark_mean(RIG, e[:, 0], e[:, 1], theta, lm)
+    assert ok.all()
+    sample = np.cov(m[:, :2].T)
+    np.testing.assert_allclose(sample, est.cov[:2, :2], rtol=0.05)
+    # Ignoring the correlation would be measurably wrong here.
+    diag = single_landmark_pose(RIG, ul, ur, theta, lm, sigma_theta2=0.0,
+                                pixel_cov=np.diag(np.diag(P)))
+    assert abs(diag.cov[0, 0] / sample[0, 0] - 1) > 0.2 or abs(diag.cov[1, 1] / sample[1, 1] - 1) > 0.2
+
+
+def test_pixel_cov_diagonal_equals_sigma_u2_and_broadcasts():
+    rng = np.random.default_rng(42)
+    pose, pan, world, uv = random_observations(rng, RIG, 50)
+    a = single_landmark_pose(RIG, uv[:, 0], uv[:, 2], pose[:, 2], world[:, :2], pan=pan, **KW)
+    b = single_landmark_pose(RIG, uv[:, 0], uv[:, 2], pose[:, 2], world[:, :2], pan=pan,
+                             sigma_theta2=KW["sigma_theta2"], pixel_cov=0.9 * np.eye(2))
+    np.testing.assert_allclose(b.cov, a.cov, rtol=1e-12, equal_nan=True)
+    P = random_pixel_covs(rng, 50)
+    c = single_landmark_pose(RIG, uv[:, 0], uv[:, 2], pose[:, 2], world[:, :2], pan=pan,
+                             sigma_theta2=0.0, pixel_cov=P)
+    one = single_landmark_pose(RIG, uv[7, 0], uv[7, 2], pose[7, 2], world[7, :2], pan=pan[7],
+                               sigma_theta2=0.0, pixel_cov=P[7])
+    assert c.cov.shape == (50, 3, 3) and one.cov.shape == (3, 3)
+    np.testing.assert_allclose(c.cov[7], one.cov, rtol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(sigma_u2=0.9, pixel_cov=np.eye(2)), "exactly one"),
+    (dict(), "exactly one"),
+    (dict(pixel_cov=np.eye(3)), r"\(\.\.\., 2, 2\)"),
+    (dict(pixel_cov=[[1.0, 0.5], [0.2, 1.0]]), "symmetric"),
+    (dict(pixel_cov=[[1.0, 2.0], [2.0, 1.0]]), "positive semi-definite"),
+    (dict(pixel_cov=[[np.nan, 0.0], [0.0, 1.0]]), "finite"),
+])
+def test_pixel_cov_malformed(kw, match):
+    with pytest.raises(ValueError, match=match):
+        single_landmark_pose(RIG, 170.0, 160.0, 0.0, [1.0, 0.0], sigma_theta2=0.01, **kw)
+
+
+def test_propagation_says_pixel_cov_is_first_order_only():
+    from localization import unscented
+    with pytest.raises(ValueError, match="first-order only"):
+        unscented(single_landmark_pose, RIG, 170.0, 160.0, 0.0, [1.0, 0.0], sigma_theta2=0.01,
+                  pixel_cov=np.eye(2))

@@ -216,3 +216,68 @@ def test_malformed_calls_raise_naming_the_argument(kw, name):
     args.update(kw)
     with pytest.raises(ValueError, match=name):
         two_landmark_pose(**args)
+
+
+# --------------------------------------------------------------------------- correlated pixel noise
+def _pixel_covs(rng, n):
+    sl, sr = rng.uniform(0.05, 0.4, (2, n))
+    rho = rng.uniform(-0.9, 0.9, n)
+    return np.stack([np.stack([sl * sl, rho * sl * sr], -1),
+                     np.stack([rho * sl * sr, sr * sr], -1)], -2)
+
+
+def test_pixel_covs_give_j_blockdiag_jt_with_finite_difference_jacobians():
+    rng = np.random.default_rng(35)
+    rig = random_rig(rng)
+    pose, pan, l1, l2, uv1, uv2 = two_landmark_scene(rng, rig, 300, min_angle=0.1)
+    n = len(pose)
+    P1, P2 = _pixel_covs(rng, n), _pixel_covs(rng, n)
+    est = two_landmark_pose(rig, uv1[:, 0], uv1[:, 2], uv2[:, 0], uv2[:, 2], l1[:, :2],
+                            l2[:, :2], pan=pan, sigma_pan2=1e-4, pixel_cov1=P1, pixel_cov2=P2)
+    x0 = np.c_[uv1[:, 0], uv1[:, 2], uv2[:, 0], uv2[:, 2], pan]
+    h = 1e-5
+    fd = np.empty((n, 3, 5))
+    for k in range(5):
+        e = np.zeros(5)
+        e[k] = h
+        hi = two_landmark_mean(rig, *(x0 + e)[:, :4].T, l1[:, :2], l2[:, :2], pan=(x0 + e)[:, 4])[0]
+        lo = two_landmark_mean(rig, *(x0 - e)[:, :4].T, l1[:, :2], l2[:, :2], pan=(x0 - e)[:, 4])[0]
+        fd[:, :, k] = pose_residual(hi, lo) / (2 * h)
+    S = np.zeros((n, 5, 5))
+    S[:, :2, :2], S[:, 2:4, 2:4], S[:, 4, 4] = P1, P2, 1e-4
+    want = fd @ S @ fd.transpose(0, 2, 1)
+    ok = est.valid
+    assert ok.mean() > 0.9
+    scale = np.abs(want[ok]).max(axis=(1, 2), keepdims=True)
+    assert np.max(np.abs(est.cov[ok] - want[ok]) / scale) < 1e-5
+
+
+def test_pixel_covs_match_monte_carlo_and_diagonal_equals_sigma_u2():
+    rng = np.random.default_rng(36)
+    l1, l2 = np.array([1.15, 0.55]), np.array([1.15, -0.55])
+    u = np.array([230.0, 214.0, 90.0, 74.0])  # both landmarks near (disparity 16 px)
+    P1 = np.array([[0.04, 0.03], [0.03, 0.05]])
+    P2 = np.array([[0.05, -0.02], [-0.02, 0.03]])
+    est = two_landmark_pose(RIG, *u, l1, l2, pixel_cov1=P1, pixel_cov2=P2)
+    assert est.valid
+    S = np.zeros((4, 4))
+    S[:2, :2], S[2:, 2:] = P1, P2
+    e = rng.multivariate_normal(u, S, 40000)
+    m, ok = two_landmark_mean(RIG, *e.T, l1, l2)
+    assert ok.all()
+    r = pose_residual(m, est.mean)
+    np.testing.assert_allclose(np.cov(r.T), est.cov, rtol=0.06, atol=1e-3 * est.cov.max())
+    a = two_landmark_pose(RIG, *u, l1, l2, sigma_u2=0.3)
+    b = two_landmark_pose(RIG, *u, l1, l2, pixel_cov1=0.3 * np.eye(2), pixel_cov2=0.3 * np.eye(2))
+    np.testing.assert_allclose(b.cov, a.cov, rtol=1e-12)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(pixel_cov1=np.eye(2)), "both pixel_cov1 and pixel_cov2"),
+    (dict(sigma_u2=0.9, pixel_cov1=np.eye(2), pixel_cov2=np.eye(2)), "exactly one"),
+    (dict(), "exactly one"),
+    (dict(pixel_cov1=np.eye(2), pixel_cov2=[[1.0, 0.0], [0.5, 1.0]]), "pixel_cov2.*symmetric"),
+])
+def test_pixel_covs_malformed(kw, match):
+    with pytest.raises(ValueError, match=match):
+        two_landmark_pose(RIG, 230.0, 214.0, 90.0, 74.0, [1.15, 0.55], [1.15, -0.55], **kw)
