@@ -57,8 +57,10 @@ from typing import Mapping, NamedTuple, Sequence
 import cv2
 import numpy as np
 
+from .pixelnoise import PixelNoiseModel
+
 __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "PhysicalGate",
-           "classify", "find_blobs", "segment", "sphere_centre", "detect_landmarks"]
+           "PixelNoiseModel", "blob_noise", "classify", "find_blobs", "segment", "sphere_centre", "detect_landmarks"]
 
 _COARSE_STEP = 2
 # A coarse sample's 3x3 full-resolution neighbourhood (row, column offsets, flattened) and
@@ -325,7 +327,15 @@ class Blob(NamedTuple):
 
 
 class Detection(NamedTuple):
-    """A landmark found in both images: sub-pixel centroids (pixels) and blob areas."""
+    """A landmark found in both images: sub-pixel centroids (pixels) and blob areas.
+
+    ``noise_left``, ``noise_right``: the image noise measured inside each blob (8-bit DN,
+    :func:`blob_noise`; NaN where the blob has no interior, None where no noise model that
+    uses it was given; None, not NaN, keeps detections comparable with ``==``). ``core_left``, ``core_right``: the blobs' ``core_fraction``. ``cov``: ``(4, 4)`` predicted
+    covariance (px^2) of ``(u_l, v_l, u_r, v_r)`` from the ``noise_model`` given to
+    :func:`detect_landmarks` (:class:`PixelNoiseModel`), None without one. The first four
+    fields unpack as ``ul, vl, ur, vr = det[:4]``.
+    """
 
     ul: float
     vl: float
@@ -333,6 +343,11 @@ class Detection(NamedTuple):
     vr: float
     area_left: int
     area_right: int
+    noise_left: float | None = None
+    noise_right: float | None = None
+    core_left: float | None = None
+    core_right: float | None = None
+    cov: np.ndarray | None = None
 
     @property
     def disparity(self) -> float:
@@ -668,6 +683,23 @@ def segment(image: np.ndarray, palette: Palette, **gate) -> dict[str, np.ndarray
     return out
 
 
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+
+
+def blob_noise(image: np.ndarray, blob: Blob) -> float:
+    """Image noise inside a blob (8-bit DN): the RMS difference of horizontally adjacent
+    pixels of its interior (the mask eroded by one pixel, away from the blob's edge), of
+    the channel mean, over sqrt(2). Smooth shading adds little; NaN without an interior."""
+    x, y, w, h = blob.bbox
+    inner = cv2.erode(blob.mask.astype(np.uint8), _CROSS).astype(bool)
+    pair = inner[:, 1:] & inner[:, :-1]
+    if not pair.any():
+        return math.nan
+    g = image[y:y + h, x:x + w].astype(np.int16).sum(axis=2)
+    diff = (g[:, 1:] - g[:, :-1])[pair] / 3.0
+    return float(math.sqrt(float(np.mean(diff * diff)) / 2.0))
+
+
 def _centroids(blobs, rig):
     """``{name: [(u, v), ...]}`` parallel to ``blobs``: the blob centroids, undistorted to
     the ideal pinhole image when ``rig`` has lens distortion (``rig.dist_coeffs``)."""
@@ -689,6 +721,7 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                      max_dv: float = 1.5, min_area_ratio: float = 0.6, rig=None,
                      shapes: Mapping[str, LandmarkShape] | None = None,
                      physical: PhysicalGate = PhysicalGate(),
+                     noise_model: PixelNoiseModel | None = None,
                      return_blobs: bool = False, **gate):
     """Detect the palette's landmarks in a rectified stereo pair.
 
@@ -710,6 +743,9 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
             landmarks, for the radius and height gates (e.g. from the scene config:
             ``sim.vision_presets.landmark_shapes``); ignored without ``rig``.
         physical: the gates' tolerances.
+        noise_model: a :class:`PixelNoiseModel` (e.g. the camera preset's,
+            ``sim.vision_presets.default_pixel_noise_model``): each detection's ``cov``
+            is its prediction; None leaves ``cov`` None.
         return_blobs: also return the chosen ``{name: (Blob_left, Blob_right)}``.
         **gate: shape-gate options of :func:`find_blobs`.
 
@@ -729,6 +765,9 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     shapes = _check_shapes(shapes, palette)
     if not isinstance(physical, PhysicalGate):
         raise ValueError(f"physical must be a PhysicalGate, got {type(physical).__name__}")
+    if noise_model is not None and not isinstance(noise_model, PixelNoiseModel):
+        raise ValueError(f"noise_model must be a PixelNoiseModel, got "
+                         f"{type(noise_model).__name__}")
     gated = rig is not None and all(hasattr(rig, a) for a in
                                     ("baseline", "min_disparity", "cam_height", "height"))
     bl = find_blobs(left, palette, **gate)
@@ -751,6 +790,13 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
             if rig is not None:
                 ul, vl = sphere_centre(ul, vl, a.moments, rig.f, rig.ou, rig.ov)
                 ur, vr = sphere_centre(ur, vr, b.moments, rig.f, rig.ou, rig.ov)
-            dets[name] = Detection(float(ul), float(vl), float(ur), float(vr), a.area, b.area)
+            det = Detection(float(ul), float(vl), float(ur), float(vr), a.area, b.area,
+                            core_left=a.core_fraction, core_right=b.core_fraction)
+            if noise_model is not None:
+                if noise_model.uses_noise_level:  # measured only where it is used (cost)
+                    det = det._replace(noise_left=blob_noise(left, a),
+                                       noise_right=blob_noise(right, b))
+                det = det._replace(cov=noise_model.predict(det))
+            dets[name] = det
             chosen[name] = (a, b)
     return (dets, chosen) if return_blobs else dets

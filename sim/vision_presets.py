@@ -6,9 +6,16 @@ plain arguments of :func:`localization.vision.detect_landmarks`.
 """
 from __future__ import annotations
 
-from localization.vision import LandmarkShape
+from pathlib import Path
 
-__all__ = ["landmark_shapes"]
+import numpy as np
+
+from localization.vision import LandmarkShape, PixelNoiseModel
+
+from ._assets import assets_dir
+
+__all__ = ["landmark_shapes", "default_pixel_noise_model", "pixel_noise_path",
+           "collect_pixel_errors"]
 
 
 def landmark_shapes(config) -> dict[str, LandmarkShape]:
@@ -16,3 +23,57 @@ def landmark_shapes(config) -> dict[str, LandmarkShape]:
     landmarks (for ``detect_landmarks(..., shapes=)``)."""
     return {lm.name: LandmarkShape(float(lm.radius), float(lm.position[2]))
             for lm in config.landmarks}
+
+
+def pixel_noise_path(preset: str) -> Path:
+    """The shipped model file of a camera preset (``assets/pixel_noise/<preset>.json``)."""
+    return assets_dir() / "pixel_noise" / f"{preset}.json"
+
+
+def default_pixel_noise_model(preset) -> PixelNoiseModel:
+    """The pixel-noise model fitted for a camera preset (a name in ``sim.camera.PRESETS`` or
+    a :class:`~sim.camera.CameraModel` of that name), for ``detect_landmarks(noise_model=)``."""
+    name = getattr(preset, "name", preset)
+    if not isinstance(name, str):
+        raise ValueError(f"preset must be a camera preset name or CameraModel, got {preset!r}")
+    path = pixel_noise_path(name)
+    if not path.is_file():
+        have = sorted(p.stem for p in path.parent.glob("*.json"))
+        raise ValueError(f"no pixel noise model shipped for camera {name!r} (have {have}); "
+                         "fit one with scripts/fit_pixel_noise.py")
+    return PixelNoiseModel.load(path)
+
+
+def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Generator, *,
+                         progress=None):
+    """Render ``n_views`` random views (:func:`sim.views.random_pose`) ``n_seeds`` times each
+    with independent camera noise, detect with every gate on, and pair each detection with
+    the exact projection of its landmark.
+
+    Returns:
+        ``(detections, true_pixels (n, 4), view_ids (n,))`` for :meth:`PixelNoiseModel.fit`
+        (one view id per landmark and view). ``progress(i)`` is called after each view.
+    """
+    from localization.vision import detect_landmarks
+
+    from .views import random_pose
+
+    shapes = landmark_shapes(scene.config)
+    probe = PixelNoiseModel(noise=[[0, 1, 0]] * 4, systematic=[[0, 0]] * 4)  # measures noise
+    dets, truth, ids = [], [], []
+    names = list(scene.landmarks)
+    for i in range(n_views):
+        pose, pan = random_pose(scene, rng)
+        tp = scene.true_pixels(pose, pan)
+        for _ in range(n_seeds):
+            left, right = scene.render_stereo(pose, pan, rng=rng)
+            found = detect_landmarks(left, right, scene.palette, rig=scene.rig, shapes=shapes,
+                                     noise_model=probe)
+            for name, det in found.items():
+                if np.all(np.abs(np.array(det[:4]) - tp[name]) < 3):  # a true detection
+                    dets.append(det._replace(cov=None))
+                    truth.append(tp[name])
+                    ids.append(i * len(names) + names.index(name))
+        if progress is not None:
+            progress(i)
+    return dets, np.array(truth).reshape(-1, 4), np.array(ids, dtype=int)

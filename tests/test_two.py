@@ -4,6 +4,7 @@ mirror rejection, analytic Jacobian vs finite differences, invalid geometry and 
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
+from test_single import random_pixel_covs
 from test_triangulation import random_head_points, random_rig
 
 from localization import (PoseEstimate, StereoRig, angle_residual, pose_residual, robot_to_world,
@@ -219,19 +220,12 @@ def test_malformed_calls_raise_naming_the_argument(kw, name):
 
 
 # --------------------------------------------------------------------------- correlated pixel noise
-def _pixel_covs(rng, n):
-    sl, sr = rng.uniform(0.05, 0.4, (2, n))
-    rho = rng.uniform(-0.9, 0.9, n)
-    return np.stack([np.stack([sl * sl, rho * sl * sr], -1),
-                     np.stack([rho * sl * sr, sr * sr], -1)], -2)
-
-
 def test_pixel_covs_give_j_blockdiag_jt_with_finite_difference_jacobians():
     rng = np.random.default_rng(35)
     rig = random_rig(rng)
     pose, pan, l1, l2, uv1, uv2 = two_landmark_scene(rng, rig, 300, min_angle=0.1)
     n = len(pose)
-    P1, P2 = _pixel_covs(rng, n), _pixel_covs(rng, n)
+    P1, P2 = random_pixel_covs(rng, n), random_pixel_covs(rng, n)
     est = two_landmark_pose(rig, uv1[:, 0], uv1[:, 2], uv2[:, 0], uv2[:, 2], l1[:, :2],
                             l2[:, :2], pan=pan, sigma_pan2=1e-4, pixel_cov1=P1, pixel_cov2=P2)
     x0 = np.c_[uv1[:, 0], uv1[:, 2], uv2[:, 0], uv2[:, 2], pan]

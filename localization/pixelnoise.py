@@ -1,0 +1,245 @@
+"""A per-detection model of the pixel error of a landmark detection (px^2), fitted against truth.
+
+A detection's error has two parts, both measured on rendered views (``scripts/fit_pixel_noise.py``):
+
+* **noise** -- what changes from frame to frame of the same view (shot and read noise through
+  the segmentation): the variance of a blob centroid whose edge pixels flip at random is
+  ``~ q / r`` for a blob of radius ``r`` (edge pixels ``~ 2 pi r``, each moving the centroid by
+  ``~ r / area``), with ``q`` growing with the image noise ``sigma`` and with the share of
+  edge pixels whose colour lies near the class boundary, measured by ``1 - core`` (the
+  blob's pixels that are not strong members of the class, ``Blob.core_fraction``):
+  ``var_noise = (a + b sigma^2 + g (1 - core)) / r``. The two images have independent
+  noise: no correlation.
+* **systematic** -- what is fixed for a view but differs between views (blur mixing the sphere
+  with what lies behind it, Bayer and chroma phase, the sphere's tessellation, the centroid's
+  perspective and distortion residuals): ``var_sys = c + e / r^2``, with a correlation
+  ``rho`` between the left and the right image (both see the same scene). For an estimator
+  fed one frame of one view it is noise like any other, and on robot_qvga it dominates.
+
+:meth:`PixelNoiseModel.predict` gives the sum as a ``(4, 4)`` covariance over
+``(u_l, v_l, u_r, v_r)`` (the cross terms between u and v are not modelled: zeros);
+``predict(det, systematic=False)`` gives the frame-to-frame part alone.
+
+Features of a detection (duck-typed, any object with these attributes, e.g.
+:class:`localization.vision.Detection`): ``area_left``, ``area_right`` (pixels; ``r =
+sqrt(area / pi)``) and ``noise_left``, ``noise_right`` (the image noise measured inside the
+blob, 8-bit DN; None or NaN -> the model's ``typical_noise``), ``core_left``, ``core_right`` (None or NaN ->
+the model's ``typical_core``).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["PixelNoiseModel"]
+
+_COORDS = ("ul", "vl", "ur", "vr")
+_SIDE = (0, 0, 1, 1)  # which image each coordinate comes from
+_FORMAT = "pixel_noise_model/2"
+
+
+def _nonneg_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least squares ``A x ~ y`` with ``x >= 0`` for few columns (exhaustive active sets)."""
+    n = A.shape[1]
+    best, best_err = np.zeros(n), float(np.sum(y * y))
+    for mask in range(1, 1 << n):
+        cols = [j for j in range(n) if mask >> j & 1]
+        x, *_ = np.linalg.lstsq(A[:, cols], y, rcond=None)
+        if (x < 0).any():
+            continue
+        err = float(np.sum((A[:, cols] @ x - y) ** 2))
+        if err < best_err:
+            best_err, best = err, np.zeros(n)
+            best[cols] = x
+    return best
+
+
+def _features(det, typical_noise, typical_core):
+    """``(r (2,), sigma2 (2,), 1 - core (2,))`` of one detection, left and right image."""
+    try:
+        areas = (float(det.area_left), float(det.area_right))
+    except AttributeError:
+        raise ValueError("a detection needs area_left and area_right (e.g. a "
+                         f"localization.vision.Detection), got {type(det).__name__}") from None
+    if not all(a > 0 and math.isfinite(a) for a in areas):
+        raise ValueError(f"detection areas must be > 0, got {areas}")
+    noise = []
+    for attr in ("noise_left", "noise_right"):
+        s = getattr(det, attr, None)
+        s = math.nan if s is None else float(s)
+        noise.append(typical_noise if not math.isfinite(s) else s)
+    weak = []
+    for attr in ("core_left", "core_right"):
+        c = getattr(det, attr, None)
+        c = math.nan if c is None else float(c)
+        weak.append(1.0 - (typical_core if not math.isfinite(c) else c))
+    r = np.sqrt(np.array(areas) / math.pi)
+    return r, np.array(noise) ** 2, np.array(weak)
+
+
+@dataclass(frozen=True)
+class PixelNoiseModel:
+    """Per-detection pixel covariance (see the module docstring).
+
+    Attributes:
+        noise: ``(4, 3)`` ``(a, b, g)`` per coordinate ``(u_l, v_l, u_r, v_r)``:
+            ``var_noise = (a + b sigma^2 + g (1 - core)) / r`` (px^2; sigma in DN, r in px).
+        systematic: ``(4, 2)`` ``(c, e)``: ``var_sys = c + e / r^2``.
+        rho: ``(2,)`` correlation of the systematic errors between the images, for u and v.
+        typical_noise: sigma (DN) used where a detection does not carry one.
+        typical_core: core fraction used where a detection does not carry one.
+        camera: name of what it was fitted on (informational).
+    """
+
+    noise: tuple
+    systematic: tuple
+    rho: tuple = (0.0, 0.0)
+    typical_noise: float = 0.0
+    typical_core: float = 1.0
+    camera: str = ""
+
+    def __post_init__(self):
+        for name, cols in (("noise", 3), ("systematic", 2)):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (4, cols) or not np.all(np.isfinite(a)) or (a < 0).any():
+                raise ValueError(f"PixelNoiseModel.{name} must be (4, {cols}) finite numbers "
+                                 f">= 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(map(tuple, a.tolist())))
+        rho = np.asarray(self.rho, dtype=float)
+        if rho.shape != (2,) or not np.all(np.abs(rho) <= 1):
+            raise ValueError(f"PixelNoiseModel.rho must be 2 correlations in [-1, 1], got "
+                             f"{self.rho!r}")
+        object.__setattr__(self, "rho", tuple(rho.tolist()))
+        if not (math.isfinite(self.typical_noise) and self.typical_noise >= 0):
+            raise ValueError(f"PixelNoiseModel.typical_noise must be >= 0, got "
+                             f"{self.typical_noise!r}")
+        if not 0 <= self.typical_core <= 1:
+            raise ValueError(f"PixelNoiseModel.typical_core must be in [0, 1], got "
+                             f"{self.typical_core!r}")
+
+    @property
+    def uses_noise_level(self) -> bool:
+        """Whether predictions depend on the detection's measured image noise."""
+        return any(b > 0 for _, b, _ in self.noise)
+
+    # --- prediction ------------------------------------------------------------------------
+    def variances(self, det, *, systematic: bool = True) -> np.ndarray:
+        """``(4,)`` variances (px^2) of ``(u_l, v_l, u_r, v_r)`` for one detection."""
+        r, s2, weak = _features(det, self.typical_noise, self.typical_core)
+        a = np.asarray(self.noise)
+        side = np.array(_SIDE)
+        var = (a[:, 0] + a[:, 1] * s2[side] + a[:, 2] * weak[side]) / r[side]
+        if systematic:
+            c = np.asarray(self.systematic)
+            var = var + c[:, 0] + c[:, 1] / r[side] ** 2
+        return var
+
+    def predict(self, det, *, systematic: bool = True) -> np.ndarray:
+        """``(4, 4)`` covariance (px^2) over ``(u_l, v_l, u_r, v_r)`` for one detection;
+        ``systematic=False``: the frame-to-frame (noise) part alone."""
+        cov = np.diag(self.variances(det, systematic=systematic))
+        if systematic:
+            r = _features(det, self.typical_noise, self.typical_core)[0]
+            c = np.asarray(self.systematic)
+            for k, (i, j) in enumerate(((0, 2), (1, 3))):  # (u_l, u_r), (v_l, v_r)
+                si = math.sqrt(c[i, 0] + c[i, 1] / r[0] ** 2)
+                sj = math.sqrt(c[j, 0] + c[j, 1] / r[1] ** 2)
+                cov[i, j] = cov[j, i] = self.rho[k] * si * sj
+        return cov
+
+    # --- fitting ---------------------------------------------------------------------------
+    @classmethod
+    def fit(cls, detections: Sequence, true_pixels, *, view_ids=None,
+            camera: str = "") -> "PixelNoiseModel":
+        """Fit to detections and the exact projections of their landmarks.
+
+        Args:
+            detections: ``n`` detections (objects with ``ul, vl, ur, vr``, the areas and
+                the noise levels; e.g. :class:`localization.vision.Detection`).
+            true_pixels: ``(n, 4)`` true ``(u_l, v_l, u_r, v_r)`` (e.g. ``scene.true_pixels``).
+            view_ids: ``(n,)`` labels; detections with the same label are renders of the
+                same landmark in the same view under different noise draws. Their spread
+                fits the noise part and their mean error the systematic part. Without it,
+                each detection is its own view: the whole error goes to the systematic part.
+            camera: a name stored with the model.
+        """
+        dets = list(detections)
+        n = len(dets)
+        truth = np.asarray(true_pixels, dtype=float)
+        if n < 8 or truth.shape != (n, 4) or not np.all(np.isfinite(truth)):
+            raise ValueError(f"need at least 8 detections and true_pixels of shape ({n}, 4), "
+                             f"finite; got {n} and {truth.shape}")
+        err = np.array([[float(getattr(d, c)) for c in _COORDS] for d in dets]) - truth
+        ids = np.arange(n) if view_ids is None else np.asarray(view_ids)
+        if ids.shape != (n,):
+            raise ValueError(f"view_ids must have shape ({n},), got {ids.shape}")
+        raw = [_features(d, math.nan, math.nan) for d in dets]
+        sig = np.sqrt(np.array([f[1] for f in raw]))
+        typical = float(np.nanmedian(sig)) if np.isfinite(sig).any() else 0.0
+        weak = np.array([f[2] for f in raw])
+        typical_core = 1.0 - float(np.nanmedian(weak)) if np.isfinite(weak).any() else 1.0
+        r = np.array([f[0] for f in raw])
+        s2 = np.where(np.isfinite(sig), sig, typical) ** 2
+        weak = np.where(np.isfinite(weak), weak, 1.0 - typical_core)
+        _, inverse, counts = np.unique(ids, return_inverse=True, return_counts=True)
+        gmean = np.stack([np.bincount(inverse, err[:, k]) / counts for k in range(4)], axis=1)
+        resid = err - gmean[inverse]
+        m = counts[inverse]
+        rep = m > 1
+        noise, sysc = np.zeros((4, 3)), np.zeros((4, 2))
+        for k, side in enumerate(_SIDE):
+            rk, sk, wk = r[:, side], s2[:, side], weak[:, side]
+            if rep.any():  # unbiased within-view variance, one term per detection
+                y = resid[rep, k] ** 2 * (m[rep] / (m[rep] - 1.0))
+                A = np.stack([1.0 / rk[rep], sk[rep] / rk[rep], wk[rep] / rk[rep]], axis=1)
+                noise[k] = _nonneg_lstsq(A, y)
+            # Per view: the squared mean error, less the noise that survives averaging.
+            first = np.unique(inverse, return_index=True)[1]
+            vn = (noise[k, 0] + noise[k, 1] * sk[first] + noise[k, 2] * wk[first]) / rk[first]
+            y = gmean[:, k] ** 2 - vn / counts
+            A = np.stack([np.ones(len(first)), 1.0 / rk[first] ** 2], axis=1)
+            sysc[k] = _nonneg_lstsq(A, y)
+        rho = []
+        for i, j in ((0, 2), (1, 3)):
+            gi, gj = gmean[:, i], gmean[:, j]
+            den = math.sqrt(float(np.mean(gi * gi) * np.mean(gj * gj)))
+            rho.append(float(np.clip(np.mean(gi * gj) / den, -1, 1)) if den > 0 else 0.0)
+        return cls(noise=noise, systematic=sysc, rho=tuple(rho), typical_noise=typical,
+                   typical_core=typical_core, camera=camera)
+
+    # --- files -----------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"format": _FORMAT, "camera": self.camera, "coords": list(_COORDS),
+                "noise": [list(x) for x in self.noise],
+                "systematic": [list(x) for x in self.systematic], "rho": list(self.rho),
+                "typical_noise": self.typical_noise, "typical_core": self.typical_core}
+
+    @classmethod
+    def from_dict(cls, d) -> "PixelNoiseModel":
+        if not isinstance(d, dict) or d.get("format") != _FORMAT:
+            raise ValueError(f"not a pixel noise model (need format {_FORMAT!r})")
+        try:
+            return cls(noise=d["noise"], systematic=d["systematic"], rho=d["rho"],
+                       typical_noise=float(d["typical_noise"]),
+                       typical_core=float(d["typical_core"]), camera=str(d.get("camera", "")))
+        except KeyError as exc:
+            raise ValueError(f"pixel noise model: missing field {exc}") from None
+
+    def save(self, path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path) -> "PixelNoiseModel":
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"no pixel noise model at {path}") from None
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not JSON ({exc})") from None
+        return cls.from_dict(d)

@@ -1,0 +1,60 @@
+#!/usr/bin/env python
+"""Fit the per-detection pixel-noise model of camera presets on rendered views and write the
+JSON files that ship with the package (``assets/pixel_noise/<preset>.json``).
+
+Each random view is rendered ``--seeds`` times with independent camera noise: the spread of
+its detections fits the noise part, their mean error the systematic part
+(``localization.pixelnoise``).
+
+    python scripts/fit_pixel_noise.py --preset robot_qvga --preset low_light
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import sim  # noqa: F401  (chooses the GL backend before mujoco is imported)
+from localization.pixelnoise import PixelNoiseModel
+from sim.camera import PRESETS
+from sim.config import SceneConfig
+from sim.scene import SoccerScene
+from sim.vision_presets import collect_pixel_errors
+
+OUT = Path(__file__).resolve().parent.parent / "assets" / "pixel_noise"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", action="append", choices=sorted(PRESETS),
+                    help="camera preset to fit (repeatable; default: robot_qvga and low_light)")
+    ap.add_argument("--views", type=int, default=150, help="random views per preset")
+    ap.add_argument("--seeds", type=int, default=8, help="noise draws per view")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the views and the noise")
+    ap.add_argument("--out-dir", type=Path, default=OUT, help="where the JSON files go")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.views < 4 or args.seeds < 2:
+        ap.error("need --views >= 4 and --seeds >= 2")
+    from tqdm import tqdm
+
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    for preset in args.preset or ["robot_qvga", "low_light"]:
+        with SoccerScene(SceneConfig(camera=preset)) as scene, \
+                tqdm(total=args.views, desc=preset, file=sys.stderr, disable=args.quiet) as bar:
+            dets, truth, ids = collect_pixel_errors(
+                scene, args.views, args.seeds, np.random.default_rng(args.seed),
+                progress=lambda i: bar.update())
+        model = PixelNoiseModel.fit(dets, truth, view_ids=ids, camera=preset)
+        path = args.out_dir / f"{preset}.json"
+        model.save(path)
+        err2 = np.mean((np.array([d[:4] for d in dets]) - truth) ** 2, axis=0)
+        print(f"{preset}: {len(dets)} detections of {len(np.unique(ids))} views -> {path}; "
+              f"error second moment (u_l, v_l, u_r, v_r) {np.round(err2, 4).tolist()} px^2")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""localization.pixelnoise: the per-detection pixel covariance. Fitting against synthetic errors
+of a known distribution, files, and the shipped preset model against Monte Carlo renders of the
+same view under independent camera noise."""
+import math
+import numpy as np
+import pytest
+
+from localization.vision import Detection, PixelNoiseModel, detect_landmarks
+
+TRUE = PixelNoiseModel(noise=[[0.006, 2e-4, 0.02]] * 4, systematic=[[0.006, 0.2], [0.05, 0.0],
+                                                               [0.008, 0.1], [0.05, 0.0]],
+                       rho=(0.5, 0.0), typical_noise=5.0, typical_core=0.8)
+
+
+def synthetic(model, n_views, n_seeds, rng):
+    """Errors drawn from the distribution the model describes (its definition, written out):
+    per view a systematic (u_l, u_r) pair with correlation rho, per draw independent noise."""
+    dets, truth, ids = [], [], []
+    for i in range(n_views):
+        r = rng.uniform(2.5, 12.0, size=2)
+        area = np.round(math.pi * r * r).astype(int)
+        r = np.sqrt(area / math.pi)
+        sig = rng.uniform(2.0, 12.0, size=2)
+        core = rng.uniform(0.5, 1.0, size=2)
+        c = np.asarray(model.systematic)
+        sd = np.sqrt(c[:, 0] + c[:, 1] / r[[0, 0, 1, 1]] ** 2)
+        z = rng.standard_normal(4)
+        z[2] = model.rho[0] * z[0] + math.sqrt(1 - model.rho[0] ** 2) * z[2]
+        bias = sd * z
+        a = np.asarray(model.noise)
+        s4 = [0, 0, 1, 1]
+        nsd = np.sqrt((a[:, 0] + a[:, 1] * sig[s4] ** 2 + a[:, 2] * (1 - core[s4])) / r[s4])
+        t = rng.uniform(20, 200, size=4)
+        for _ in range(n_seeds):
+            e = bias + nsd * rng.standard_normal(4)
+            dets.append(Detection(*(t + e), int(area[0]), int(area[1]), float(sig[0]),
+                                  float(sig[1]), float(core[0]), float(core[1])))
+            truth.append(t)
+            ids.append(i)
+    return dets, np.array(truth), np.array(ids)
+
+
+def test_fit_recovers_a_known_model():
+    dets, truth, ids = synthetic(TRUE, 3000, 8, np.random.default_rng(0))
+    fit = PixelNoiseModel.fit(dets, truth, view_ids=ids)
+    assert fit.rho[0] == pytest.approx(0.5, abs=0.06)
+    for area, sig, core in ((40, 3.0, 0.6), (80, 8.0, 0.9), (400, 12.0, 0.7)):
+        d = Detection(0, 0, 0, 0, area, area, sig, sig, core, core)
+        want, got = TRUE.predict(d), fit.predict(d)
+        assert np.diag(got) == pytest.approx(np.diag(want), rel=0.12)
+        assert got[0, 2] == pytest.approx(want[0, 2], rel=0.2)
+        assert np.diag(fit.predict(d, systematic=False)) == pytest.approx(
+            np.diag(TRUE.predict(d, systematic=False)), rel=0.12)
+
+
+def test_prediction_is_a_covariance():
+    for area in (15, 60, 500):
+        cov = TRUE.predict(Detection(0, 0, 0, 0, area, int(area * 0.8), math.nan, 4.0))
+        assert cov.shape == (4, 4) and np.allclose(cov, cov.T)
+        assert np.linalg.eigvalsh(cov).min() > 0
+        assert cov[0, 1] == 0 and cov[0, 3] == 0  # u-v cross terms are not modelled
+    small, big = (TRUE.predict(Detection(0, 0, 0, 0, a, a, 5.0, 5.0))[0, 0] for a in (20, 300))
+    assert small > big  # smaller blobs, larger error
+
+
+def test_save_load_and_bad_input(tmp_path):
+    path = tmp_path / "m.json"
+    TRUE.save(path)
+    assert PixelNoiseModel.load(path) == TRUE
+    (tmp_path / "bad.json").write_text('{"format": "other"}')
+    with pytest.raises(ValueError, match="not a pixel noise model"):
+        PixelNoiseModel.load(tmp_path / "bad.json")
+    with pytest.raises(ValueError, match="no pixel noise model"):
+        PixelNoiseModel.load(tmp_path / "missing.json")
+    with pytest.raises(ValueError, match="noise"):
+        PixelNoiseModel(noise=[[-1, 0, 0]] * 4, systematic=[[0, 0]] * 4)
+    with pytest.raises(ValueError, match="rho"):
+        PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, rho=(2.0, 0.0))
+    with pytest.raises(ValueError, match="true_pixels"):
+        PixelNoiseModel.fit([Detection(0, 0, 0, 0, 9, 9, 1, 1)] * 10, np.zeros((9, 4)))
+    with pytest.raises(ValueError, match="area_left"):
+        TRUE.predict((1.0, 2.0, 3.0, 4.0))
+
+
+def test_shipped_models_load_for_the_presets():
+    from sim.camera import PRESETS
+    from sim.vision_presets import default_pixel_noise_model
+
+    for name in ("robot_qvga", "low_light"):
+        m = default_pixel_noise_model(name)
+        assert m.camera == name
+        assert default_pixel_noise_model(PRESETS[name]) == m
+    with pytest.raises(ValueError, match="no pixel noise model shipped"):
+        default_pixel_noise_model("no_such_camera")
+
+
+def test_predicted_noise_matches_monte_carlo_over_camera_noise(scene):
+    """Same views, independent camera-noise draws: the spread of the detections (their
+    Monte Carlo variance) against the model's frame-to-frame variance, pooled over views."""
+    from sim.views import random_pose
+    from sim.vision_presets import default_pixel_noise_model, landmark_shapes
+
+    model = default_pixel_noise_model(scene.config.camera)
+    shapes = landmark_shapes(scene.config)
+    rng = np.random.default_rng(77)
+    mc, pred = [], []
+    views = 0
+    while views < 24:  # the model is a mean over views: pool many (per view it scatters ~2x)
+        pose, pan = random_pose(scene, rng)
+        runs = {}
+        for _ in range(6):
+            left, right = scene.render_stereo(pose, pan, rng=rng)
+            for name, det in detect_landmarks(left, right, scene.palette, rig=scene.rig,
+                                              shapes=shapes, noise_model=model).items():
+                runs.setdefault(name, []).append(det)
+        for name, ds in runs.items():
+            if len(ds) < 6:
+                continue
+            u = np.array([[d.ul, d.ur] for d in ds])
+            mc.append(u.var(axis=0, ddof=1))
+            pred.append(np.mean([np.diag(model.predict(d, systematic=False))[[0, 2]]
+                                 for d in ds], axis=0))
+            assert isinstance(ds[0], Detection)
+            assert np.array_equal(ds[0].cov, model.predict(ds[0]))
+            views += 1
+    # u_l and u_r pooled (independent noise): ~240 degrees of freedom, ~9 % sampling error.
+    ratio = np.mean(mc) / np.mean(pred)
+    assert ratio == pytest.approx(1.0, abs=0.2), (ratio, np.mean(mc, axis=0), np.mean(pred, axis=0))
