@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-import sim  # noqa: F401  (chooses the GL backend before mujoco is imported)
-from localization.pixelnoise import PixelNoiseModel
-from sim.camera import PRESETS
-from sim.config import SceneConfig
-from sim.scene import SoccerScene
-from sim.vision_presets import collect_pixel_errors
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout too
+import sim  # noqa: F401,E402  (chooses the GL backend before mujoco is imported)
+from localization.pixelnoise import PixelNoiseModel  # noqa: E402
+from sim.camera import PRESETS  # noqa: E402
+from sim.config import SceneConfig  # noqa: E402
+from sim.scene import SoccerScene  # noqa: E402
+from sim.vision_presets import collect_pixel_errors  # noqa: E402
 
 OUT = Path(__file__).resolve().parent.parent / "assets" / "pixel_noise"
 
