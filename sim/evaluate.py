@@ -159,7 +159,7 @@ def make_views(scene, n: int = 500, seed: int = 0, spec: ViewSpec = ViewSpec()) 
         for j in range(counts[kind]):
             rng = np.random.default_rng(children[i])
             image_seed = int(rng.integers(2**63))
-            mkind = mix[(j // (nbins * spec.bearing_strata)) % len(mix)] \
+            mkind = mix[(j // nbins) % len(mix)] \
                 if kind in ("normal", "border") else "static"
             motion = _motion(mkind, spec, rng)
             pan = float(rng.uniform(-pan_lim, pan_lim))
@@ -440,6 +440,8 @@ class Scorecard:
                 "false_per_blank_frame": self.false_per_blank_frame(),
                 "nes": self.nes(), "gate_95": self.gate_coverage(),
                 "time_per_pair_ms_median": self.time_per_pair_ms(),
+                "time_per_pair_ms_mean": self.time_per_pair_ms("mean"),
+                "time_per_pair_ms_max": self.time_per_pair_ms("max"),
                 "cpu_per_pair_ms_median": float(np.median(self.cpu_s) * 1e3),
                 **{f"{m}_{k}": f(m) for m in ("single", "two") for k, f in (
                     ("pos_err_median_m", self.pose_error),
@@ -466,7 +468,9 @@ class Scorecard:
                  f"{f(o['false_per_noise_frame'])}, per blank frame "
                  f"{f(o['false_per_blank_frame'])}; NES {f(o['nes'])}, χ² 95 % gate "
                  f"{f(o['gate_95'])}; {f(o['time_per_pair_ms_median'], 1)} ms per pair "
-                 f"(CPU {f(o['cpu_per_pair_ms_median'], 1)} ms).", "",
+                 f"(median; CPU {f(o['cpu_per_pair_ms_median'], 1)} ms; mean "
+                 f"{f(o['time_per_pair_ms_mean'], 1)} ms, max {f(o['time_per_pair_ms_max'], 0)} ms).",
+                 "",
                  f"Downstream position error median / p90 / 95 % coverage: single "
                  f"{f(o['single_pos_err_median_m'], 3)} / {f(o['single_pos_err_p90_m'], 3)} m / "
                  f"{f(o['single_coverage_95'])}; two {f(o['two_pos_err_median_m'], 3)} / "
