@@ -533,14 +533,11 @@ def _clean(obj):
 
 # --------------------------------------------------------------------------- evaluation
 def builtin_detector(scene) -> Callable:
-    """:func:`localization.vision.detect_landmarks` with ``scene``'s palette and rig bound."""
-    from localization.vision import detect_landmarks
-    palette, rig = scene.palette, scene.rig
-
-    def detect(left, right):
-        return detect_landmarks(left, right, palette, rig=rig)
-    detect.__name__ = "builtin"
-    return detect
+    """The built-in detector as the rendered sensor runs it
+    (:func:`sim.vision_presets.scene_detector`: palette, rig, landmark shapes and the camera's
+    pixel-noise model bound), wrapped like anyone's."""
+    from .vision_presets import scene_detector
+    return scene_detector(scene)
 
 
 def make_scene(camera="robot_qvga", world="plain"):

@@ -6,7 +6,8 @@ In the spirit of dm_control's observables, the exact measurement and the noise a
 * :class:`RenderedStereoSensor`: MuJoCo renders the stereo pair through the scene's camera
   model (:meth:`sim.scene.SoccerScene.render_stereo`) and
   :func:`localization.vision.detect_landmarks` segments it (undistorted, sphere-centre
-  corrected pixels: ``rig=``). The camera model is the only noise.
+  corrected pixels, physical gates, and each detection's pixel covariance ``cov`` from the
+  camera's fitted noise model). The camera model is the only noise.
 * :class:`SyntheticStereoSensor`: the paper's own simulation. Exact projection
   (:meth:`localization.StereoRig.project_world`), the one visibility rule
   (:func:`localization.visibility.visible`), then a pixel-noise corruptor
@@ -258,17 +259,22 @@ class RenderedStereoSensor:
 
     def __init__(self, scene):
         self.scene = scene if isinstance(scene, LazyScene) else _Given(scene)
+        self._detect = None  # made with the scene: it needs the scene's camera and landmarks
+
+    def __getstate__(self):
+        return {"scene": self.scene, "_detect": None}
 
     def measure(self, pose, pan, rng: np.random.Generator | None = None,
                 motion=None) -> SensorReading:
         """Render at ``pose (3,)``/``pan`` (mid-exposure, moving by ``motion``) with the
-        camera noise drawn from ``rng``, and segment."""
-        from localization.vision import detect_landmarks  # lazy: OpenCV
-
+        camera noise drawn from ``rng``, and segment with the scene's detector
+        (:func:`sim.vision_presets.scene_detector`: physical gates, per-detection ``cov``)."""
         scene = self.scene.get()
+        if self._detect is None:
+            from .vision_presets import scene_detector  # lazy: OpenCV
+            self._detect = scene_detector(scene)
         left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion))
-        return SensorReading(detect_landmarks(left, right, scene.palette, rig=scene.rig),
-                             left, right)
+        return SensorReading(self._detect(left, right), left, right)
 
     def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None):
         """Batched observation (a render per step): ``(true (n, L, 4), measured (n, L, 4))``,

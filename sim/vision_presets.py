@@ -15,7 +15,7 @@ from localization.vision import LandmarkShape, PixelNoiseModel
 from ._assets import assets_dir
 
 __all__ = ["landmark_shapes", "default_pixel_noise_model", "pixel_noise_path",
-           "collect_pixel_errors"]
+           "collect_pixel_errors", "scene_detector"]
 
 
 def landmark_shapes(config) -> dict[str, LandmarkShape]:
@@ -77,3 +77,26 @@ def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Gener
         if progress is not None:
             progress(i)
     return dets, np.array(truth).reshape(-1, 4), np.array(ids, dtype=int)
+
+
+def scene_detector(scene):
+    """``detect(left, right) -> {name: Detection}``: :func:`localization.vision.detect_landmarks`
+    with everything the scene knows bound: its palette, its rig (undistorted pixels, the
+    physical gates), the landmark shapes, and the pixel-noise model shipped for its camera
+    preset (``Detection.cov``; None for a camera without one, e.g. a custom model). The one
+    detector the rendered sensor, the experiment and the scorecard's built-in entry use."""
+    from localization.vision import detect_landmarks
+
+    palette, rig = scene.palette, scene.rig
+    shapes = landmark_shapes(scene.config)
+    try:
+        model = default_pixel_noise_model(scene.config.camera)
+    except ValueError:  # no model shipped for this camera: no per-detection covariance
+        model = None
+
+    def detect(left, right):
+        return detect_landmarks(left, right, palette, rig=rig, shapes=shapes, noise_model=model)
+
+    detect.__name__ = "builtin"
+    detect.noise_model = model
+    return detect
