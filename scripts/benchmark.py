@@ -29,7 +29,7 @@ from localization.vision import detect_landmarks
 from sim.scene import SoccerScene
 
 GOALS = {"env_over_render": (">=", 0.8), "batch_estimates_per_s": (">=", 1e6),
-         "batch_over_loop": (">=", 100.0)}
+         "batch_over_loop": (">=", 100.0), "sweep_speedup": (">=", 1.6)}
 
 
 def rate(fn, n, repeats):
@@ -232,9 +232,39 @@ def bench_reproduce():
         return time.perf_counter() - t
 
 
+def bench_sweep(trials_scale=1.0, seed=0):
+    """A sweep of 4 cells (four baselines, each the paper's synthetic run with propagation,
+    as ``reproduce_paper.py --modes synthetic`` does it) on a fresh local Ray instance with
+    2 CPUs, its start-up included, against the same 4 jobs one after the other in this
+    process. Needs Ray (the ``sweep`` extra); without it the speedup is None."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return {"sweep_speedup": None,
+                "sweep_note": 'ray not installed (pip install -e ".[sweep]")'}
+    import tempfile
+
+    from sim.experiment import ExperimentConfig
+    from sim.sweep import make_jobs, run_job, run_sweep
+
+    grid = {"baseline": [0.03, 0.045, 0.06, 0.09]}
+    base = ExperimentConfig(trials_scale=trials_scale, modes=("synthetic",))
+    t = time.perf_counter()
+    for job in make_jobs(grid, [seed], base, propagation=True):
+        run_job(job.config, propagation=True)
+    serial = time.perf_counter() - t
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        run_sweep(grid, out, seeds=[seed], base=base, propagation=True, num_cpus=2,
+                  progress=False, figures=False)
+        swept = time.perf_counter() - t
+    return {"sweep_serial_s": serial, "sweep_ray_s": swept, "sweep_speedup": serial / swept}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="fewer repeats, skip the reproduction (< 1 min)")
+    ap.add_argument("--quick", action="store_true",
+                    help="fewer repeats, skip the reproduction and the sweep (< 1 min)")
     ap.add_argument("--json", metavar="FILE", help="write the results to FILE as JSON")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -244,7 +274,7 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     res = {}
     stages = ["render, env, detect", "env (synthetic)", "batch estimation",
-              "vector env", "memory"] + ([] if q else ["reproduction"])
+              "vector env", "memory"] + ([] if q else ["reproduction", "sweep"])
     from tqdm import tqdm
     bar = tqdm(stages, desc="benchmark", file=sys.stderr)
     with SoccerScene() as scene:
@@ -263,13 +293,15 @@ def main(argv=None):
                 res["rss_steps"] = 1000 if q else 5000
             elif stage == "reproduction":
                 res["reproduce_s"] = bench_reproduce()
+            elif stage == "sweep":
+                res.update(bench_sweep(seed=args.seed))
     res["machine"] = (f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
                       f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}, mujoco {mujoco.__version__}")
     width = max(map(len, res))
     for k, v in res.items():
         goal = GOALS.get(k)
         mark = ""
-        if goal:
+        if goal and v is not None:
             mark = "  goal " + " ".join(map(str, (goal[0], f"{goal[1]:g}")))
             mark += "  OK" if v >= goal[1] else "  MISSED"
         val = f"{v:,.3f}" if isinstance(v, float) else str(v)
