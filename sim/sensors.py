@@ -196,14 +196,22 @@ class SyntheticStereoSensor:
         uv = self.rig.project_world(poses[..., None, :], self.positions, pans[..., None])
         return uv, visible(self.rig, uv, self.border_margin_px)
 
-    def observe(self, poses, pans, rng: np.random.Generator, motions=None):
+    def observe(self, poses, pans, rng: np.random.Generator, motions=None, *,
+                return_cov: bool = False):
         """Batched observation: ``(true (n, L, 4), measured (n, L, 4))``, measured NaN where
         unseen. Draws the noise of every landmark, seen or not, so the random stream does not
-        depend on what is in view. ``motions`` is ignored (no exposure)."""
+        depend on what is in view. ``motions`` is ignored (no exposure). ``return_cov``: also
+        the ``(n, L, 4, 4)`` pixel covariance the corruptor stands for (``sigma_u2 I`` for
+        :class:`GaussianPixelNoise`, NaN for another corruptor or where unseen)."""
         poses, pans = _poses_pans(poses, pans)
         true, seen = self.exact(poses, pans)
         noisy = self.noise(true, rng)
-        return true, np.where(seen[..., None], noisy, np.nan)
+        measured = np.where(seen[..., None], noisy, np.nan)
+        if not return_cov:
+            return true, measured
+        s2 = getattr(self.noise, "sigma_u2", np.nan)
+        cov = np.where(seen[..., None, None], s2 * np.eye(4), np.nan)
+        return true, measured, cov
 
     def measure(self, pose, pan, rng: np.random.Generator, motion=None) -> SensorReading:
         """Noisy detections of the visible landmarks at one ``pose (3,)`` and ``pan``."""
@@ -276,15 +284,18 @@ class RenderedStereoSensor:
         left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion))
         return SensorReading(self._detect(left, right), left, right)
 
-    def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None):
+    def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None, *,
+                return_cov: bool = False):
         """Batched observation (a render per step): ``(true (n, L, 4), measured (n, L, 4))``,
-        measured NaN where not detected; ``motions (n, 4)`` or None."""
+        measured NaN where not detected; ``motions (n, 4)`` or None. ``return_cov``: also
+        each detection's ``Detection.cov`` ``(n, L, 4, 4)`` (NaN where none)."""
         poses, pans = _poses_pans(poses, pans)
         scene = self.scene.get()
         names = scene.landmark_names
         n = len(poses)
         true = np.empty((n, len(names), 4))
         measured = np.full((n, len(names), 4), np.nan)
+        cov = np.full((n, len(names), 4, 4), np.nan)
         for k in range(n):
             dets = self.measure(poses[k], float(pans[k]), rng,
                                 None if motions is None else motions[k]).detections
@@ -294,7 +305,9 @@ class RenderedStereoSensor:
                 d = dets.get(name)
                 if d is not None:
                     measured[k, i] = (d.ul, d.vl, d.ur, d.vr)
-        return true, measured
+                    if getattr(d, "cov", None) is not None:
+                        cov[k, i] = d.cov
+        return (true, measured, cov) if return_cov else (true, measured)
 
 
 class _Given:

@@ -61,13 +61,17 @@ def choose_landmarks(pixels, k):
     return idx, ok
 
 
-def estimator_call(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float,
+def estimator_call(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float | None,
                    sigma_theta2: float):
     """The estimator call for every step where ``method`` has the landmarks it needs.
 
+    ``sigma_u2=None``: each detection's own ``(u_l, u_r)`` covariance (``obs.pixel_cov``, the
+    vision's noise model) instead of one constant; first-order only.
+
     Returns ``(rows (m,), used (n, 2), estimator, args, kwargs)``: calling
-    ``estimator(*args, **kwargs)`` gives the estimates of steps ``rows``; the same call
-    works with ``localization.propagation.unscented`` / ``monte_carlo``.
+    ``estimator(*args, **kwargs)`` gives the estimates of steps ``rows``; with a constant
+    ``sigma_u2`` the same call works with ``localization.propagation.unscented`` /
+    ``monte_carlo``.
     """
     import localization
 
@@ -79,18 +83,24 @@ def estimator_call(obs: Observations, method: str, rig, landmarks, *, sigma_u2: 
     lm = np.asarray(landmarks)[idx[ok]][..., :2]       # (m, k, 2)
     used = np.full((n, 2), -1)
     used[ok, :k] = idx[ok]
+    if sigma_u2 is None:
+        cov = obs.pixel_cov[rows[:, None], idx[ok]]     # (m, k, 2, 2)
+        noise = ({"pixel_cov": cov[:, 0]} if method == "single"
+                 else {"pixel_cov1": cov[:, 0], "pixel_cov2": cov[:, 1]})
+    else:
+        noise = {"sigma_u2": sigma_u2}
     if method == "single":
         fn = localization.single_landmark_pose
         args = (rig, px[:, 0, 0], px[:, 0, 2], obs.heading[rows], lm[:, 0])
-        kwargs = dict(sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, pan=obs.pan[rows])
+        kwargs = dict(**noise, sigma_theta2=sigma_theta2, pan=obs.pan[rows])
     else:
         fn = localization.two_landmark_pose
         args = (rig, px[:, 0, 0], px[:, 0, 2], px[:, 1, 0], px[:, 1, 2], lm[:, 0], lm[:, 1])
-        kwargs = dict(sigma_u2=sigma_u2, pan=obs.pan[rows])
+        kwargs = dict(**noise, pan=obs.pan[rows])
     return rows, used, fn, args, kwargs
 
 
-def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float,
+def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float | None,
              sigma_theta2: float) -> Estimates:
     """Run the ``method`` estimator on every step of ``obs`` (vectorised)."""
     n = len(obs.poses)

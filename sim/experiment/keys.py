@@ -10,8 +10,9 @@ from typing import NamedTuple
 #: Observation modes an experiment runs (``rendered`` also gives ``rendered_calibrated``).
 MODES = ("synthetic", "rendered")
 #: Every mode a run can have: ``rendered_calibrated`` re-runs the estimators on the rendered
-#: detections with sigma_u2 calibrated from their measured pixel error.
-RUN_MODES = ("synthetic", "rendered", "rendered_calibrated")
+#: detections with sigma_u2 calibrated from their measured pixel error, ``rendered_modelled``
+#: with each detection's own pixel covariance (the vision's noise model).
+RUN_MODES = ("synthetic", "rendered", "rendered_calibrated", "rendered_modelled")
 #: Snapshot localization methods (the paper's): one landmark + heading, two landmarks.
 METHODS = ("single", "two")
 #: Every method a run can have: ``ekf`` tracks on the single method's observations.
@@ -42,8 +43,9 @@ class RunKey(NamedTuple):
 
     @property
     def observed_mode(self) -> str:
-        """The mode whose observations the run used (calibrated runs re-use rendered ones)."""
-        return "rendered" if self.mode == "rendered_calibrated" else self.mode
+        """The mode whose observations the run used (calibrated and modelled runs re-use
+        the rendered ones)."""
+        return "synthetic" if self.mode == "synthetic" else "rendered"
 
     @property
     def observed_method(self) -> str:

@@ -57,6 +57,9 @@ class Observations:
         trial: trial index ``(n,)``.
         odometry: ``(n, 3)`` measured ``[v_x, v_y, omega]`` over the interval that ends at
             each step (NaN on a trial's first step).
+        pixel_cov: ``(n, L, 2, 2)`` the covariance of each detection's ``(u_l, u_r)`` as the
+            sensor reports it (the vision's noise model; the synthetic sensor's exact
+            ``sigma_u2 I``), NaN where not seen or not reported.
     """
 
     poses: np.ndarray
@@ -68,6 +71,7 @@ class Observations:
     category: np.ndarray
     trial: np.ndarray
     odometry: np.ndarray
+    pixel_cov: np.ndarray
 
     @staticmethod
     def concatenate(parts: list["Observations"]) -> "Observations":
@@ -137,11 +141,12 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
             for mode in cfg.modes:
                 rng = np.random.default_rng(streams[_STREAM[mode, method]])
                 heading = heading_sensor.measure(poses[:, 2], rng)
-                true, meas = sensors[mode].observe(poses, pan, rng, motion)
+                true, meas, cov = sensors[mode].observe(poses, pan, rng, motion,
+                                                        return_cov=True)
                 out[mode, method] = Observations(
                     poses, pan, heading, meas, true, target,
                     np.full(n, CATEGORIES.index(trial.category)), np.full(n, trial_index),
-                    odometry)
+                    odometry, cov[..., [0, 2], :][..., [0, 2]])
     finally:
         if own_scene:
             scene.close()

@@ -17,7 +17,7 @@ from ..config import SceneConfig
 from ..trajectories import CATEGORIES
 from .figures import (fig3, fig4, fig_cameras, fig_ekf, fig_error_vs_range, fig_pixel_error,
                       fig_propagation)
-from .keys import MODES, RUN_MODES, RunKey
+from .keys import METHODS, MODES, RUN_MODES, RunKey
 from .verdicts import (MIN_BIN, constant_pixel_noise_verdict, coverage_verdict,
                        fewer_locations_verdict, pixel_verdict, pose_propagation_verdict,
                        propagation_verdict, range_trend, trend_verdict)
@@ -104,6 +104,38 @@ def camera_section(summary: dict) -> list[str]:
             f"| {pe['mean'][0]:+.3f}, {pe['mean'][2]:+.3f} | {pe['disparity_mean']:+.3f} / "
             f"{pe['disparity_std'] ** 2:.4f} | {by} | {st['calibrated_sigma_u2']:.4f} | "
             f"{pixel_verdict(pe['sigma_u2'], SIGMA_U2_PAPER)} |")
+    return lines
+
+
+def noise_model_section(summary: dict) -> list[str]:
+    """Markdown lines: per range bin, the position coverage of the paper's constant σ_u², the
+    calibrated constant and each detection's own covariance (the vision's noise model)."""
+    runs = summary["runs"]
+    modes = [m for m in ("rendered", "rendered_calibrated", "rendered_modelled")
+             if str(RunKey(m, "single")) in runs]
+    if "rendered_modelled" not in modes:
+        return []
+    lines = ["", "## One σ_u² or each detection's own covariance", "",
+             "The same rendered detections, three pixel-noise models: the paper's σ_u² "
+             f"({summary['config']['sigma_u2']} px²), one constant calibrated from the measured "
+             "error (rendered_calibrated), and each detection's own (u_l, u_r) covariance from "
+             "the vision's fitted noise model (rendered_modelled; `Detection.cov`). Position "
+             "coverage per range bin (x, y within 1σ / 2σ; expected 68.3 / 95.4 %) and the "
+             f"position χ² gate (2 dof, {chi2_gate(2):.2f}; expected 95 %).", "",
+             "| method | range (m) | " + " | ".join(modes) + " |",
+             "|---|---|" + "---|" * len(modes)]
+    for method in METHODS:
+        first = runs[str(RunKey(modes[0], method))]["all"]["by_range"]
+        for b in first:
+            if first[b]["estimates"] < MIN_BIN:
+                continue
+            cells = []
+            for m in modes:
+                st = runs[str(RunKey(m, method))]["all"]["by_range"][b]
+                gate = st.get("nees_xy_within_95", st["nees_within_95"])
+                cells.append(f"{_fmt(st['within_1sigma'][:2], True)} / "
+                             f"{_fmt(st['within_2sigma'][:2], True)}; gate {_fmt(gate, True)}")
+            lines.append(f"| {method} | {b} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -209,6 +241,7 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
                 f"first-order {_fmt(fp, True)}, unscented {_fmt(up, True)}, Monte Carlo "
                 f"{_fmt(mp, True)} | {pose_propagation_verdict(fp, mp)} |")
     lines += camera_section(summary)
+    lines += noise_model_section(summary)
     lines += ekf_section(summary)
     lines += ["", "## Per run (all steps)", "",
               "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
@@ -216,7 +249,8 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
     for name, run in runs.items():
         a = run["all"]
         axes = "/".join(run["axes"])
-        lines.append(f"| {name} ({axes}) | {run['sigma_u2']:.4g} | {a['estimates']} / "
+        s2 = "per detection" if run["sigma_u2"] is None else f"{run['sigma_u2']:.4g}"
+        lines.append(f"| {name} ({axes}) | {s2} | {a['estimates']} / "
                      f"{a['steps']} | {_fmt(a['within_1sigma'], True)} | "
                      f"{_fmt(a['within_2sigma'], True)} | {_fmt(a['median_nees'])} | "
                      f"{_fmt(a['rmse'])} | {_fmt(a['median_abs_error'])} |")

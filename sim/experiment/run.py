@@ -34,7 +34,7 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     runs: dict[str, dict] = {}
     ests: dict[RunKey, Estimates] = {}
 
-    def add(key: RunKey, sigma_u2: float, o=None):
+    def add(key: RunKey, sigma_u2: float | None, o=None):
         o = obs[key.observed_mode, key.observed_method] if o is None else o
         if key.method == "ekf":
             e = track(o, rig, lm, names, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2,
@@ -43,7 +43,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
         else:
             e = estimate(o, key.method, rig, lm, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2)
         ests[key] = e
-        runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(sigma_u2)}
+        runs[str(key)] = {**summarise(e, cfg.range_edges),
+                          "sigma_u2": None if sigma_u2 is None else float(sigma_u2)}
 
     summary = {"config": {**cfg.to_json(), "n_trials": len(cfg.trials()),
                           "n_steps_total": int(len(obs[cfg.modes[0], "single"].poses)),
@@ -72,7 +73,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                 cfg, {m: extra["rendered", m] for m in METHODS}, add, runs, camera=cam.name)
     if propagation:
         # The scene camera's runs only: the camera study's extra cameras have no propagation.
-        snapshots = [k for k in ests if k.method != "ekf" and not k.camera]
+        snapshots = [k for k in ests if k.method != "ekf" and not k.camera
+                     and k.mode != "rendered_modelled"]  # per-detection cov: first order only
         seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(snapshots))
         summary["propagation"] = {}
         for i, key in enumerate(snapshots):
@@ -112,4 +114,9 @@ def camera_study(cfg: ExperimentConfig, observed: dict, add, runs: dict, camera:
             key = RunKey("rendered_calibrated", m, camera)
             add(key, s2, observed[m])
             runs[str(key)]["pixel_error"] = runs[str(RunKey("rendered", m, camera))]["pixel_error"]
+    # Each detection's own covariance, where the vision reported one for every detection.
+    seen = np.all(np.isfinite(observed["single"].pixels), axis=-1)
+    if seen.any() and np.isfinite(observed["single"].pixel_cov[seen]).all():
+        for m in METHODS:
+            add(RunKey("rendered_modelled", m, camera), None, observed[m])
     return {"pixel_error": pooled, "recall": recall, "calibrated_sigma_u2": s2}

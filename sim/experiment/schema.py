@@ -70,7 +70,7 @@ class _RunRequired(TypedDict):
     axes: list[str]
     all: GroupStats
     categories: dict[str, GroupStats]
-    sigma_u2: float
+    sigma_u2: Num  # None: each detection's own covariance (rendered_modelled)
 
 
 class Run(_RunRequired, total=False):
