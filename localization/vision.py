@@ -331,7 +331,8 @@ class Detection(NamedTuple):
 
     ``noise_left``, ``noise_right``: the image noise measured inside each blob (8-bit DN,
     :func:`blob_noise`; NaN where the blob has no interior, None where no noise model that
-    uses it was given; None, not NaN, keeps detections comparable with ``==``). ``core_left``, ``core_right``: the blobs' ``core_fraction``. ``cov``: ``(4, 4)`` predicted
+    uses it was given; None, not NaN, keeps detections comparable with ``==``).
+    ``core_left``, ``core_right``: the blobs' ``core_fraction``. ``cov``: ``(4, 4)`` predicted
     covariance (px^2) of ``(u_l, v_l, u_r, v_r)`` from the ``noise_model`` given to
     :func:`detect_landmarks` (:class:`PixelNoiseModel`), None without one. The first four
     fields unpack as ``ul, vl, ur, vr = det[:4]``.
@@ -352,6 +353,19 @@ class Detection(NamedTuple):
     @property
     def disparity(self) -> float:
         return self.ul - self.ur
+
+    def __eq__(self, other):
+        # Field by field: tuple equality would compare the cov arrays element-wise and raise.
+        if not isinstance(other, tuple) or len(other) != len(self):
+            return NotImplemented
+        return all(np.array_equal(a, b) if isinstance(a, np.ndarray) or isinstance(b, np.ndarray)
+                   else a == b for a, b in zip(self, other))
+
+    def __ne__(self, other):
+        eq = self.__eq__(other)
+        return eq if eq is NotImplemented else not eq
+
+    __hash__ = tuple.__hash__  # hashable while cov is None, as before
 
 
 class LandmarkShape(NamedTuple):

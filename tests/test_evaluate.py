@@ -60,7 +60,9 @@ def test_baseline_is_sane(base):
     assert base.recall(max_range=2.0) > 0.9
     assert base.precision() > 0.95
     assert base.wrong_assignments() == 0
-    assert math.isnan(base.nes())  # the built-in detector gives no cov yet
+    # The built-in detector reports each detection's cov (the camera's fitted noise model):
+    # its normalised squared error per dof is near 1, not 4x off either way.
+    assert 0.4 < base.nes() < 2.5
     for i in range(NBINS):
         assert base.summary()["by_range"][i]["n_expected"] > 0
 

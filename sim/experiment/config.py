@@ -1,6 +1,7 @@
 """What defines a run of the paper's experiment: :class:`ExperimentConfig`."""
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, field, replace
 
@@ -108,4 +109,4 @@ class ExperimentConfig:
         d["modes"] = list(self.modes)
         d["extra_cameras"] = [c.name for c in self.extra_cameras]
         d["methods"] = list(METHODS)
-        return d
+        return json.loads(json.dumps(d, allow_nan=False))  # JSON types only (tuples -> lists)
