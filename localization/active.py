@@ -18,7 +18,7 @@ import numpy as np
 
 from ._validate import finite_state as _finite_state
 from .constants import BORDER_MARGIN_PX, SIGMA_U2_PAPER
-from .ekf import covariance_update, stereo_h
+from .ekf import covariance_update, stereo_h, stereo_h_batch
 from .geometry import world_to_robot
 from .rig import StereoRig
 from .visibility import visible
@@ -53,6 +53,23 @@ def visible_landmarks(rig: StereoRig, x, landmarks_world, pan=0.0,
                    border_margin_px)
 
 
+def _posterior_covariances(x, P, rig: StereoRig, lms, pans, sigma_u2, border_margin_px):
+    """Predicted posterior ``(k, 3, 3)`` at each of ``pans (k,)``, batched over the pans.
+
+    Information form, ``(P^-1 + sum_j H_j^T H_j / sigma_u2)^-1`` over the landmarks visible
+    at each pan: the same matrix as sequential Joseph updates with the linearised ``H_j``
+    (which do not depend on the measured values), one 3x3 inverse per pan (no validation).
+    """
+    pans = np.asarray(pans, dtype=float)
+    z, H = stereo_h_batch(x, rig, lms, pans[:, None])                # (k, L, 2), (k, L, 2, 3)
+    # v of both images from the disparity (d = f b / depth): no second projection.
+    v = rig.ov - (lms[:, 2] - rig.cam_height) * (z[..., 0] - z[..., 1]) / rig.baseline
+    seen = visible(rig, np.stack([z[..., 0], v, z[..., 1], v], axis=-1), border_margin_px)
+    H = np.where(seen[..., None, None], H, 0.0)                               # NaN-free too
+    info = np.linalg.inv(P) + np.einsum("klmi,klmj->kij", H, H) / sigma_u2
+    return np.linalg.inv(info)
+
+
 def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
                          sigma_u2=SIGMA_U2_PAPER, border_margin_px=BORDER_MARGIN_PX):
     """Predicted EKF posterior ``P+ (3, 3)`` after fusing every landmark visible at ``pan``
@@ -60,12 +77,12 @@ def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
     dropped by the vision, so the margin should cover a landmark's image radius).
 
     The covariance of an EKF update does not depend on the measured values, so this is
-    exact for the linearised filter: sequential Joseph updates with ``H`` of
+    exact for the linearised filter: sequential Joseph updates
+    (:func:`~localization.ekf.covariance_update`) with ``H`` of
     :func:`~localization.ekf.stereo_h` at ``x`` and ``R = sigma_u2 I_2``.
     """
     lms = _landmark_array(landmarks_world)
     x, P_post = _finite_state(x, P)  # a NaN track would score every pan NaN
-    P_post = P_post.copy()
     R = sigma_u2 * np.eye(2)
     for lm in lms[visible_landmarks(rig, x, lms, pan, border_margin_px)]:
         _, H = stereo_h(x, rig, lm, pan)
@@ -77,16 +94,20 @@ def pan_scores(x, P, rig: StereoRig, landmarks_world, candidates, *,
                sigma_u2=SIGMA_U2_PAPER, criterion="trace",
                border_margin_px=BORDER_MARGIN_PX):
     """``(k,)`` score of each candidate pan: ``trace`` or ``det`` of the position block
-    ``P+[:2, :2]`` of :func:`posterior_covariance` (smaller is better)."""
+    ``P+[:2, :2]`` of :func:`posterior_covariance` (smaller is better), vectorised over the
+    candidates."""
     if criterion not in ("trace", "det"):
         raise ValueError(f"criterion must be 'trace' or 'det', got {criterion!r}")
     cands = np.atleast_1d(np.asarray(candidates, dtype=float))
     if cands.ndim != 1 or cands.size == 0 or not np.all(np.isfinite(cands)):
         raise ValueError("candidates must be a non-empty 1-D array of finite pan angles")
-    score = np.trace if criterion == "trace" else np.linalg.det
-    return np.array([score(posterior_covariance(x, P, rig, landmarks_world, c, sigma_u2=sigma_u2,
-                                                border_margin_px=border_margin_px)[:2, :2])
-                     for c in cands])
+    lms = _landmark_array(landmarks_world)
+    x, P = _finite_state(x, P)
+    pos = _posterior_covariances(x, P, rig, lms, cands, float(sigma_u2),
+                                 border_margin_px)[:, :2, :2]
+    if criterion == "trace":
+        return pos[:, 0, 0] + pos[:, 1, 1]
+    return pos[:, 0, 0] * pos[:, 1, 1] - pos[:, 0, 1] * pos[:, 1, 0]
 
 
 def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, candidates=None,

@@ -20,9 +20,15 @@ Models
 * Heading sensor (:func:`heading_h`): ``z = theta_meas``, ``R = sigma_theta^2``; its residual
   is wrapped with :func:`localization.geometry.angle_residual`.
 
-Landmark updates can be iterated (IEKF, :func:`iterated_stereo_update`). Every covariance
-update is in Joseph form; every innovation can be gated with a chi-square
-test on the normalised innovation squared (NIS) (:func:`chi2_gate`).
+Landmark updates (:data:`UPDATES`): Gauss-Hermite sigma points of the prior (the default,
+:func:`gauss_hermite_stereo_update`), unscented (:func:`unscented_stereo_update`) or iterated
+(IEKF, :func:`iterated_stereo_update`). Why the default: the pixel model's dominant
+nonlinearity is a *mixed* term, range x heading (the landmark's bearing moves with ``theta``
+and with the cross-range offset divided by the uncertain range); the linearised, iterated
+and unscented updates miss it and are overconfident after a wide prior (a far first fix),
+the tensor-product rule integrates it. The EKF covariance updates are in Joseph form; every
+innovation can be gated with a chi-square test on the normalised innovation squared (NIS)
+(:func:`chi2_gate`).
 
 :class:`EKFTracker` is a thin stateful layer for a per-step loop: initialisation from a
 :class:`~localization.PoseEstimate` (a global fix), gating counters and the kidnapped-robot
@@ -38,17 +44,18 @@ import numpy as np
 from .estimate import PoseEstimate
 from .geometry import angle_residual, pose_residual, world_to_robot, wrap_angle
 from .metrics import chi2_gate, mahalanobis2
+from .propagation import gauss_hermite_rule
 from .rig import StereoRig
 from ._validate import finite_state as _finite_state, mat as _mat, vec as _vec
 from .constants import (ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V, SIGMA_THETA2_FIG3,
                         SIGMA_U2_PAPER)
-from .globalfix import Fix, detection_pixels, global_fix
+from .globalfix import PROPAGATIONS, Fix, detection_pixels, global_fix
 # The motion model lives in its own module; re-exported here because the filter is built on it.
 from .motion import motion_model, odometry_from_poses, odometry_Q  # noqa: F401
 
 
 #: Stereo-pixel update rules of :class:`EKFTracker`.
-UPDATES = ("iterated", "unscented")
+UPDATES = ("gauss_hermite", "unscented", "iterated")
 
 
 # --- prediction ------------------------------------------------------------------------
@@ -68,6 +75,40 @@ def predict(x, P, u, dt, Q):
 
 
 # --- measurements ----------------------------------------------------------------------
+def stereo_h_batch(x, rig: StereoRig, landmarks_world, pan=0.0):
+    """:func:`stereo_h` broadcast over landmarks and pans (no validation; for planners).
+
+    Args: ``x (3,)`` pose; ``landmarks_world (..., 3)``; ``pan`` broadcasting with
+    ``landmarks_world[..., 0]`` (e.g. ``(L, 3)`` landmarks and ``(k, 1)`` pans give a
+    ``(k, L)`` batch). Returns ``(z_pred (B, 2), H (B, 2, 3))`` for the broadcast batch
+    shape ``B``, NaN where the landmark lies at or behind the head's image plane.
+    """
+    rel = world_to_robot(x, np.asarray(landmarks_world, dtype=float)[..., :2])
+    X, Y = rel[..., 0], rel[..., 1]
+    pan = np.asarray(pan, dtype=float)
+    c, s = math.cos(x[2]), math.sin(x[2])
+    cp, sp = np.cos(pan), np.sin(pan)
+    hx = cp * (X - rig.xc) + sp * Y
+    hy = -sp * (X - rig.xc) + cp * Y
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(hx > 0, 1.0 / hx, np.nan)
+    half_b = 0.5 * rig.baseline
+    # u = ou - f (hy -+ b/2) / hx  for the left (-) and right (+) camera.
+    shape = hx.shape
+    z_pred = np.empty(shape + (2,))
+    z_pred[..., 0] = rig.ou - rig.f * (hy - half_b) * inv
+    z_pred[..., 1] = rig.ou - rig.f * (hy + half_b) * inv
+    # d[hx, hy]/d[x, y, theta]: d[X, Y]/d state = [[-c, -s, Y], [s, -c, -X]], rotated by pan.
+    dhx = (-cp * c + sp * s, -cp * s - sp * c, cp * Y - sp * X)
+    dhy = (sp * c + cp * s, sp * s - cp * c, -sp * Y - cp * X)
+    b = rig.f * inv
+    H = np.empty(shape + (2, 3))
+    for row, a in enumerate((b * (hy - half_b) * inv, b * (hy + half_b) * inv)):
+        for col in range(3):
+            H[..., row, col] = a * dhx[col] - b * dhy[col]
+    return z_pred, H
+
+
 def stereo_h(x, rig: StereoRig, landmark_world, pan=0.0):
     """Predicted stereo pixels of a known landmark and their Jacobian.
 
@@ -83,24 +124,10 @@ def stereo_h(x, rig: StereoRig, landmark_world, pan=0.0):
     """
     x = _vec(x, 3, "x")
     lm = _vec(landmark_world, 3, "landmark_world")
-    uv = rig.project_world(x, lm, pan)
-    z_pred = uv[[0, 2]]
-    X, Y, _ = world_to_robot(x, lm)
-    c, s = math.cos(x[2]), math.sin(x[2])
-    # d[X, Y]/d[x, y, theta] of the robot-frame point.
-    dXY = np.array([[-c, -s, Y], [s, -c, -X]])
-    cp, sp = math.cos(pan), math.sin(pan)
-    hx = cp * (X - rig.xc) + sp * Y
-    hy = -sp * (X - rig.xc) + cp * Y
-    dhead = np.array([[cp, sp], [-sp, cp]]) @ dXY  # d[hx, hy]/d state
-    if not hx > 0:
-        nan = np.full((2, 3), np.nan)
-        return np.full(2, np.nan), nan
-    half_b = 0.5 * rig.baseline
-    # u = ou - f (hy -+ b/2) / hx  for the left (-) and right (+) camera.
-    du = np.array([[rig.f * (hy - half_b) / hx ** 2, -rig.f / hx],
-                   [rig.f * (hy + half_b) / hx ** 2, -rig.f / hx]])
-    return z_pred, du @ dhead
+    z_pred, H = stereo_h_batch(x, rig, lm, float(pan))
+    if not np.all(np.isfinite(z_pred)):
+        return np.full(2, np.nan), np.full((2, 3), np.nan)
+    return z_pred, H
 
 
 def heading_h(x):
@@ -201,43 +228,16 @@ def iterated_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, g
     return x_new, P_new, nis
 
 
-def unscented_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, gate=None,
-                            alpha=1.0, beta=2.0, kappa=0.0):
-    """Stereo-pixel update of an unscented Kalman filter (sigma points of the prior).
-
-    The prior ``N(x, P)`` is represented by ``2n + 1`` sigma points (``n = 3``); each is
-    projected (``rig.project_world``), and the predicted pixels ``z_hat``, their covariance
-    ``S = P_zz + R`` and the cross-covariance ``P_xz`` come from the weighted points, so the
-    curvature of the inverse-depth pixel model over the prior's spread enters ``S`` (a
-    linearisation at one point misses it and, with a far landmark and a wide prior, makes the
-    posterior overconfident). ``K = P_xz S^-1``, ``x+ = x + K (z - z_hat)``,
-    ``P+ = P - K S K^T``. The NIS ``(z - z_hat)^T S^-1 (z - z_hat)`` gates the measurement.
-    Where a sigma point sees the landmark behind the camera, the iterated EKF update
-    (:func:`iterated_stereo_update`) is used instead.
-
-    Args and returns as :func:`iterated_stereo_update`; ``alpha, beta, kappa``: the usual
-    scaling parameters (defaults give non-negative weights).
-    """
-    x, P = _finite_state(x, P)
-    z = _vec(z, 2, "z")
-    R = _mat(R, 2, "R")
-    lm = _vec(landmark_world, 3, "landmark_world")
-    if not np.all(np.isfinite(z)):
-        return x.copy(), P.copy(), math.nan
-    n = 3
-    lam = alpha ** 2 * (n + kappa) - n
-    try:
-        L = np.linalg.cholesky((n + lam) * 0.5 * (P + P.T))
-    except np.linalg.LinAlgError:
-        return iterated_stereo_update(x, P, z, rig, lm, pan, R, gate=gate, iterations=10)
-    chi = np.concatenate([x[None], x[None] + L.T, x[None] - L.T])        # (7, 3)
-    zs = rig.project_world(chi, lm, pan)[:, [0, 2]]                       # (7, 2)
+def _sigma_point_update(x, P, z, rig: StereoRig, lm, pan, R, chi, wm, wc, gate):
+    """Kalman update from sigma points ``chi (m, 3)`` of the prior with mean weights ``wm``
+    and covariance weights ``wc`` (both ``(m,)``): ``z_hat = sum wm h(chi)``,
+    ``S = sum wc dz dz^T + R``, ``P_xz = sum wc dx dz^T``, ``K = P_xz S^-1``,
+    ``x+ = x + K (z - z_hat)``, ``P+ = P - K S K^T``; gated on the NIS
+    ``(z - z_hat)^T S^-1 (z - z_hat)``. None where a point sees the landmark behind the
+    camera (the caller falls back)."""
+    zs = rig.project_world(chi, lm, pan)[:, [0, 2]]                       # (m, 2)
     if not np.all(np.isfinite(zs)):
-        return iterated_stereo_update(x, P, z, rig, lm, pan, R, gate=gate, iterations=10)
-    wm = np.full(2 * n + 1, 0.5 / (n + lam))
-    wc = wm.copy()
-    wm[0] = lam / (n + lam)
-    wc[0] = wm[0] + 1.0 - alpha ** 2 + beta
+        return None
     z_hat = wm @ zs
     dz = zs - z_hat
     dx = pose_residual(chi, x)  # the heading differences wrapped
@@ -252,6 +252,88 @@ def unscented_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, 
     x_new[2] = wrap_angle(x_new[2])
     P_new = P - K @ S @ K.T
     return x_new, 0.5 * (P_new + P_new.T), nis
+
+
+def _prior_sqrt(x, P, z, R, landmark_world):
+    """Validated ``(x, P, z, R, lm)`` and a square root ``L`` of ``P`` (None if not PD)."""
+    x, P = _finite_state(x, P)
+    z = _vec(z, 2, "z")
+    R = _mat(R, 2, "R")
+    lm = _vec(landmark_world, 3, "landmark_world")
+    try:
+        L = np.linalg.cholesky(0.5 * (P + P.T))
+    except np.linalg.LinAlgError:
+        L = None
+    return x, P, z, R, lm, L
+
+
+def unscented_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, gate=None,
+                            alpha=1.0, beta=2.0, kappa=0.0):
+    """Stereo-pixel update of an unscented Kalman filter (sigma points of the prior).
+
+    The prior ``N(x, P)`` is represented by ``2n + 1`` sigma points (``n = 3``); each is
+    projected (``rig.project_world``), and the predicted pixels ``z_hat``, their covariance
+    ``S = P_zz + R`` and the cross-covariance ``P_xz`` come from the weighted points
+    (:func:`_sigma_point_update`). The points lie along the columns of ``sqrt(P)``, one
+    direction at a time, so the transform misses the *mixed* second-order terms of the pixel
+    model; the dominant one is the range x heading product (the bearing of the landmark
+    moves with ``theta`` and with the cross-range position divided by the uncertain range),
+    and a prior wide in both makes this update nearly as overconfident as the plain EKF
+    (see :func:`gauss_hermite_stereo_update`). Where a sigma point sees the landmark behind
+    the camera, the iterated EKF update (:func:`iterated_stereo_update`) is used instead.
+
+    Args and returns as :func:`iterated_stereo_update`; ``alpha, beta, kappa``: the usual
+    scaling parameters (defaults give non-negative weights).
+    """
+    x, P, z, R, lm, L = _prior_sqrt(x, P, z, R, landmark_world)
+    if not np.all(np.isfinite(z)):
+        return x.copy(), P.copy(), math.nan
+    n = 3
+    lam = alpha ** 2 * (n + kappa) - n
+    out = None
+    if L is not None:
+        S = math.sqrt(n + lam) * L
+        chi = np.concatenate([x[None], x[None] + S.T, x[None] - S.T])     # (7, 3)
+        wm = np.full(2 * n + 1, 0.5 / (n + lam))
+        wc = wm.copy()
+        wm[0] = lam / (n + lam)
+        wc[0] = wm[0] + 1.0 - alpha ** 2 + beta
+        out = _sigma_point_update(x, P, z, rig, lm, pan, R, chi, wm, wc, gate)
+    if out is None:
+        return iterated_stereo_update(x, P, z, rig, lm, pan, R, gate=gate, iterations=10)
+    return out
+
+
+def gauss_hermite_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, gate=None,
+                                n_nodes=3):
+    """Stereo-pixel update of a Gauss-Hermite Kalman filter (the default of
+    :class:`EKFTracker`).
+
+    The prior ``N(x, P)`` is represented by the tensor-product Gauss-Hermite rule,
+    ``x + L t`` with ``L L^T = P`` and ``t`` on the ``n_nodes^3`` grid (27 points for 3
+    nodes: ``0, +-sqrt(3)`` per axis, the cross points included), and the moments ``z_hat``,
+    ``S`` and ``P_xz`` are the rule's weighted sums (:func:`_sigma_point_update`). The rule
+    integrates every polynomial of degree <= 5 in each coordinate exactly, so it keeps the
+    mixed terms the plain, iterated and unscented updates drop, above all the range x
+    heading product: with a prior 10 cm x 6 cm x 60 mrad at 1 m, one update leaves the plain
+    EKF and UKF with a mean NEES of ~10 over Monte Carlo draws of truth and measurement, the
+    IEKF ~5, this one ~2.9 (``tests/test_ekf.py``). Where a point sees the landmark behind
+    the camera, :func:`iterated_stereo_update` is used instead.
+
+    Args and returns as :func:`iterated_stereo_update`; ``n_nodes >= 2`` per axis.
+    """
+    if not (isinstance(n_nodes, (int, np.integer)) and n_nodes >= 2):
+        raise ValueError(f"n_nodes must be an integer >= 2, got {n_nodes!r}")
+    x, P, z, R, lm, L = _prior_sqrt(x, P, z, R, landmark_world)
+    if not np.all(np.isfinite(z)):
+        return x.copy(), P.copy(), math.nan
+    out = None
+    if L is not None:
+        t, w = gauss_hermite_rule(int(n_nodes), 3)
+        out = _sigma_point_update(x, P, z, rig, lm, pan, R, x + t @ L.T, w, w, gate)
+    if out is None:
+        return iterated_stereo_update(x, P, z, rig, lm, pan, R, gate=gate, iterations=10)
+    return out
 
 
 # --- the stateful tracker --------------------------------------------------------------
@@ -292,10 +374,16 @@ class EKFTracker:
         n_reinit: kidnapped-robot re-initialisations.
         consecutive_rejected: gated-out landmark updates since the last accepted one.
 
-    Landmark updates are iterated (:func:`iterated_stereo_update`, up to ``iterations``
-    Gauss-Newton steps; 1 is the plain EKF): on the paper's trials a first global fix at
-    1-2 m can be off by tens of centimetres, and linearising the inverse-depth pixel model
-    there made the plain EKF's track overconfident for many steps.
+    Landmark updates: ``update`` (one of :data:`UPDATES`; default ``"gauss_hermite"``, see
+    the module docstring); ``"iterated"`` takes up to ``iterations`` Gauss-Newton steps (1
+    is the plain EKF). ``propagation`` is the covariance rule of the tracker's own global
+    fixes (:meth:`global_fix`; :data:`localization.globalfix.PROPAGATIONS`).
+
+    Gating: ``gate_prob = 0.999`` (NIS gate of each landmark and heading update). A gate
+    rejects the largest innovations, which are most often those of a track that is already
+    off, so it keeps such a track off for longer: at 0.99 the near-linear case (sigma_u^2 =
+    0.01 px^2, sigma_theta^2 = 1e-6 rad^2) lost ~1.5 points of NEES gate coverage against
+    no gate; 0.999 still rejects a wrong detection a few pixels off.
 
     Re-initialisation rule (:meth:`maybe_reinitialize`): when at least ``reinit_after``
     consecutive landmark updates were gated out (no accepted one in between) *and* a valid
@@ -310,8 +398,9 @@ class EKFTracker:
     def __init__(self, rig: StereoRig, landmarks, *, sigma_u2=SIGMA_U2_PAPER,
                  sigma_theta2=SIGMA_THETA2_FIG3, sigma_v=ODOMETRY_SIGMA_V,
                  sigma_omega=ODOMETRY_SIGMA_OMEGA,
-                 floor_rate=1e-6, gate_prob=0.99, reinit_after=5, reinit_prob=0.999,
-                 iterations=10, update="iterated"):
+                 floor_rate=1e-6, gate_prob=0.999, reinit_after=5, reinit_prob=0.999,
+                 iterations=10, update="gauss_hermite", propagation="gauss_hermite",
+                 init_inflation=1.0):
         if not isinstance(rig, StereoRig):
             raise ValueError(f"rig must be a StereoRig, got {type(rig).__name__}")
         for name, val in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2)):
@@ -330,6 +419,7 @@ class EKFTracker:
         self.sigma_v = float(sigma_v)
         self.sigma_omega = float(sigma_omega)
         self.floor_rate = float(floor_rate)
+        self.gate_prob = float(gate_prob)
         self.gate_stereo = chi2_gate(2, gate_prob)
         self.gate_heading = chi2_gate(1, gate_prob)
         self.gate_reinit = chi2_gate(3, reinit_prob)
@@ -340,6 +430,12 @@ class EKFTracker:
         if update not in UPDATES:
             raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
         self.update = update
+        if propagation not in PROPAGATIONS:
+            raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
+        self.propagation = propagation
+        if not (math.isfinite(init_inflation) and init_inflation >= 1):
+            raise ValueError(f"init_inflation must be a finite number >= 1, got {init_inflation!r}")
+        self.init_inflation = float(init_inflation)
         self.reset()
 
     def reset(self) -> None:
@@ -383,6 +479,10 @@ class EKFTracker:
         self.P = 0.5 * (P + P.T)
         self.consecutive_rejected = 0
 
+    def _start(self, fix) -> None:
+        """(Re-)initialise from a global fix, its covariance times ``init_inflation``."""
+        self.initialize(mean=fix.mean, cov=self.init_inflation * np.asarray(fix.cov, float))
+
     def _require_init(self):
         if self.x is None:
             raise ValueError("tracker is not initialised: call initialize(fix) first")
@@ -401,14 +501,15 @@ class EKFTracker:
         self._require_init()
         if name not in self.landmarks:
             raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
-        if self.update == "unscented":
-            self.x, self.P, nis = unscented_stereo_update(
-                self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan,
-                self.sigma_u2 * np.eye(2), gate=self.gate_stereo)
+        args = (self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan,
+                self.sigma_u2 * np.eye(2))
+        if self.update == "gauss_hermite":
+            self.x, self.P, nis = gauss_hermite_stereo_update(*args, gate=self.gate_stereo)
+        elif self.update == "unscented":
+            self.x, self.P, nis = unscented_stereo_update(*args, gate=self.gate_stereo)
         else:
-            self.x, self.P, nis = iterated_stereo_update(
-                self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan,
-                self.sigma_u2 * np.eye(2), gate=self.gate_stereo, iterations=self.iterations)
+            self.x, self.P, nis = iterated_stereo_update(*args, gate=self.gate_stereo,
+                                                         iterations=self.iterations)
         self.last_nis[name] = nis
         if math.isnan(nis):
             return False
@@ -448,7 +549,7 @@ class EKFTracker:
     def maybe_reinitialize(self, fix) -> bool:
         """Apply the kidnapped-robot rule (see the class docstring); True if re-initialised."""
         if self.consecutive_rejected >= self.reinit_after and self.fix_disagrees(fix):
-            self.initialize(fix)
+            self._start(fix)
             self.n_reinit += 1
             return True
         return False
@@ -459,7 +560,8 @@ class EKFTracker:
         when a ``heading`` is given; two-landmark poses, eqs. 5-7, of every pair; smallest
         position-covariance trace wins). ``Fix.none()`` when no candidate is valid."""
         return global_fix(self.rig, detections, self.landmarks, heading, pan,
-                          sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2)
+                          sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2,
+                          propagation=self.propagation)
 
     def step(self, u, dt, detections, pan=0.0, heading=None, fix=None) -> StepReport:
         """One loop iteration: initialise if needed, predict, update, maybe re-initialise.
@@ -479,7 +581,7 @@ class EKFTracker:
         if not self.initialized:
             fix = self.global_fix(detections, heading, pan) if fix is None else fix
             if fix is not None and bool(np.all(fix.valid)):
-                self.initialize(fix)
+                self._start(fix)
                 return StepReport((), (), None, True, False)
             return StepReport((), (), None, False, False)
         self.predict(u, dt)

@@ -28,7 +28,7 @@ import numpy as np
 
 from .estimate import PoseEstimate
 from .geometry import pose_residual
-from .propagation import unscented
+from .propagation import gauss_hermite, unscented
 from .rig import StereoRig
 from .single import single_landmark_pose
 from .two import two_landmark_pose
@@ -42,7 +42,8 @@ class Fix:
 
     Attributes:
         mean: ``(3,)`` estimated ``[x, y, theta]``, NaN when ``method == "none"``.
-        cov: ``(3, 3)`` its first-order covariance, NaN when ``method == "none"``.
+        cov: ``(3, 3)`` its covariance (from the propagation asked for), NaN when
+            ``method == "none"``.
         method: ``"single"``, ``"two"`` or ``"none"`` (``localization.pipeline`` also labels an EKF
             track ``"track"``).
         landmarks: names of the landmarks the estimate used (empty for ``"none"``).
@@ -75,26 +76,41 @@ def detection_pixels(det) -> tuple[float, float]:
     return float(ul), float(ur)
 
 
-PROPAGATIONS = ("first_order", "unscented")
+#: How a global fix's covariance is computed (:func:`fix_candidates`).
+PROPAGATIONS = ("first_order", "unscented", "gauss_hermite")
+#: Gauss-Hermite nodes per noisy input of ``"gauss_hermite"``: 125 points for one landmark
+#: and the heading, 625 for a pair. 3 nodes are enough for the single-landmark pose at the
+#: Fig. 3 heading noise, but in a seeded env rollout the two-landmark candidates' 3-D gate
+#: coverage was ~0.90 with 3 nodes, ~0.94 with 5 and ~0.95 with 3000 Monte Carlo samples.
+FIX_NODES = 5
 
 
 def _estimate(estimator, propagation, *args, **kwargs) -> PoseEstimate:
     """``estimator(*args, **kwargs)`` with its covariance from ``propagation``.
 
-    ``"unscented"``: the estimator's own mean, and the unscented transform's second moment of
-    the pose about it (its covariance plus the outer product of its mean's offset), which
-    keeps the curvature the first-order covariance drops (the range x heading term of the
-    single-landmark pose, the near-singular 3x3 of the two-landmark pose). Where a sigma
-    point is invalid (an input near the rig's minimum disparity) the first-order covariance
-    is kept.
+    ``"first_order"``: the estimator's own ``J Sigma_i J^T`` (the paper's). Otherwise the
+    estimator's own mean, and the second moment of the pose about it under the rule's
+    points: their covariance plus the outer product of their mean's offset (the estimate's
+    bias). ``"gauss_hermite"`` (:func:`localization.propagation.gauss_hermite`,
+    :data:`FIX_NODES` nodes per input, cross points included) keeps the mixed second-order terms the first-order
+    covariance drops: the range x heading product of the single-landmark pose, which lands
+    in the direction where its 3x3 is nearly singular (at 1 m the full-pose NEES mean is
+    ~19 first-order, ~16 unscented, ~2.7 Gauss-Hermite and Monte Carlo), and the same for
+    the near-singular 3x3 of the two-landmark pose. ``"unscented"`` perturbs one input at a
+    time and misses those terms; where a sigma point is invalid (an input near the rig's
+    minimum disparity) its first-order covariance is kept.
     """
     first = estimator(*args, **kwargs)
     if propagation == "first_order":
         return first
-    ut = unscented(estimator, *args, **kwargs)
-    d = pose_residual(ut.mean, first.mean)
-    cov = np.where((ut.valid & first.valid)[..., None, None],
-                   ut.cov + d[..., :, None] * d[..., None, :], first.cov)
+    if propagation == "unscented":
+        est = unscented(estimator, *args, **kwargs)
+    else:
+        est = gauss_hermite(estimator, *args, n_nodes=FIX_NODES, **kwargs)
+    d = pose_residual(est.mean, first.mean)
+    second = est.cov + d[..., :, None] * d[..., None, :]
+    second = 0.5 * (second + np.swapaxes(second, -1, -2))  # exactly symmetric
+    cov = np.where((est.valid & first.valid)[..., None, None], second, first.cov)
     return PoseEstimate(first.mean, cov, first.valid)
 
 
@@ -111,7 +127,8 @@ def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, h
         pan: head pan (rad); sigma_u2 (px^2), sigma_theta2 (rad^2), sigma_pan2 (rad^2): the
             noise the estimators assume.
         propagation: how each candidate's covariance is computed: ``"first_order"`` (the
-            paper's ``J Sigma_i J^T``) or ``"unscented"`` (see :func:`_estimate`).
+            paper's ``J Sigma_i J^T``), ``"unscented"`` or ``"gauss_hermite"`` (see
+            :func:`_estimate`).
 
     Raises ValueError for a detection of a landmark not in ``landmarks_xy`` or an unknown
     propagation.

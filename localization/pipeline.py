@@ -40,13 +40,15 @@ class LocalizationPipeline:
         sigma_pan2: pan-encoder variance (rad^2).
         tracker: an :class:`EKFTracker` to run each step (None: global fixes only). Its
             global fixes come from this pipeline (``fix=`` of :meth:`EKFTracker.step`).
-        propagation: how the global fixes' covariances are computed, ``"first_order"`` (the
-            paper's) or ``"unscented"`` (:func:`localization.globalfix.fix_candidates`).
+        propagation: how the global fixes' covariances are computed
+            (:func:`localization.globalfix.fix_candidates`): ``"gauss_hermite"`` (default; the
+            one whose full-pose NEES is consistent, also for the near-singular two-landmark
+            3x3), ``"first_order"`` (the paper's ``J Sigma_i J^T``) or ``"unscented"``.
     """
 
     def __init__(self, rig: StereoRig, landmarks: Mapping[str, np.ndarray], *, sigma_u2: float,
                  sigma_theta2: float, sigma_pan2: float = 0.0,
-                 tracker: EKFTracker | None = None, propagation: str = "first_order"):
+                 tracker: EKFTracker | None = None, propagation: str = "gauss_hermite"):
         for name, v in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2),
                         ("sigma_pan2", sigma_pan2)):
             if not (math.isfinite(v) and v >= 0):

@@ -1,4 +1,5 @@
-"""Propagation of input noise beside the first-order (Jacobian) method: unscented and Monte Carlo.
+"""Propagation of input noise beside the first-order (Jacobian) method: unscented, Gauss-Hermite
+and Monte Carlo.
 
 Both take an estimator (``single_landmark_pose``, ``two_landmark_pose``, or any function with a
 ``noise_spec`` attribute, see :class:`localization.estimate.NoiseSpec`) and the very arguments
@@ -8,10 +9,20 @@ over the perturbed inputs, and summarise the poses with the heading handled by
 :func:`localization.geometry.pose_residual` (circular mean for theta). Comparing the three shows
 where the linearisation breaks: at small disparity, range ``f b / d`` is heavy-tailed, so Monte
 Carlo means and covariances stop converging while medians stay put.
+
+The unscented transform perturbs one input at a time, so it misses every mixed second-order
+term, e.g. the range x heading product of the single-landmark pose (cross-range error
+``r dtheta + dr dtheta``), which lies along the direction in which the first-order 3x3
+covariance is nearly singular. :func:`gauss_hermite` (the tensor-product rule, 3 nodes per
+noisy input: 27 points for one landmark and heading, 81 for a pair) integrates every
+polynomial of degree <= 5 in each input exactly, mixed terms included, so it gets that
+product right, deterministically and with far fewer points than Monte Carlo.
 """
 from __future__ import annotations
 
+import functools
 import inspect
+import itertools
 import warnings
 from dataclasses import dataclass
 
@@ -127,6 +138,54 @@ def unscented(estimator, *args, alpha=1.0, beta=2.0, kappa=0.0, **kwargs) -> Pos
         mean = weighted_pose_mean(poses, np.broadcast_to(wm, ok.shape))
         cov = weighted_pose_cov(poses, mean, np.broadcast_to(wc, ok.shape))
     valid = nominal.valid & ok.all(axis=-1)
+    invalid_to_nan(mean, cov, valid)
+    return PoseEstimate(mean, cov, valid)
+
+
+@functools.lru_cache(maxsize=16)
+def gauss_hermite_rule(n_nodes: int, dim: int):
+    """Tensor-product Gauss-Hermite rule for ``N(0, I_dim)``: ``(nodes (m, dim), weights
+    (m,))`` with ``m = n_nodes ** dim`` and weights summing to one (probabilists' nodes: for
+    ``n_nodes = 3``, ``0, +-sqrt(3)`` with weights ``2/3, 1/6`` per axis). Read-only
+    arrays (cached)."""
+    if not (isinstance(n_nodes, (int, np.integer)) and n_nodes >= 1):
+        raise ValueError(f"n_nodes must be an integer >= 1, got {n_nodes!r}")
+    t, w = np.polynomial.hermite_e.hermegauss(int(n_nodes))
+    grid = np.array(list(itertools.product(range(int(n_nodes)), repeat=int(dim))),
+                    dtype=int).reshape(-1, int(dim))
+    nodes, weights = t[grid], np.prod(w[grid] / w.sum(), axis=1)
+    nodes.setflags(write=False)
+    weights.setflags(write=False)
+    return nodes, weights
+
+
+def gauss_hermite(estimator, *args, n_nodes: int = 3, **kwargs) -> PoseEstimate:
+    """Gauss-Hermite (tensor-product cubature) PoseEstimate of ``estimator(*args, **kwargs)``.
+
+    Nodes ``x + sigma_j t_a`` on the product grid of the ``n_nodes``-point probabilists'
+    Gauss-Hermite rule over the inputs with a non-zero variance anywhere in the batch
+    (``n_nodes ** k`` points; for ``n_nodes = 3``: ``t = 0, +-sqrt(3)`` with weights ``2/3,
+    1/6``); mean and covariance are the weighted circular mean and covariance of the poses
+    at the nodes. Nodes where the estimator is invalid (an input pushed below the rig's
+    minimum disparity) are dropped and the weights renormalised, the deterministic
+    counterpart of :func:`monte_carlo` dropping invalid samples. Invalid where the nominal
+    estimate is invalid.
+    """
+    nominal, x, var, evaluate = _bind(estimator, args, kwargs)
+    k = x.shape[-1]
+    noisy = np.flatnonzero(np.any(var.reshape(-1, k) > 0, axis=0))
+    t, weights = gauss_hermite_rule(n_nodes, len(noisy))       # (m, len(noisy)), (m,)
+    offsets = np.zeros((len(weights), k))
+    offsets[:, noisy] = t
+    poses, ok = evaluate(x[..., None, :] + np.sqrt(var)[..., None, :] * offsets)
+    wv = np.where(ok, weights, 0.0)
+    total = wv.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        wv = wv / total[..., None]
+        filled = np.where(ok[..., None], poses, 0.0)
+        mean = weighted_pose_mean(filled, wv)
+        cov = weighted_pose_cov(filled, mean, wv)
+    valid = nominal.valid & (total > 0)
     invalid_to_nan(mean, cov, valid)
     return PoseEstimate(mean, cov, valid)
 

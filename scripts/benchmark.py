@@ -29,7 +29,7 @@ from localization.vision import detect_landmarks
 from sim.scene import SoccerScene
 
 GOALS = {"env_over_render": (">=", 0.8), "batch_estimates_per_s": (">=", 1e6),
-         "batch_over_loop": (">=", 100.0)}
+         "batch_over_loop": (">=", 100.0), "best_pan_ms": ("<=", 1.0)}
 
 
 def rate(fn, n, repeats):
@@ -173,6 +173,27 @@ def bench_batch(scene, n_batch, n_loop, repeats, rng):
             "batch_over_loop": batch_rate / loop_rate}
 
 
+def bench_best_pan(scene, n, repeats, rng):
+    """``localization.best_pan`` with its default 61 candidates over the pan limits, on random
+    tracks (pose, covariance) on the field: milliseconds per call."""
+    from localization import best_pan
+
+    rig, lms = scene.rig, scene.config.landmark_positions()
+    limit = np.radians(scene.config.pan_limit_deg)
+    tracks = []
+    for _ in range(32):
+        A = rng.normal(scale=0.05, size=(3, 3))
+        tracks.append((np.array([*rng.uniform(-0.8, 0.8, 2), rng.uniform(-np.pi, np.pi)]),
+                       A @ A.T + 1e-4 * np.eye(3)))
+    it = iter(range(10**12))
+
+    def call():
+        x, P = tracks[next(it) % len(tracks)]
+        best_pan(x, P, rig, lms, 0.0, limit)
+
+    return 1e3 / rate(call, n, repeats)
+
+
 def bench_vector(n, repeats, seed=0):
     """An async vector env of 2 against 1 env (rendered), timed in alternating blocks."""
     single = gym.make("sim:StereoSoccer-v0", sensor="rendered")
@@ -243,7 +264,7 @@ def main(argv=None):
     n, reps = (100, 5) if q else (300, 9)
     rng = np.random.default_rng(args.seed)
     res = {}
-    stages = ["render, env, detect", "env (synthetic)", "batch estimation",
+    stages = ["render, env, detect", "env (synthetic)", "batch estimation", "best_pan",
               "vector env", "memory"] + ([] if q else ["reproduction"])
     from tqdm import tqdm
     bar = tqdm(stages, desc="benchmark", file=sys.stderr)
@@ -256,6 +277,8 @@ def main(argv=None):
                 res["env_step_synthetic_per_s"] = bench_env("synthetic", 4 * n, reps)
             elif stage == "batch estimation":
                 res.update(bench_batch(scene, 10**5 if q else 10**6, 200 if q else 1000, reps, rng))
+            elif stage == "best_pan":
+                res["best_pan_ms"] = bench_best_pan(scene, 4 * n, reps, rng)
             elif stage == "vector env":
                 res.update(bench_vector(n, reps, args.seed))
             elif stage == "memory":
@@ -271,7 +294,8 @@ def main(argv=None):
         mark = ""
         if goal:
             mark = "  goal " + " ".join(map(str, (goal[0], f"{goal[1]:g}")))
-            mark += "  OK" if v >= goal[1] else "  MISSED"
+            ok = v >= goal[1] if goal[0] == ">=" else v <= goal[1]
+            mark += "  OK" if ok else "  MISSED"
         val = f"{v:,.3f}" if isinstance(v, float) else str(v)
         print(f"{k:<{width}}  {val:>16}{mark}")
     if args.json:

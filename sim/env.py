@@ -19,6 +19,7 @@ from gymnasium import spaces
 from localization.constants import (BORDER_MARGIN_PX, ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V,
                                     SIGMA_THETA2_FIG3, SIGMA_U2_PAPER)
 from localization.ekf import EKFTracker
+from localization.globalfix import PROPAGATIONS
 from localization.pipeline import Fix, LocalizationPipeline
 
 from . import overlay
@@ -69,6 +70,10 @@ class EnvConfig:
         odometry_sigma_v: tracking only: standard deviation (m/s) of the odometry's error on
             each of the robot-frame velocities ``v_x``, ``v_y`` (the tracker's ``sigma_v``).
         odometry_sigma_omega: tracking only: the same for the turn rate (rad/s).
+        propagation: how the global fix's ``estimate_cov`` (and the track's first
+            covariance) is computed: ``"gauss_hermite"`` (consistent full-pose NEES, also for
+            the two-landmark 3x3), ``"first_order"`` (the paper's) or ``"unscented"``
+            (:data:`localization.globalfix.PROPAGATIONS`).
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -86,6 +91,7 @@ class EnvConfig:
     tracking: bool = False
     odometry_sigma_v: float = ODOMETRY_SIGMA_V
     odometry_sigma_omega: float = ODOMETRY_SIGMA_OMEGA
+    propagation: str = "gauss_hermite"
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -104,6 +110,9 @@ class EnvConfig:
         if self.sensor not in SENSORS:
             raise ValueError(f"sensor must be one of {SENSORS[:2]} or a sensor object, got "
                              f"{self.sensor!r}")
+        if self.propagation not in PROPAGATIONS:
+            raise ValueError(f"propagation must be one of {PROPAGATIONS}, got "
+                             f"{self.propagation!r}")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -281,9 +290,11 @@ class StereoSoccerEnv(gym.Env):
             tracker = EKFTracker(self.rig, landmarks, sigma_u2=config.sigma_u2,
                                  sigma_theta2=config.sigma_theta2,
                                  sigma_v=config.odometry_sigma_v,
-                                 sigma_omega=config.odometry_sigma_omega)
+                                 sigma_omega=config.odometry_sigma_omega,
+                                 propagation=config.propagation)
         self.pipeline = LocalizationPipeline(self.rig, landmarks, sigma_u2=config.sigma_u2,
-                                             sigma_theta2=config.sigma_theta2, tracker=tracker)
+                                             sigma_theta2=config.sigma_theta2, tracker=tracker,
+                                             propagation=config.propagation)
 
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = self._make_observation_space()

@@ -310,8 +310,9 @@ def test_correct_detections_pass_the_gate_at_its_rate(monte_carlo):
     rej = sum(r["tracker"].n_landmark_rejected for r in monte_carlo)
     n = acc + rej
     assert n > 3000  # landmarks were actually seen and fused
-    # A consistent filter rejects ~1 % of correct measurements at the 99 % gate.
-    lo, hi = binom.ppf([0.001, 0.999], n, 0.01)
+    # A consistent filter rejects a fraction 1 - gate_prob of correct measurements.
+    rate = 1.0 - monte_carlo[0]["tracker"].gate_prob
+    lo, hi = binom.ppf([0.001, 0.999], n, rate)
     assert lo <= rej <= hi, f"{rej} of {n} correct updates gated out"
     assert all(r["tracker"].n_reinit == 0 for r in monte_carlo)
 
@@ -413,7 +414,8 @@ def test_global_fix_is_the_most_precise_estimate_and_initialises_the_track():
     pan = 0.0
     uv = RIG.project_world(truth, LM, pan)[:, [0, 2]]
     dets = {"blue": tuple(uv[2]), "magenta": tuple(uv[3])}
-    tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA ** 2)
+    tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA ** 2,
+                    propagation="first_order")  # the paper's covariances, to compare with
     singles = [single_landmark_pose(RIG, *dets[n], truth[2], LANDMARKS[n][:2], sigma_u2=SIGMA_U2,
                                     sigma_theta2=SIGMA_THETA ** 2, pan=pan) for n in dets]
     pair = two_landmark_pose(RIG, *dets["blue"], *dets["magenta"], LANDMARKS["blue"][:2],

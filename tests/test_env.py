@@ -240,7 +240,8 @@ def test_pipeline_choice_and_none():
     rig = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1)
     lms = {"a": np.array([1.0, 0.2, 0.1]), "b": np.array([1.2, -0.3, 0.1]),
            "c": np.array([4.0, 0.0, 0.1])}
-    pipe = LocalizationPipeline(rig, lms, sigma_u2=0.9, sigma_theta2=math.radians(3.5) ** 2)
+    pipe = LocalizationPipeline(rig, lms, sigma_u2=0.9, sigma_theta2=math.radians(3.5) ** 2,
+                                propagation="first_order")  # the estimators' own covariances
     pose, pan = np.array([0.0, 0.0, 0.05]), 0.1
     uv = rig.project_world(pose, np.array(list(lms.values())), pan)
     dets = {n: Detection(*uv[i], 10, 10) for i, n in enumerate(lms)}
@@ -308,8 +309,8 @@ def test_reward_is_sum_of_terms_and_custom_task():
 # --- statistics ---------------------------------------------------------------------------
 def _short_range_nees(sensor, seed, steps, max_range=1.2):
     """Position NEES of the fixes within ``max_range`` of their landmarks along an aimed
-    random walk."""
-    env = make(sensor=sensor, obs_mode="features")
+    random walk (the paper's first-order covariances)."""
+    env = make(sensor=sensor, obs_mode="features", propagation="first_order")
     obs, info = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     m, c, t = [], [], []

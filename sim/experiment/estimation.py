@@ -114,7 +114,7 @@ def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float,
 
 def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_theta2: float,
           sigma_v: float, sigma_omega: float, dt: float,
-          propagation: str = "first_order", update: str = "iterated") -> Estimates:
+          propagation: str = "gauss_hermite", update: str = "gauss_hermite") -> Estimates:
     """Run the localization pipeline with an EKF through every trial of ``obs`` (method
     ``ekf``; a fresh track per trial).
 
