@@ -123,3 +123,23 @@ def test_bad_input_raises_value_error():
         best_pan(X0, np.full((3, 3), np.nan), RIG, lms, 0.0, LIMITS)
     with pytest.raises(ValueError, match="x must have shape"):
         best_pan(np.zeros(2), P0, RIG, lms, 0.0, LIMITS)
+
+
+def test_batched_scores_equal_sequential_joseph_updates():
+    """pan_scores (one information-form batch over the candidates) against the per-pan
+    sequential Joseph updates of posterior_covariance, on random tracks over the field."""
+    rng = np.random.default_rng(12)
+    lms = np.array([at(1.2, 20), at(0.6, -35), at(2.5, 90), at(0.9, 170)])
+    cands = np.linspace(-LIMITS, LIMITS, 61)
+    seen_any = 0
+    for _ in range(20):
+        x = np.r_[rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi)]
+        A = rng.normal(scale=0.05, size=(3, 3))
+        P = A @ A.T + 1e-4 * np.eye(3)
+        for criterion, f in (("trace", np.trace), ("det", np.linalg.det)):
+            got = pan_scores(x, P, RIG, lms, cands, sigma_u2=SIGMA_U2, criterion=criterion)
+            ref = np.array([f(posterior_covariance(x, P, RIG, lms, c, sigma_u2=SIGMA_U2)[:2, :2])
+                            for c in cands])
+            np.testing.assert_allclose(got, ref, rtol=1e-9)
+            seen_any += int(np.any(got < f(P[:2, :2]) * (1 - 1e-9)))
+    assert seen_any >= 20  # the candidates did see landmarks

@@ -11,9 +11,10 @@ from localization import (Fix, PoseEstimate, StereoRig, average_nees_band, best_
                           chi2_gate, nees, pose_residual, single_landmark_pose,
                           two_landmark_pose)
 from localization.active import best_pan, nearest_landmark_pan, visible_landmarks
-from localization.ekf import (EKFTracker, covariance_update, heading_h,
-                              iterated_stereo_update, motion_model, odometry_from_poses,
-                              odometry_Q, predict, stereo_h, update)
+from localization.ekf import (UPDATES, EKFTracker, covariance_update,
+                              gauss_hermite_stereo_update, heading_h, iterated_stereo_update,
+                              motion_model, odometry_from_poses, odometry_Q, predict, stereo_h,
+                              stereo_h_batch, unscented_stereo_update, update)
 
 # sim/config.py defaults, copied so that this test stays free of sim: 45 deg fovy, b = 3 cm,
 # xc = 3 cm, camera 10 cm high, 320x240, min disparity 2 px; four beacons 5 cm behind the
@@ -165,6 +166,92 @@ def test_iterated_update_reaches_the_posterior_mode():
     assert np.linalg.norm(grad(x_it)) < 1e-6 * scale < np.linalg.norm(grad(x_plain))
     with pytest.raises(ValueError, match="iterations"):
         iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=0)
+
+
+def _one_update_nees(rule, n=400, seed=8):
+    """Mean full-pose NEES of one stereo update over Monte Carlo draws of the truth from the
+    prior and of the pixel noise: the Bayesian consistency test of an update rule. Prior
+    10 cm x 6 cm x 60 mrad (a global fix's size) about (0, 0, 0), landmark 1 m ahead."""
+    rng = np.random.default_rng(seed)
+    x0, sd = np.zeros(3), np.array([0.10, 0.06, 0.06])
+    P0, lm, R = np.diag(sd ** 2), np.array([1.03, 0.0, 0.15]), SIGMA_U2 * np.eye(2)
+    truth = x0 + sd * rng.standard_normal((n, 3))
+    z = RIG.project_world(truth, lm, 0.0)[:, [0, 2]] + math.sqrt(SIGMA_U2) * rng.standard_normal((n, 2))
+    q = []
+    for t, zz in zip(truth, z):
+        x, P, _ = rule(x0, P0, zz, RIG, lm, 0.0, R)
+        q.append(nees(PoseEstimate(x, P, np.array(True)), t))
+    return float(np.mean(q))
+
+
+def test_gauss_hermite_update_is_consistent_where_linearised_updates_are_not():
+    """The pixel model's mixed range x heading term: the landmark's bearing moves with theta
+    and with the cross-range offset over the uncertain range. Linearising (EKF), iterating
+    (IEKF) or axis-aligned sigma points (UKF) miss it and one update from a global-fix-sized
+    prior is several times overconfident; the tensor-product Gauss-Hermite rule integrates it."""
+    lo, hi = average_nees_band(400, 3)
+    gh = _one_update_nees(gauss_hermite_stereo_update)
+    ekf = _one_update_nees(lambda *a: iterated_stereo_update(*a, iterations=1))
+    iekf = _one_update_nees(lambda *a: iterated_stereo_update(*a, iterations=10))
+    ukf = _one_update_nees(unscented_stereo_update)
+    print(f"mean NEES after one update: GH {gh:.2f}, EKF {ekf:.2f}, IEKF {iekf:.2f}, "
+          f"UKF {ukf:.2f} (band {lo:.2f}-{hi:.2f})")
+    assert lo <= gh <= hi
+    assert min(ekf, ukf) > 2.5 * hi and iekf > 1.3 * hi
+
+
+def test_sigma_point_updates_reduce_to_the_ekf_for_a_tight_prior():
+    x0, P = np.array([0.1, -0.2, 0.3]), np.diag([1e-3, 1e-3, 1e-3]) ** 2
+    lm = LM[2]
+    R = SIGMA_U2 * np.eye(2)
+    z = RIG.project_world(x0 + [5e-4, -5e-4, 1e-3], lm, 0.0)[[0, 2]] + [0.3, -0.2]
+    ref = iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=1)
+    for rule in (gauss_hermite_stereo_update, unscented_stereo_update):
+        x, P1, nis = rule(x0, P, z, RIG, lm, 0.0, R)
+        np.testing.assert_allclose(x, ref[0], atol=1e-6)  # 0.1 % of the prior sigma
+        np.testing.assert_allclose(P1, ref[1], rtol=1e-4, atol=1e-14)
+        assert nis == pytest.approx(ref[2], rel=1e-2)
+        # gating and an invalid observation behave as in the EKF update
+        x2, P2, nis2 = rule(x0, P, z + 50.0, RIG, lm, 0.0, R, gate=chi2_gate(2, 0.999))
+        assert nis2 > chi2_gate(2, 0.999) and np.array_equal(x2, x0) and np.array_equal(P2, P)
+        assert math.isnan(rule(x0, P, [np.nan, 1.0], RIG, lm, 0.0, R)[2])
+    with pytest.raises(ValueError, match="n_nodes"):
+        gauss_hermite_stereo_update(x0, P, z, RIG, lm, 0.0, R, n_nodes=1)
+
+
+def test_batched_stereo_model_equals_the_single_one():
+    rng = np.random.default_rng(9)
+    x = np.array([0.2, -0.1, 0.7])
+    pans = rng.uniform(-2, 2, (5, 1))
+    z, H = stereo_h_batch(x, RIG, LM, pans)                                  # (5, 4, ...)
+    assert z.shape == (5, 4, 2) and H.shape == (5, 4, 2, 3)
+    for k in range(5):
+        for j in range(4):
+            z1, H1 = stereo_h(x, RIG, LM[j], float(pans[k, 0]))
+            np.testing.assert_allclose(z[k, j], z1, rtol=1e-12, equal_nan=True)
+            if np.all(np.isfinite(z1)):
+                np.testing.assert_allclose(H[k, j], H1, rtol=1e-12)
+
+
+def test_tracker_update_rules():
+    assert set(UPDATES) == {"gauss_hermite", "unscented", "iterated"}
+    assert EKFTracker(RIG, LANDMARKS).update == "gauss_hermite"
+    for bad in (dict(update="kalman"), dict(propagation="taylor"), dict(init_inflation=0.5)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            EKFTracker(RIG, LANDMARKS, **bad)
+    # Every rule tracks a standing robot alike: same accepted updates, estimates within 1 mm.
+    est = []
+    for rule in UPDATES:
+        tr = EKFTracker(RIG, LANDMARKS, update=rule)
+        tr.initialize(mean=[0.01, -0.01, 0.02], cov=np.diag([0.02, 0.02, 0.03]) ** 2)
+        uv = RIG.project_world(np.zeros(3), LM, 0.0)[:, [0, 2]]
+        for _ in range(5):
+            rep = tr.step((0.0, 0.0), DT, {"blue": tuple(uv[2]), "magenta": tuple(uv[3])},
+                          heading=0.0)
+            assert rep.accepted == ("blue", "magenta")
+        est.append(tr.x)
+    est = np.array(est)
+    assert np.max(np.ptp(est, axis=0)) < 1e-3 and np.max(np.abs(est)) < 0.02
 
 
 def test_odometry_Q_matches_sampled_motion_noise():

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from sim.config import SceneConfig
+from localization import average_nees_band
 from sim.experiment import (CATEGORIES, ExperimentConfig, RunKey, calibrated_sigma_u2,
                             choose_landmarks, error_stats, observe_all, pan_for_single,
-                            pan_for_two, run_experiment, validate)
+                            pan_for_two, run_experiment, track_active, validate)
 
 K = RunKey.parse
 
@@ -49,10 +50,12 @@ def test_synthetic_summary_shape_and_consistency(synthetic_full):
     summary, _ = synthetic_full
     json.dumps(summary, allow_nan=False)
     runs = summary["runs"]
-    assert set(runs) == {"synthetic/single", "synthetic/two", "synthetic/ekf"}
+    assert set(runs) == {"synthetic/single", "synthetic/two", "synthetic/ekf",
+                         "synthetic/ekf_active"}
     _check_run(runs["synthetic/single"], 2)
     _check_run(runs["synthetic/two"], 3)
     _check_run(runs["synthetic/ekf"], 3)
+    _check_run(runs["synthetic/ekf_active"], 3)
     single = runs["synthetic/single"]
     assert single["all"]["steps"] == 2500
     # Exact projections + the noise the estimator assumes: at short range the first-order
@@ -102,14 +105,51 @@ def test_synthetic_ekf_tracks_at_least_twice_as_well_as_the_single_fixes(synthet
         print(f"{cat}: EKF {_pos_rmse(a):.3f} m, single {_pos_rmse(b):.3f} m, EKF median "
               f"NEES {a['median_nees']:.2f}, in 95 % gate {a['nees_within_95']:.2f}")
         assert _pos_rmse(a) <= 0.5 * _pos_rmse(b), cat
-    # Consistency of the track's 3-D pose covariance: chi2(3) median 2.37; the first steps
-    # after a far global fix are somewhat overconfident even with the iterated update.
+    # Consistency of the track's 3-D pose covariance: chi2(3) median 2.37, mean 3. Seed 0's
+    # overall gate coverage is 93 % (8 seeds: 93-96 %, mean 94.7 %); a category's coverage
+    # from its 4-10 trials varies far more between seeds (errors correlated in time).
     a = ekf["all"]
-    assert 1.8 <= a["median_nees"] <= 3.2
-    assert a["nees_within_95"] >= 0.85
+    lo, hi = average_nees_band(25, 3)
+    assert 1.8 <= a["median_nees"] <= 2.9 and lo <= a["mean_nees"] <= hi
+    assert a["nees_within_95"] >= 0.92
     # the estimates are the tracker's own: its first estimate in a trial is the global fix
     e = ests[K("synthetic/ekf")]
     assert np.all(np.isfinite(e.cov[e.valid])) and np.all(np.isnan(e.mean[~e.valid]))
+
+
+def test_synthetic_active_pan_tracks_better_than_nearest_landmark_pointing(synthetic_full):
+    summary, ests = synthetic_full
+    runs = summary["runs"]
+    act, ekf = runs["synthetic/ekf_active"], runs["synthetic/ekf"]
+    print(f"position RMSE: best_pan {_pos_rmse(act['all']):.4f} m, nearest landmark "
+          f"{_pos_rmse(ekf['all']):.4f} m; best_pan NEES in gate {act['all']['nees_within_95']:.3f}")
+    assert _pos_rmse(act["all"]) <= 0.8 * _pos_rmse(ekf["all"])
+    assert act["all"]["nees_within_95"] >= 0.92
+    e, s = ests[K("synthetic/ekf_active")], ests[K("synthetic/single")]
+    # Same poses, heading and odometry; its own pan and pixels.
+    np.testing.assert_array_equal(e.obs.poses, s.obs.poses)
+    np.testing.assert_array_equal(e.obs.heading, s.obs.heading)
+    limit = math.radians(SceneConfig().pan_limit_deg)
+    assert np.all(np.abs(e.obs.pan) <= limit + 1e-12)
+    assert np.mean(np.abs(e.obs.pan - s.obs.pan) > 0.05) > 0.3  # it does point elsewhere
+    seen = np.isfinite(e.obs.pixels[..., 0])
+    assert seen.sum(axis=1).mean() > 1.1  # best_pan often frames two landmarks
+    for t in np.unique(e.obs.trial):  # once started, the track has an estimate every step
+        v = e.valid[e.obs.trial == t]
+        assert v.any() and v[np.argmax(v):].all()
+
+
+def test_active_run_is_deterministic_and_its_own_stream():
+    cfg = ExperimentConfig(modes=("synthetic",), trials_scale=0.1, n_steps=15)
+    o = observe_all(cfg, progress=False)["synthetic", "single"]
+    runs = [track_active(o, cfg, "synthetic", sigma_u2=cfg.sigma_u2,
+                         seed_seq=np.random.SeedSequence(s)) for s in (7, 7, 8)]
+    np.testing.assert_array_equal(runs[0].obs.pixels, runs[1].obs.pixels)
+    np.testing.assert_array_equal(runs[0].mean, runs[1].mean)
+    assert not np.array_equal(runs[0].obs.pixels, runs[2].obs.pixels, equal_nan=True)
+    with pytest.raises(ValueError, match="mode"):
+        track_active(o, cfg, "rendered_calibrated", sigma_u2=1.0,
+                     seed_seq=np.random.SeedSequence(0))
 
 
 def test_noise_free_synthetic_recovers_the_true_poses():
@@ -215,6 +255,10 @@ def test_rendered_small_run(rendered_small):
         ekf, single = runs[f"{mode}/ekf"]["all"], runs[f"{mode}/single"]["all"]
         assert ekf["estimates"] >= single["estimates"]
         assert _pos_rmse(ekf) < _pos_rmse(single), mode
+    for mode in ("synthetic", "rendered"):  # best_pan runs: their own observations
+        _check_run(runs[f"{mode}/ekf_active"], 3)
+        assert ests[RunKey(mode, "ekf_active")].obs is not ests[RunKey(mode, "single")].obs
+    assert "rendered_calibrated/ekf_active" not in runs
     assert runs["rendered_calibrated/ekf"]["sigma_u2"] == summary["calibrated_sigma_u2"]
     # the rendered EKF run fuses the single run's detections, not new ones
     assert ests[K("rendered/ekf")].obs is ests[K("rendered/single")].obs
@@ -257,13 +301,15 @@ def test_script_help_and_small_run(tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     validate(summary)  # the written file has the schema's shape, key by key
-    assert set(summary["runs"]) == {"synthetic/single", "synthetic/two", "synthetic/ekf"}
+    assert set(summary["runs"]) == {"synthetic/single", "synthetic/two", "synthetic/ekf",
+                                    "synthetic/ekf_active"}
     for f in ("fig3_synthetic.png", "fig4_synthetic.png", "fig_propagation_coverage.png",
               "fig_ekf_synthetic.png", "report.md"):
         assert (tmp_path / f).stat().st_size > 1000
     report = (tmp_path / "report.md").read_text()
     assert "well bounded" in report and "synthetic/single" in report
     assert "## EKF tracking" in report and "| synthetic/ekf | linear |" in report
+    assert "| synthetic/ekf_active | linear |" in report
     bad = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
                           "nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "modes" in bad.stderr
@@ -287,11 +333,13 @@ def test_schema_rejects_what_it_does_not_declare(synthetic_full):
 
 
 def test_run_keys_round_trip_and_reject_strings_they_do_not_name():
-    for name in ("synthetic/single", "rendered/two", "rendered_calibrated/ekf"):
+    for name in ("synthetic/single", "rendered/two", "rendered_calibrated/ekf",
+                 "rendered/ekf_active"):
         key = K(name)
         assert str(key) == name and K(str(key)) == key
     assert K("rendered_calibrated/ekf").observed_mode == "rendered"
     assert K("synthetic/ekf").observed_method == "single"
+    assert K("rendered/ekf_active").observed_method == "single"
     for bad in ("synthetic", "synthetic/", "rendered/three", "x/single", "synthetic/single/x"):
         with pytest.raises(ValueError, match="run name"):
             K(bad)

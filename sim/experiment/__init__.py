@@ -17,7 +17,8 @@ Modules, in the order a run goes through them:
 """
 from ..trajectories import CATEGORIES
 from .config import ExperimentConfig
-from .estimation import Estimates, choose_landmarks, estimate, estimator_call, track
+from .estimation import (Estimates, choose_landmarks, estimate, estimator_call, track,
+                         track_active)
 from .keys import AXES, METHODS, MODES, RUN_METHODS, RUN_MODES, RunKey
 from .observation import Observations, exposure_motion, observe_all, run_trial
 from .pointing import landmark_bearings, pan_for_single, pan_for_two, point_head
@@ -28,8 +29,8 @@ from .statistics import (PROPAGATIONS, calibrated_sigma_u2, error_stats, grouped
                          summarise)
 
 __all__ = ["CATEGORIES", "ExperimentConfig", "Estimates", "choose_landmarks", "estimate",
-           "estimator_call", "track", "AXES", "METHODS", "MODES", "RUN_METHODS", "RUN_MODES",
-           "RunKey", "Observations", "exposure_motion", "observe_all", "run_trial",
+           "estimator_call", "track", "track_active", "AXES", "METHODS", "MODES",
+           "RUN_METHODS", "RUN_MODES", "RunKey", "Observations", "exposure_motion", "observe_all", "run_trial",
            "landmark_bearings", "pan_for_single", "pan_for_two", "point_head", "run_experiment",
            "Summary", "validate", "PROPAGATIONS", "calibrated_sigma_u2", "error_stats",
            "grouped_stats", "pixel_error_stats", "pixel_errors", "propagation_coverage",

@@ -37,6 +37,9 @@ class ExperimentConfig:
         max_pan_rate: the head follows its target at up to this rate (rad/s) during a
             rendered exposure; a faster change of pan between steps is a slew that ends
             before the picture is taken.
+        active: also run ``<mode>/ekf_active`` (synthetic and rendered modes): the EKF with
+            the head pointed by ``localization.active.best_pan`` on the robot's own track
+            (:func:`sim.experiment.estimation.track_active`), when the EKF runs at all.
         scene: the SceneConfig of the rig and (rendered) scene.
     """
 
@@ -53,6 +56,7 @@ class ExperimentConfig:
     odometry_sigma_v: float = ODOMETRY_SIGMA_V
     odometry_sigma_omega: float = ODOMETRY_SIGMA_OMEGA
     max_pan_rate: float = 1.5
+    active: bool = True
     scene: SceneConfig = field(default_factory=SceneConfig)
 
     def __post_init__(self):
@@ -74,6 +78,8 @@ class ExperimentConfig:
                              f"{self.odometry_dt!r}")
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"ExperimentConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if not isinstance(self.active, (bool, np.bool_)):
+            raise ValueError(f"ExperimentConfig.active must be a bool, got {self.active!r}")
         if not isinstance(self.scene, SceneConfig):
             raise ValueError(f"ExperimentConfig.scene must be a SceneConfig, got "
                              f"{type(self.scene).__name__}")

@@ -5,7 +5,10 @@ judges it) and the measured heading (paper eqs. 2-4); *two* uses the two seen la
 with the largest disparities (eqs. 5-7); both vectorised over all steps. *ekf* runs the
 robot's own loop, :class:`localization.pipeline.LocalizationPipeline` with an
 :class:`localization.ekf.EKFTracker`, step by step through each trial of the *single*
-method's observations (the same loop the environment runs).
+method's observations (the same loop the environment runs). *ekf_active*
+(:func:`track_active`) runs the same loop, but the head is pointed by
+:func:`localization.active.best_pan` on the robot's own predicted track, so each step is
+observed anew through the mode's sensor at the pan the robot chose.
 """
 from __future__ import annotations
 
@@ -13,10 +16,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from localization import pose_residual
-from localization.ekf import EKFTracker
+import math
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+
+from localization import angle_residual, pose_residual
+from localization.active import best_pan
+from localization.ekf import EKFTracker, odometry_Q, predict
+from localization.motion import odometry_from_poses
 from localization.pipeline import LocalizationPipeline
 
+from ..sensors import RenderedStereoSensor, SyntheticStereoSensor
 from .keys import AXES
 from .observation import Observations
 from .pointing import landmark_bearings
@@ -112,6 +122,15 @@ def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float,
     return Estimates(method, mean, cov, valid, err, cov[:, :ax, :ax], r.max(axis=1), used, obs)
 
 
+def _pipeline(rig, table, *, sigma_u2, sigma_theta2, sigma_v, sigma_omega, propagation,
+              update) -> LocalizationPipeline:
+    return LocalizationPipeline(
+        rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, propagation=propagation,
+        tracker=EKFTracker(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
+                           sigma_v=sigma_v, sigma_omega=sigma_omega, update=update,
+                           propagation=propagation))
+
+
 def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_theta2: float,
           sigma_v: float, sigma_omega: float, dt: float,
           propagation: str = "gauss_hermite", update: str = "gauss_hermite") -> Estimates:
@@ -126,10 +145,9 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
     """
     names = list(names)
     table = dict(zip(names, np.asarray(landmarks, dtype=float)))
-    pipeline = LocalizationPipeline(
-        rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, propagation=propagation,
-        tracker=EKFTracker(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
-                           sigma_v=sigma_v, sigma_omega=sigma_omega, update=update))
+    pipeline = _pipeline(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
+                         sigma_v=sigma_v, sigma_omega=sigma_omega, propagation=propagation,
+                         update=update)
     n = len(obs.poses)
     mean = np.full((n, 3), np.nan)
     cov = np.full((n, 3, 3), np.nan)
@@ -155,3 +173,136 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
                  np.nan)
     err = pose_residual(mean, obs.poses)
     return Estimates("ekf", mean, cov, valid, err, cov, r, used, obs)
+
+
+def _active_trial(args) -> dict:
+    """One trial of :func:`track_active` (top level, so that a worker process can run it).
+
+    ``args = (cfg, mode, sigma_u2, sl (the trial's Observations), seed_seq, scene)``;
+    ``scene`` is None in a worker (it makes and closes its own for the rendered mode).
+    Returns the per-step arrays of the run.
+    """
+    cfg, mode, sigma_u2, sl, seed_seq, scene = args
+    rig = cfg.scene.make_rig()
+    specs = cfg.scene.landmarks
+    names = [spec.name for spec in specs]
+    lm = cfg.scene.landmark_positions()
+    own_scene = mode == "rendered" and scene is None
+    if own_scene:
+        from ..scene import SoccerScene
+        scene = SoccerScene(cfg.scene)
+    sensor = (RenderedStereoSensor(scene) if mode == "rendered"
+              else SyntheticStereoSensor(rig, specs, cfg.sigma_u2, cfg.border_margin_px))
+    pipeline = _pipeline(rig, dict(zip(names, lm)), sigma_u2=sigma_u2,
+                         sigma_theta2=cfg.sigma_theta2, sigma_v=cfg.odometry_sigma_v,
+                         sigma_omega=cfg.odometry_sigma_omega, propagation="gauss_hermite",
+                         update="gauss_hermite")
+    tracker = pipeline.tracker
+    rng = np.random.default_rng(seed_seq)
+    limit = math.radians(cfg.scene.pan_limit_deg)
+    # The vision drops blobs the image border cuts: the planner counts a landmark only with
+    # its image radius at 0.5 m (and 2 px) clear of the border, as the env's active policy.
+    margin = max(cfg.border_margin_px, rig.f * max(s.radius for s in specs) / 0.5 + 2.0)
+    dt = cfg.odometry_dt
+    poses = sl.poses
+    n = len(poses)
+    vel = np.zeros((n, 3))
+    if n > 1:  # the true motion during each exposure (the first step: the first interval)
+        vel[1:] = odometry_from_poses(poses[:-1], poses[1:], dt)
+        vel[0] = vel[1]
+    out = {k: np.full(shape, np.nan) for k, shape in
+           (("mean", (n, 3)), ("cov", (n, 3, 3)), ("pan", (n,)), ("pixels", (n, len(names), 4)))}
+    out["used"] = np.full((n, 2), -1)
+    try:
+        for k in range(n):
+            u = sl.odometry[k]
+            u = u if np.all(np.isfinite(u)) else None
+            if tracker.initialized and u is not None:
+                # Plan on the predicted track; the pipeline's step predicts again (pure).
+                Q = odometry_Q(tracker.x, u, dt, tracker.sigma_v, tracker.sigma_omega,
+                               tracker.floor_rate)
+                x_pred, P_pred = predict(tracker.x, tracker.P, u, dt, Q)
+                pan = best_pan(x_pred, P_pred, rig, lm, out["pan"][k - 1], limit,
+                               sigma_u2=sigma_u2, border_margin_px=margin)
+            else:  # no track yet: the first view is the nearest-landmark run's
+                pan = float(sl.pan[k])
+            out["pan"][k] = pan
+            rate = 0.0 if k == 0 else float(angle_residual(pan, out["pan"][k - 1])) / dt
+            motion = np.r_[vel[k], rate if abs(rate) <= cfg.max_pan_rate else 0.0]
+            dets = sensor.measure(poses[k], pan, rng, motion).detections
+            for i, name in enumerate(names):
+                d = dets.get(name)
+                if d is not None:
+                    out["pixels"][k, i] = (d.ul, d.vl, d.ur, d.vr)
+            pipeline.step({nm: (d.ul, d.ur) for nm, d in dets.items()}, float(sl.heading[k]),
+                          pan, u, dt)
+            trk = pipeline.track
+            if trk.valid:
+                out["mean"][k], out["cov"][k] = trk.mean, trk.cov
+            acc = [names.index(a) for a in pipeline.last_report.accepted][:2]
+            out["used"][k, :len(acc)] = acc
+    finally:
+        if own_scene:
+            scene.close()
+    return out
+
+
+def track_active(obs: Observations, cfg, mode: str, *, sigma_u2: float,
+                 seed_seq: np.random.SeedSequence, workers: int = 1) -> Estimates:
+    """The EKF track with the head pointed by :func:`localization.active.best_pan` (method
+    ``ekf_active``), step by step through each trial of ``obs`` (the *single* run's
+    observations of ``mode``: its true poses, heading measurements and odometry).
+
+    Each step of a trial: predict the track with the odometry; choose the pan among 61
+    candidates over the pan limits whose predicted posterior position covariance has the
+    smallest trace (from the *robot's own* predicted track; before the track exists, the
+    nearest-landmark run's pan, so both runs start from the same first view); observe at that
+    pan through the mode's sensor (``sim.sensors.SyntheticStereoSensor.measure`` or
+    ``RenderedStereoSensor.measure``, moving during the exposure as the trial moves and the
+    head turns); then :meth:`LocalizationPipeline.step`. Randomness: one child of
+    ``seed_seq`` per trial (pixel noise, camera noise), so the run is deterministic and its
+    stream independent of every other run's. ``workers > 1`` runs trials in separate
+    (spawned) processes with identical results.
+    """
+    if mode not in ("synthetic", "rendered"):
+        raise ValueError(f"mode must be 'synthetic' or 'rendered', got {mode!r}")
+    if not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    trials = [np.flatnonzero(obs.trial == t) for t in np.unique(obs.trial)]
+    seeds = seed_seq.spawn(len(trials))
+    parts = [Observations(**{f: getattr(obs, f)[rows] for f in Observations.__dataclass_fields__})
+             for rows in trials]
+    scene = None
+    if workers == 1:
+        if mode == "rendered":
+            from ..scene import SoccerScene
+            scene = SoccerScene(cfg.scene)
+        try:
+            results = [_active_trial((cfg, mode, sigma_u2, p, s, scene))
+                       for p, s in zip(parts, seeds)]
+        finally:
+            if scene is not None:
+                scene.close()
+    else:
+        ctx = mp.get_context("spawn")  # a fresh interpreter: no GL context crosses a fork
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            results = list(pool.map(_active_trial, [(cfg, mode, sigma_u2, p, s, None)
+                                                    for p, s in zip(parts, seeds)]))
+    cat = {k: np.concatenate([r[k] for r in results]) for k in results[0]}
+    rig = cfg.scene.make_rig()
+    lm = cfg.scene.landmark_positions()
+    true = rig.project_world(obs.poses[:, None, :], lm[None], cat["pan"][:, None])
+    # The target: the seen landmark nearest the head's axis (-1: none seen).
+    bearing, ranges = landmark_bearings(rig, obs.poses, lm[:, :2])
+    off = np.abs(angle_residual(bearing, cat["pan"][:, None]))
+    seen = np.isfinite(cat["pixels"][..., 0])
+    tgt = np.where(seen.any(axis=1), np.argmin(np.where(seen, off, np.inf), axis=1), -1)
+    active_obs = Observations(obs.poses, cat["pan"], obs.heading, cat["pixels"], true,
+                              np.column_stack([tgt, np.full_like(tgt, -1)]), obs.category,
+                              obs.trial, obs.odometry)
+    valid = np.isfinite(cat["mean"][:, 0])
+    r = np.where(tgt >= 0, np.take_along_axis(ranges, np.maximum(tgt, 0)[:, None], 1)[:, 0],
+                 np.nan)
+    err = pose_residual(cat["mean"], obs.poses)
+    return Estimates("ekf_active", cat["mean"], cat["cov"], valid, err, cat["cov"], r,
+                     cat["used"], active_obs)

@@ -14,10 +14,13 @@ MODES = ("synthetic", "rendered")
 RUN_MODES = ("synthetic", "rendered", "rendered_calibrated")
 #: Snapshot localization methods (the paper's): one landmark + heading, two landmarks.
 METHODS = ("single", "two")
-#: Every method a run can have: ``ekf`` tracks on the single method's observations.
-RUN_METHODS = METHODS + ("ekf",)
+#: Every method a run can have: ``ekf`` tracks on the single method's observations;
+#: ``ekf_active`` tracks with the head pointed by ``best_pan`` on the track (its own
+#: pixels, the single run's poses, heading and odometry).
+RUN_METHODS = METHODS + ("ekf", "ekf_active")
 #: The estimated axes of each method (the single method's heading is the measured one).
-AXES = {"single": ("x", "y"), "two": ("x", "y", "theta"), "ekf": ("x", "y", "theta")}
+AXES = {"single": ("x", "y"), "two": ("x", "y", "theta"), "ekf": ("x", "y", "theta"),
+        "ekf_active": ("x", "y", "theta")}
 
 
 class RunKey(NamedTuple):
@@ -40,8 +43,9 @@ class RunKey(NamedTuple):
 
     @property
     def observed_method(self) -> str:
-        """The method whose observations the run used (the EKF re-uses the single one's)."""
-        return "single" if self.method == "ekf" else self.method
+        """The method whose observations the run used (the EKF runs re-use the single one's;
+        ``ekf_active`` takes only its poses, heading and odometry)."""
+        return "single" if self.method in ("ekf", "ekf_active") else self.method
 
     @classmethod
     def parse(cls, name: str) -> "RunKey":

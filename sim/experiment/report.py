@@ -11,7 +11,7 @@ import shutil
 from pathlib import Path
 
 from localization.constants import SIGMA_U2_PAPER
-from localization.metrics import chi2_gate, chi2_median
+from localization.metrics import average_nees_band, chi2_gate, chi2_median
 
 from ..config import SceneConfig
 from ..trajectories import CATEGORIES
@@ -35,42 +35,64 @@ def _pos_rmse(stats):
 
 
 def ekf_section(summary: dict) -> list[str]:
-    """Markdown lines: per mode and category, the EKF track against the single fixes."""
+    """Markdown lines: per mode and category, the EKF tracks (nearest-landmark pointing and,
+    where run, ``best_pan`` pointing) against the single fixes."""
     runs, cfg = summary["runs"], summary["config"]
     modes = [m for m in RUN_MODES
              if str(RunKey(m, "ekf")) in runs and str(RunKey(m, "single")) in runs]
     if not modes:
         return []
+    lo, hi = average_nees_band(int(cfg.get("n_trials", 25)), 3)
     lines = ["", "## EKF tracking against the single-landmark global fixes", "",
-             "Run `<mode>/ekf`: an iterated EKF (`localization.ekf.EKFTracker`) per trial on "
+             "Run `<mode>/ekf`: the EKF (`localization.ekf.EKFTracker`: Gauss-Hermite sigma-point "
+             "update of the stereo pixels) per trial on "
              "the *single* run's observations (same images, detections and heading "
-             "measurements; the head points at the nearest landmark, not by `best_pan`), "
-             "initialised from the first valid global fix (`localization.globalfix.global_fix`"
-             "), then each step predicted with odometry and updated with every detected "
-             "landmark's stereo pixels (u_l, u_r) and the measured heading, chi-square gated. "
+             "measurements; the head points at the nearest landmark, from the true pose), "
+             "initialised from the first valid global fix (`localization.globalfix.global_fix`, "
+             "Gauss-Hermite covariance), then each step predicted with odometry and updated "
+             "with every detected landmark's stereo pixels (u_l, u_r) and the measured heading, "
+             "chi-square gated (99.9 %). Run `<mode>/ekf_active`: the same filter, but at each "
+             "step the head is pointed by `localization.active.best_pan` on the robot's own "
+             "predicted track (61 candidate pans, smallest predicted position-covariance "
+             "trace) and the step is observed anew at that pan through the mode's sensor (its "
+             "own pixel/camera noise stream; the same poses, heading and odometry; the first "
+             "view is the nearest-landmark run's). "
              "Odometry: the robot-frame velocities [v_x, v_y, ω] between consecutive true "
              f"poses over {cfg.get('odometry_dt', 0.1)} s per step, plus N(0, "
              f"({cfg.get('odometry_sigma_v', 0.02)} m/s)²) on v_x and v_y and N(0, "
              f"({cfg.get('odometry_sigma_omega', 0.05)} rad/s)²) on ω (the tracker's Q uses "
              "the same σ; holonomic, because the paper's rectangle trials move sideways). "
              "Position RMSE = sqrt(RMSE_x² + RMSE_y²); NEES of the full pose (3 dof: median "
-             f"{chi2_median(3):.2f}, mean 3, 95 % gate {chi2_gate(3):.2f}). "
+             f"{chi2_median(3):.2f}, mean 3, 95 % gate {chi2_gate(3):.2f}; two-sided 95 % band "
+             f"of the average NEES of {int(cfg.get('n_trials', 25))} runs {lo:.2f}-{hi:.2f}). "
              "rendered_calibrated/ekf assumes the calibrated σ_u²; rendered/ekf "
-             f"σ_u² = {cfg['sigma_u2']} px².", "",
-             "| Run | category | EKF position RMSE (m) | single position RMSE (m) | EKF / single "
-             "| EKF median / mean NEES | EKF NEES in 95 % gate | estimates: EKF / single / steps |",
+             f"σ_u² = {cfg['sigma_u2']} px². NEES values of one trial are correlated in time, "
+             "so a category's gate coverage from a few trials varies a lot between seeds.", "",
+             "| Run | category | position RMSE (m) | single position RMSE (m) | / single "
+             "| median / mean NEES | NEES in 95 % gate | estimates: track / single / steps |",
              "|---|---|---|---|---|---|---|---|"]
     for mode in modes:
-        ek, si = runs[str(RunKey(mode, "ekf"))], runs[str(RunKey(mode, "single"))]
-        for cat in ("all",) + tuple(CATEGORIES):
-            a = ek["all"] if cat == "all" else ek["categories"][cat]
-            b = si["all"] if cat == "all" else si["categories"][cat]
-            re, rs = _pos_rmse(a), _pos_rmse(b)
-            ratio = f"{re / rs:.2f}" if re is not None and rs else "n/a"
-            lines.append(f"| {mode}/ekf | {cat} | {_fmt(re)} | {_fmt(rs)} | {ratio} | "
-                         f"{_fmt(a['median_nees'])} / {_fmt(a['mean_nees'])} | "
-                         f"{_fmt(a['nees_within_95'], True)} | {a['estimates']} / "
-                         f"{b['estimates']} / {a['steps']} |")
+        si = runs[str(RunKey(mode, "single"))]
+        for method in ("ekf", "ekf_active"):
+            name = str(RunKey(mode, method))
+            if name not in runs:
+                continue
+            ek = runs[name]
+            for cat in ("all",) + tuple(CATEGORIES):
+                a = ek["all"] if cat == "all" else ek["categories"][cat]
+                b = si["all"] if cat == "all" else si["categories"][cat]
+                re, rs = _pos_rmse(a), _pos_rmse(b)
+                ratio = f"{re / rs:.2f}" if re is not None and rs else "n/a"
+                lines.append(f"| {name} | {cat} | {_fmt(re)} | {_fmt(rs)} | {ratio} | "
+                             f"{_fmt(a['median_nees'])} / {_fmt(a['mean_nees'])} | "
+                             f"{_fmt(a['nees_within_95'], True)} | {a['estimates']} / "
+                             f"{b['estimates']} / {a['steps']} |")
+        act, ekf = str(RunKey(mode, "ekf_active")), str(RunKey(mode, "ekf"))
+        if act in runs:
+            ra, rn = _pos_rmse(runs[act]["all"]), _pos_rmse(runs[ekf]["all"])
+            if ra is not None and rn:
+                lines += ["", f"{mode}: `best_pan` pointing / nearest-landmark pointing, position "
+                          f"RMSE {ra:.4f} / {rn:.4f} m = {ra / rn:.2f}."]
     return lines
 
 

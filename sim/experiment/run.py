@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import ExperimentConfig
-from .estimation import Estimates, estimate, track
+from .estimation import Estimates, estimate, track, track_active
 from .keys import METHODS, RunKey
 from .observation import observe_all
 from .statistics import (calibrated_sigma_u2, pixel_error_stats, pixel_errors,
@@ -18,7 +18,9 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     Returns ``(summary, estimates)``: ``summary`` is the JSON-ready dict of shape
     :class:`sim.experiment.schema.Summary` (``config``, ``runs``: ``str(RunKey) -> Run``
     with methods ``single``, ``two`` and ``ekf`` (:func:`track` on the single method's
-    observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs),
+    observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs) and,
+    with ``cfg.active``, ``<mode>/ekf_active`` for the synthetic and rendered modes
+    (:func:`track_active`, seed stream ``SeedSequence([seed, 2])``, one child per mode),
     ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``) and ``estimates`` maps
     :class:`RunKey` to :class:`Estimates` (for the figures).
     """
@@ -66,8 +68,18 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                     runs[str(RunKey("rendered", m))]["pixel_error"]
             if cfg.tracking and s2 > 0:
                 add(RunKey("rendered_calibrated", "ekf"), s2)
+    if cfg.tracking and cfg.active:
+        # Added last, so the earlier runs keep their order (and the figures their colours).
+        active_seeds = dict(zip(("synthetic", "rendered"),
+                                np.random.SeedSequence([cfg.seed, 2]).spawn(2)))
+        for mode in cfg.modes:
+            key = RunKey(mode, "ekf_active")
+            e = track_active(obs[mode, "single"], cfg, mode, sigma_u2=cfg.sigma_u2,
+                             seed_seq=active_seeds[mode], workers=workers)
+            ests[key] = e
+            runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(cfg.sigma_u2)}
     if propagation:
-        snapshots = [k for k in ests if k.method != "ekf"]
+        snapshots = [k for k in ests if k.method not in ("ekf", "ekf_active")]
         seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(snapshots))
         summary["propagation"] = {}
         for i, key in enumerate(snapshots):

@@ -110,6 +110,7 @@ class Config(TypedDict, total=False):
     odometry_sigma_v: float
     odometry_sigma_omega: float
     max_pan_rate: float
+    active: bool
     scene: dict[str, Any]
     landmarks: dict[str, list[float]]
     n_trials: int
