@@ -6,16 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from localization import (StereoRig, average_nees_band, gate_coverage, monte_carlo, nees,
-                          pose_residual, robot_to_world, single_landmark_pose,
-                          two_landmark_pose, unscented)
+from localization import (average_nees_band, gate_coverage, monte_carlo, nees, pose_residual,
+                          single_landmark_pose, two_landmark_pose, unscented)
 from localization.estimate import NoiseSpec, PoseEstimate
 from localization.globalfix import PROPAGATIONS, fix_candidates
 from localization.pipeline import LocalizationPipeline
 from localization.propagation import gauss_hermite, gauss_hermite_rule
-
-RIG = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1)
-SIGMA_U2, SIGMA_THETA2 = 0.9, math.radians(3.5) ** 2
+from test_propagation import RIG, SIGMA_THETA2, SIGMA_U2, _landmark, _random_poses
 
 
 # A toy estimator with polynomial outputs: (a b, a^2, b) of two noisy inputs a, b.
@@ -52,16 +49,6 @@ def test_gauss_hermite_is_exact_for_polynomials_and_keeps_the_mixed_term():
     assert nodes.shape == (9, 2) and w.sum() == pytest.approx(1.0) and not nodes.flags.writeable
     with pytest.raises(ValueError, match="n_nodes"):
         gauss_hermite(_poly, ma, mb, var_a=va, var_b=vb, n_nodes=0)
-
-
-def _landmark(pose, pan, depth, bearing):
-    head = np.stack(np.broadcast_arrays(depth * np.cos(bearing), depth * np.sin(bearing), 0.05),
-                    axis=-1)
-    return robot_to_world(pose, RIG.head_to_robot(head, pan))
-
-
-def _random_poses(rng, n):
-    return np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-np.pi, np.pi, n)], rng.uniform(-1, 1, n)
 
 
 def _second_moment(est, about):
