@@ -33,7 +33,8 @@ from sim.scene import CAMERAS, PAN_JOINT, POSE_JOINTS, SoccerScene, build_spec, 
 GOALS = {"env_over_render": (">=", 0.75), "camera_process_pair_ms": ("<=", 1.0),
          "batch_estimates_per_s": (">=", 1e6), "batch_over_loop": (">=", 100.0),
          "native_vector_steps_per_s": (">=", 2e5), "native_vector_over_single": (">=", 40.0),
-         "vector_env_speedup": (">=", 1.6), "sweep_speedup": (">=", 1.6)}
+         "vector_env_speedup": (">=", 1.6), "sweep_speedup": (">=", 1.6),
+         "best_pan_ms": ("<=", 1.0)}
 
 
 def rate(fn, n, repeats):
@@ -272,6 +273,26 @@ def bench_native_vector(n, repeats, num_envs=1024, seed=0):
             "native_vector_single_steps_per_s": r1 * n,
             "native_vector_over_single": ratio * m * num_envs / n}
 
+def bench_best_pan(scene, n, repeats, rng):
+    """``localization.best_pan`` with its default 61 candidates over the pan limits, on random
+    tracks (pose, covariance) on the field: milliseconds per call."""
+    from localization import best_pan
+
+    rig, lms = scene.rig, scene.config.landmark_positions()
+    limit = np.radians(scene.config.pan_limit_deg)
+    tracks = []
+    for _ in range(32):
+        A = rng.normal(scale=0.05, size=(3, 3))
+        tracks.append((np.array([*rng.uniform(-0.8, 0.8, 2), rng.uniform(-np.pi, np.pi)]),
+                       A @ A.T + 1e-4 * np.eye(3)))
+    it = iter(range(10**12))
+
+    def call():
+        x, P = tracks[next(it) % len(tracks)]
+        best_pan(x, P, rig, lms, 0.0, limit)
+
+    return 1e3 / rate(call, n, repeats)
+
 
 def bench_vector(n, repeats, seed=0):
     """An async vector env of 2 against 1 env (rendered), timed in alternating blocks."""
@@ -374,8 +395,8 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     res = {}
     stages = ["render, env, detect", "env (synthetic)", "native vector env",
-              "batch estimation", "vector env", "memory"] + ([] if q else ["reproduction",
-                                                                         "sweep"])
+              "batch estimation", "best_pan", "vector env", "memory"] + (
+                  [] if q else ["reproduction", "sweep"])
     from tqdm import tqdm
     bar = tqdm(stages, desc="benchmark", file=sys.stderr)
     with SoccerScene() as scene:
@@ -389,6 +410,8 @@ def main(argv=None):
                 res.update(bench_native_vector(4 * n, reps, seed=args.seed))
             elif stage == "batch estimation":
                 res.update(bench_batch(scene, 10**5 if q else 10**6, 200 if q else 1000, reps, rng))
+            elif stage == "best_pan":
+                res["best_pan_ms"] = bench_best_pan(scene, 4 * n, reps, rng)
             elif stage == "vector env":
                 res.update(bench_vector(n, reps, args.seed))
             elif stage == "memory":
@@ -406,7 +429,8 @@ def main(argv=None):
         mark = ""
         if goal and v is not None:
             mark = "  goal " + " ".join(map(str, (goal[0], f"{goal[1]:g}")))
-            mark += "  OK" if (v >= goal[1] if goal[0] == ">=" else v <= goal[1]) else "  MISSED"
+            ok = v >= goal[1] if goal[0] == ">=" else v <= goal[1]
+            mark += "  OK" if ok else "  MISSED"
         val = f"{v:,.3f}" if isinstance(v, float) else str(v)
         print(f"{k:<{width}}  {val:>16}{mark}")
     if args.json:

@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 
 from .config import ExperimentConfig
-from .estimation import Estimates, estimate, track
+from .estimation import Estimates, estimate, track, track_active
 from .keys import METHODS, RunKey
 from .observation import Observations, observe_all
 from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_stats,
@@ -20,7 +20,9 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     Returns ``(summary, estimates)``: ``summary`` is the JSON-ready dict of shape
     :class:`sim.experiment.schema.Summary` (``config``, ``runs``: ``str(RunKey) -> Run``
     with methods ``single``, ``two`` and ``ekf`` (:func:`track` on the single method's
-    observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs),
+    observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs) and,
+    with ``cfg.active``, ``<mode>/ekf_active`` for the synthetic and rendered modes
+    (:func:`track_active`, seed stream ``SeedSequence([seed, 2])``, one child per mode),
     ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``, and with the rendered mode
     ``cameras``: per camera, the scene's and each of ``cfg.extra_cameras``, its pixel error,
     detection recall and calibrated sigma_u2; the extra cameras' rendered runs are
@@ -71,10 +73,21 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
             extra = observe_all(sub, workers=workers, progress=progress)
             summary["cameras"][cam.name] = camera_study(
                 cfg, {m: extra["rendered", m] for m in METHODS}, add, runs, camera=cam.name)
+    if cfg.tracking and cfg.active:
+        # Added last, so the earlier runs keep their order (and the figures their colours).
+        active_seeds = dict(zip(("synthetic", "rendered"),
+                                np.random.SeedSequence([cfg.seed, 2]).spawn(2)))
+        for mode in cfg.modes:
+            key = RunKey(mode, "ekf_active")
+            e = track_active(obs[mode, "single"], cfg, mode, sigma_u2=cfg.sigma_u2,
+                             seed_seq=active_seeds[mode], workers=workers)
+            ests[key] = e
+            runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(cfg.sigma_u2)}
     if propagation:
-        # The scene camera's runs only: the camera study's extra cameras have no propagation.
-        snapshots = [k for k in ests if k.method != "ekf" and not k.camera
-                     and k.mode != "rendered_modelled"]  # per-detection cov: first order only
+        # The scene camera's snapshot runs only: the camera study's extra cameras have no
+        # propagation, and a per-detection covariance is first order only.
+        snapshots = [k for k in ests if k.method not in ("ekf", "ekf_active") and not k.camera
+                     and k.mode != "rendered_modelled"]
         seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(snapshots))
         summary["propagation"] = {}
         for i, key in enumerate(snapshots):
