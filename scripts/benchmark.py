@@ -273,6 +273,7 @@ def bench_native_vector(n, repeats, num_envs=1024, seed=0):
             "native_vector_single_steps_per_s": r1 * n,
             "native_vector_over_single": ratio * m * num_envs / n}
 
+
 def bench_best_pan(scene, n, repeats, rng):
     """``localization.best_pan`` with its default 61 candidates over the pan limits, on random
     tracks (pose, covariance) on the field: milliseconds per call."""
