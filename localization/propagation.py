@@ -154,8 +154,9 @@ def gauss_hermite_rule(n_nodes: int, dim: int):
     if not (isinstance(n_nodes, (int, np.integer)) and n_nodes >= 1):
         raise ValueError(f"n_nodes must be an integer >= 1, got {n_nodes!r}")
     t, w = np.polynomial.hermite_e.hermegauss(int(n_nodes))
-    grid = np.array(list(itertools.product(range(int(n_nodes)), repeat=int(dim))),
-                    dtype=int).reshape(-1, int(dim))
+    cells = list(itertools.product(range(int(n_nodes)), repeat=int(dim)))
+    # dim 0 (no noisy input): the one empty node, weight 1 (the nominal estimate, cov 0).
+    grid = np.array(cells, dtype=int).reshape(len(cells), int(dim))
     nodes, weights = t[grid], np.prod(w[grid] / w.sum(), axis=1)
     nodes.setflags(write=False)
     weights.setflags(write=False)

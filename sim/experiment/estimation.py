@@ -309,7 +309,8 @@ def track_active(obs: Observations, cfg, mode: str, *, sigma_u2: float,
     tgt = np.where(seen.any(axis=1), np.argmin(np.where(seen, off, np.inf), axis=1), -1)
     active_obs = Observations(obs.poses, cat["pan"], obs.heading, cat["pixels"], true,
                               np.column_stack([tgt, np.full_like(tgt, -1)]), obs.category,
-                              obs.trial, obs.odometry)
+                              obs.trial, obs.odometry,
+                              np.full(cat["pixels"].shape[:2] + (2, 2), np.nan))
     valid = np.isfinite(cat["mean"][:, 0])
     r = np.where(tgt >= 0, np.take_along_axis(ranges, np.maximum(tgt, 0)[:, None], 1)[:, 0],
                  np.nan)
