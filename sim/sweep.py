@@ -7,9 +7,9 @@ runs once per seed ``0 .. K-1`` (the :class:`~sim.experiment.ExperimentConfig` s
 cell's config, exactly as ``scripts/reproduce_paper.py`` would with the same settings, and
 returns the headline metrics of every run (:func:`headline_metrics`).
 
-Ray runs a local instance by default (``num_cpus`` of this machine, no dashboard, worker
-logs not forwarded) or joins a cluster with ``address=`` (its nodes need this package
-installed). As each task finishes the driver writes ``DIR/cells/<slug>-seed<k>-<hash>.json``
+Ray runs a local instance by default (:func:`ray_session`: ``num_cpus`` of this machine, no
+dashboard, worker logs not forwarded) or joins a cluster with ``address=`` (its nodes need
+this package installed); a process already connected to Ray keeps its connection. As each task finishes the driver writes ``DIR/cells/<slug>-seed<k>-<hash>.json``
 (parameters, seed, metrics, config; the hash is of the full config, so a changed setting
 never reuses an old result) and rewrites ``DIR/table.csv``; a sweep run again over the same
 ``DIR`` skips every job whose JSON exists and is valid, so an interrupted sweep resumes.
@@ -393,6 +393,15 @@ def plot_sweep(results: Sequence[Mapping], out) -> list[Path]:
 
 # --- the sweep ----------------------------------------------------------------------------
 
+def _check_ray_args(address, num_cpus) -> None:
+    if num_cpus is not None and not (isinstance(num_cpus, int) and num_cpus >= 1):
+        raise ValueError(f"num_cpus must be an integer >= 1, got {num_cpus!r}")
+    if address is not None and num_cpus is not None:
+        raise ValueError("num_cpus is the local instance's; a cluster (address=) has its own")
+    if address is not None and not (isinstance(address, str) and address.strip()):
+        raise ValueError(f"address must be a non-empty string, got {address!r}")
+
+
 @contextlib.contextmanager
 def _workers_import_this_sim():
     """While a local Ray instance starts, PYTHONPATH leads with the folder this ``sim`` was
@@ -414,8 +423,9 @@ def _workers_import_this_sim():
 @contextlib.contextmanager
 def ray_session(address: str | None = None, num_cpus: int | None = None):
     """Ray for the block: the instance this process is already connected to, else a new
-    local one (``num_cpus``, no dashboard, worker logs kept out of this terminal) or the
-    cluster at ``address``; whatever it started, it shuts down at the end. Yields ``ray``."""
+    local one (``num_cpus``, no dashboard, worker logs kept out of this terminal, workers
+    at this process's priority) or the cluster at ``address``; whatever it started, it
+    shuts down at the end. Yields ``ray``."""
     try:
         import ray
     except ImportError:
@@ -423,15 +433,15 @@ def ray_session(address: str | None = None, num_cpus: int | None = None):
     if ray.is_initialized():
         yield ray
         return
-    if num_cpus is not None and not (isinstance(num_cpus, int) and num_cpus >= 1):
-        raise ValueError(f"num_cpus must be an integer >= 1, got {num_cpus!r}")
+    _check_ray_args(address, num_cpus)
     if address is None:
+        # Ray renices its workers by 15 so that its driver stays responsive; here they do
+        # all the work, and at +15 any other busy process on the machine starves them.
+        # 0 keeps the driver's priority.
         with _workers_import_this_sim():
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
-                     logging_level="ERROR")
+                     logging_level="ERROR", _system_config={"worker_niceness": 0})
     else:
-        if num_cpus is not None:
-            raise ValueError("num_cpus is the local instance's; a cluster (address=) has its own")
         ray.init(address=address, log_to_driver=False, logging_level="ERROR")
     try:
         yield ray
@@ -459,7 +469,10 @@ def run_sweep(grid: Mapping[str, Sequence], out, *, seeds: int | Sequence[int] =
     :data:`PARAMETERS`) on ``base`` (default: the paper's config) as one Ray task each,
     writing ``out/cells/*.json`` and ``out/table.csv`` as each finishes, skipping jobs
     already done, then the figures. Every config is built (and bad values raise ValueError)
-    before Ray starts. See the module docstring for Ray and the files."""
+    before Ray starts. The table and figures hold this grid's jobs only (other JSON in
+    ``out/cells`` is left alone). With every job done, Ray is not needed at all. See the
+    module docstring for Ray and the files."""
+    _check_ray_args(address, num_cpus)
     jobs = make_jobs(grid, seeds, base, propagation=propagation, n_mc_samples=n_mc_samples)
     out = Path(out)
     cells = out / "cells"

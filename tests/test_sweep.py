@@ -174,6 +174,16 @@ def test_bad_parameters(grid, match, tmp_path):
     assert not (tmp_path / "never").exists()  # checked before anything starts
 
 
+@pytest.mark.parametrize("kwargs, match", [
+    ({"seeds": 0}, "seeds"), ({"seeds": [1, 1]}, "seeds"), ({"num_cpus": 0}, "num_cpus"),
+    ({"address": "auto", "num_cpus": 2}, "num_cpus"), ({"base": "paper"}, "ExperimentConfig"),
+])
+def test_bad_options(kwargs, match, tmp_path):
+    with pytest.raises(ValueError, match=match):
+        sweep.run_sweep(GRID, tmp_path / "never", progress=False, **{"base": BASE, **kwargs})
+    assert not (tmp_path / "never").exists()
+
+
 def test_grid_files(tmp_path):
     (tmp_path / "g.json").write_text('{"baseline": [0.03, 0.06], "sigma_u2": [0.9]}')
     (tmp_path / "g.yaml").write_text("baseline: [0.03, 0.06]\nsigma_u2: [0.9]\n")
