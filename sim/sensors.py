@@ -6,7 +6,8 @@ In the spirit of dm_control's observables, the exact measurement and the noise a
 * :class:`RenderedStereoSensor`: MuJoCo renders the stereo pair through the scene's camera
   model (:meth:`sim.scene.SoccerScene.render_stereo`) and
   :func:`localization.vision.detect_landmarks` segments it (undistorted, sphere-centre
-  corrected pixels: ``rig=``). The camera model is the only noise.
+  corrected pixels, physical gates, and each detection's pixel covariance ``cov`` from the
+  camera's fitted noise model). The camera model is the only noise.
 * :class:`SyntheticStereoSensor`: the paper's own simulation. Exact projection
   (:meth:`localization.StereoRig.project_world`), the one visibility rule
   (:func:`localization.visibility.visible`), then a pixel-noise corruptor
@@ -39,6 +40,7 @@ from localization.motion import odometry_from_poses
 from localization.visibility import visible
 
 from .config import LandmarkSpec, SceneConfig
+from .exposure import check_motion
 
 
 def _variance(name, v):
@@ -134,17 +136,6 @@ class OdometrySensor:
 
 
 # ----------------------------------------------------------------------------- helpers
-def check_motion(motion) -> np.ndarray | None:
-    """``motion`` as a ``(4,)`` float array ``(v_x, v_y, omega, pan_rate)``, or None."""
-    if motion is None:
-        return None
-    m = np.asarray(motion, dtype=float)
-    if m.shape != (4,) or not np.all(np.isfinite(m)):
-        raise ValueError(f"motion must be 4 finite numbers (v_x, v_y, omega, pan_rate) in the "
-                         f"robot frame, got {motion!r}")
-    return m
-
-
 def _poses_pans(poses, pans):
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 2 or poses.shape[1] != 3:
@@ -205,14 +196,22 @@ class SyntheticStereoSensor:
         uv = self.rig.project_world(poses[..., None, :], self.positions, pans[..., None])
         return uv, visible(self.rig, uv, self.border_margin_px)
 
-    def observe(self, poses, pans, rng: np.random.Generator, motions=None):
+    def observe(self, poses, pans, rng: np.random.Generator, motions=None, *,
+                return_cov: bool = False):
         """Batched observation: ``(true (n, L, 4), measured (n, L, 4))``, measured NaN where
         unseen. Draws the noise of every landmark, seen or not, so the random stream does not
-        depend on what is in view. ``motions`` is ignored (no exposure)."""
+        depend on what is in view. ``motions`` is ignored (no exposure). ``return_cov``: also
+        the ``(n, L, 4, 4)`` pixel covariance the corruptor stands for (``sigma_u2 I`` for
+        :class:`GaussianPixelNoise`, NaN for another corruptor or where unseen)."""
         poses, pans = _poses_pans(poses, pans)
         true, seen = self.exact(poses, pans)
         noisy = self.noise(true, rng)
-        return true, np.where(seen[..., None], noisy, np.nan)
+        measured = np.where(seen[..., None], noisy, np.nan)
+        if not return_cov:
+            return true, measured
+        s2 = getattr(self.noise, "sigma_u2", np.nan)
+        cov = np.where(seen[..., None, None], s2 * np.eye(4), np.nan)
+        return true, measured, cov
 
     def measure(self, pose, pan, rng: np.random.Generator, motion=None) -> SensorReading:
         """Noisy detections of the visible landmarks at one ``pose (3,)`` and ``pan``."""
@@ -268,27 +267,35 @@ class RenderedStereoSensor:
 
     def __init__(self, scene):
         self.scene = scene if isinstance(scene, LazyScene) else _Given(scene)
+        self._detect = None  # made with the scene: it needs the scene's camera and landmarks
+
+    def __getstate__(self):
+        return {"scene": self.scene, "_detect": None}
 
     def measure(self, pose, pan, rng: np.random.Generator | None = None,
                 motion=None) -> SensorReading:
         """Render at ``pose (3,)``/``pan`` (mid-exposure, moving by ``motion``) with the
-        camera noise drawn from ``rng``, and segment."""
-        from localization.vision import detect_landmarks  # lazy: OpenCV
-
+        camera noise drawn from ``rng``, and segment with the scene's detector
+        (:func:`sim.vision_presets.scene_detector`: physical gates, per-detection ``cov``)."""
         scene = self.scene.get()
+        if self._detect is None:
+            from .vision_presets import scene_detector  # lazy: OpenCV
+            self._detect = scene_detector(scene)
         left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion))
-        return SensorReading(detect_landmarks(left, right, scene.palette, rig=scene.rig),
-                             left, right)
+        return SensorReading(self._detect(left, right), left, right)
 
-    def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None):
+    def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None, *,
+                return_cov: bool = False):
         """Batched observation (a render per step): ``(true (n, L, 4), measured (n, L, 4))``,
-        measured NaN where not detected; ``motions (n, 4)`` or None."""
+        measured NaN where not detected; ``motions (n, 4)`` or None. ``return_cov``: also
+        each detection's ``Detection.cov`` ``(n, L, 4, 4)`` (NaN where none)."""
         poses, pans = _poses_pans(poses, pans)
         scene = self.scene.get()
         names = scene.landmark_names
         n = len(poses)
         true = np.empty((n, len(names), 4))
         measured = np.full((n, len(names), 4), np.nan)
+        cov = np.full((n, len(names), 4, 4), np.nan)
         for k in range(n):
             dets = self.measure(poses[k], float(pans[k]), rng,
                                 None if motions is None else motions[k]).detections
@@ -298,7 +305,9 @@ class RenderedStereoSensor:
                 d = dets.get(name)
                 if d is not None:
                     measured[k, i] = (d.ul, d.vl, d.ur, d.vr)
-        return true, measured
+                    if getattr(d, "cov", None) is not None:
+                        cov[k, i] = d.cov
+        return (true, measured, cov) if return_cov else (true, measured)
 
 
 class _Given:

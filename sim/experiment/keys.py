@@ -10,8 +10,9 @@ from typing import NamedTuple
 #: Observation modes an experiment runs (``rendered`` also gives ``rendered_calibrated``).
 MODES = ("synthetic", "rendered")
 #: Every mode a run can have: ``rendered_calibrated`` re-runs the estimators on the rendered
-#: detections with sigma_u2 calibrated from their measured pixel error.
-RUN_MODES = ("synthetic", "rendered", "rendered_calibrated")
+#: detections with sigma_u2 calibrated from their measured pixel error, ``rendered_modelled``
+#: with each detection's own pixel covariance (the vision's noise model).
+RUN_MODES = ("synthetic", "rendered", "rendered_calibrated", "rendered_modelled")
 #: Snapshot localization methods (the paper's): one landmark + heading, two landmarks.
 METHODS = ("single", "two")
 #: Every method a run can have: ``ekf`` tracks on the single method's observations.
@@ -21,13 +22,20 @@ AXES = {"single": ("x", "y"), "two": ("x", "y", "theta"), "ekf": ("x", "y", "the
 
 
 class RunKey(NamedTuple):
-    """``(mode, method)`` of one run; ``str(key)`` is its name in ``summary.json``."""
+    """``(mode, method[, camera])`` of one run; ``str(key)`` is its name in ``summary.json``.
+
+    ``camera`` names an extra camera of a camera study (``ExperimentConfig.extra_cameras``):
+    ``"rendered[low_light]/single"``; it is empty for the scene's own camera, whose runs keep
+    the plain names (``"rendered/single"``).
+    """
 
     mode: str
     method: str
+    camera: str = ""
 
     def __str__(self) -> str:
-        return f"{self.mode}/{self.method}"
+        cam = f"[{self.camera}]" if self.camera else ""
+        return f"{self.mode}{cam}/{self.method}"
 
     @property
     def axes(self) -> tuple[str, ...]:
@@ -35,8 +43,9 @@ class RunKey(NamedTuple):
 
     @property
     def observed_mode(self) -> str:
-        """The mode whose observations the run used (calibrated runs re-use rendered ones)."""
-        return "rendered" if self.mode == "rendered_calibrated" else self.mode
+        """The mode whose observations the run used (calibrated and modelled runs re-use
+        the rendered ones)."""
+        return "synthetic" if self.mode == "synthetic" else "rendered"
 
     @property
     def observed_method(self) -> str:
@@ -45,9 +54,13 @@ class RunKey(NamedTuple):
 
     @classmethod
     def parse(cls, name: str) -> "RunKey":
-        """The key of a run name ``"<mode>/<method>"``; ValueError for anything else."""
-        mode, sep, method = str(name).partition("/")
-        if not sep or mode not in RUN_MODES or method not in RUN_METHODS:
-            raise ValueError(f"run name must be '<mode>/<method>' with mode in {RUN_MODES} and "
-                             f"method in {RUN_METHODS}, got {name!r}")
-        return cls(mode, method)
+        """The key of a run name ``"<mode>[<camera>]/<method>"`` (camera optional);
+        ValueError for anything else."""
+        head, sep, method = str(name).partition("/")
+        mode, bracket, camera = head.partition("[")
+        ok_camera = not bracket or (camera.endswith("]") and len(camera) > 1
+                                    and "[" not in camera and mode != "synthetic")
+        if not sep or mode not in RUN_MODES or method not in RUN_METHODS or not ok_camera:
+            raise ValueError(f"run name must be '<mode>[<camera>]/<method>' with mode in "
+                             f"{RUN_MODES} and method in {RUN_METHODS}, got {name!r}")
+        return cls(mode, method, camera[:-1] if bracket else "")
