@@ -502,9 +502,11 @@ def run_sweep(grid: Mapping[str, Sequence], out, *, seeds: int | Sequence[int] =
                         continue
                     finally:
                         bar.update()
-                    results[i] = {"key": j.key, "parameters": j.cell, "seed": j.seed, **res,
-                                  "propagation": propagation,
-                                  "n_mc_samples": n_mc_samples if propagation else None}
+                    record = {"key": j.key, "parameters": j.cell, "seed": j.seed, **res,
+                              "propagation": propagation,
+                              "n_mc_samples": n_mc_samples if propagation else None}
+                    # as it will read back (lists, not tuples): a resumed sweep's equal
+                    results[i] = json.loads(json.dumps(record))
                     _write_json(cells / f"{j.name}.json", results[i])
                     write_table(table, [r for r in results if r is not None])
             finally:

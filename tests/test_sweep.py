@@ -16,6 +16,7 @@ from PIL import Image
 
 from localization.constants import SIGMA_THETA2_FIG3
 from sim import sweep
+from sim.camera import PRESETS
 from sim.experiment import ExperimentConfig, run_experiment
 
 try:
@@ -145,12 +146,26 @@ def test_figures(swept):
         assert im.format == "PNG" and im.width > 400 and im.height > 300
 
 
+def test_camera_cells(local_ray, tmp_path):
+    # a categorical parameter: cells by preset name, plotted at categorical positions
+    names = ["ideal", "robot_qvga"]
+    res = sweep.run_sweep({"camera": names}, tmp_path, base=replace(BASE, n_steps=5),
+                          progress=False)
+    assert [r["parameters"]["camera"] for r in res.results] == names
+    assert [r["config"]["scene"]["camera"]["name"] for r in res.results] == names
+    with open(tmp_path / "table.csv", newline="") as f:
+        assert [r["camera"] for r in csv.DictReader(f)] == names
+    assert res.figures == [tmp_path / "sweep_camera.png"]
+
+
 def test_parameters_set_the_config():
     cfg = sweep.cell_config(BASE, {"baseline": 0.06, "sigma_u2": 0.5, "sigma_theta2_deg2": 12.25,
                                    "trials_scale": 0.2, "modes": "synthetic+rendered"}, seed=3)
     assert cfg.scene.baseline == 0.06 and cfg.sigma_u2 == 0.5 and cfg.seed == 3
     assert cfg.sigma_theta2 == SIGMA_THETA2_FIG3  # 12.25 deg^2 = (3.5 deg)^2
     assert cfg.trials_scale == 0.2 and cfg.modes == ("synthetic", "rendered")
+    for name, model in PRESETS.items():
+        assert sweep.cell_config(BASE, {"camera": name}, 0).scene.camera == model
     cells = sweep.make_grid({"baseline": ["0.03", 0.06], "sigma_u2": 0.9})
     assert cells == [{"baseline": 0.03, "sigma_u2": 0.9}, {"baseline": 0.06, "sigma_u2": 0.9}]
     assert len(sweep.make_jobs({"baseline": [0.03, 0.06]}, 3, BASE)) == 6
