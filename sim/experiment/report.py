@@ -71,6 +71,7 @@ def ekf_section(summary: dict) -> list[str]:
              "| Run | category | position RMSE (m) | single position RMSE (m) | / single "
              "| median / mean NEES | NEES in 95 % gate | estimates: track / single / steps |",
              "|---|---|---|---|---|---|---|---|"]
+    ratios = []
     for mode in modes:
         si = runs[str(RunKey(mode, "single"))]
         for method in ("ekf", "ekf_active"):
@@ -91,8 +92,10 @@ def ekf_section(summary: dict) -> list[str]:
         if act in runs:
             ra, rn = _pos_rmse(runs[act]["all"]), _pos_rmse(runs[ekf]["all"])
             if ra is not None and rn:
-                lines += ["", f"{mode}: `best_pan` pointing / nearest-landmark pointing, position "
-                          f"RMSE {ra:.4f} / {rn:.4f} m = {ra / rn:.2f}."]
+                ratios.append(f"{mode}: {ra:.4f} / {rn:.4f} m = {ra / rn:.2f}")
+    if ratios:
+        lines += ["", "Position RMSE, `best_pan` pointing / nearest-landmark pointing: "
+                  + "; ".join(ratios) + "."]
     return lines
 
 
