@@ -71,7 +71,7 @@ def test_table_rows_and_columns(swept):
         f.seek(0)
         header = next(csv.reader(f))
     runs = list(direct(0.03)[0]["runs"])
-    assert runs == ["synthetic/single", "synthetic/two", "synthetic/ekf"]
+    assert runs == ["synthetic/single", "synthetic/two", "synthetic/ekf", "synthetic/ekf_active"]
     assert header == ["baseline", "seed"] + [f"{r}.{m}" for r in runs for m in sweep.METRICS]
     assert [(float(r["baseline"]), int(r["seed"])) for r in rows] == [(0.03, 0), (0.06, 0)]
     # each row is its cell's JSON, and the JSON's config is the cell's
