@@ -12,13 +12,10 @@ observed anew through the mode's sensor at the pan the robot chose.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-
-import math
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
 
 from localization import angle_residual, pose_residual
 from localization.active import best_pan
@@ -28,7 +25,7 @@ from localization.pipeline import LocalizationPipeline
 
 from ..sensors import RenderedStereoSensor, SyntheticStereoSensor
 from .keys import AXES
-from .observation import Observations
+from .observation import Observations, map_trials
 from .pointing import landmark_bearings
 
 
@@ -185,6 +182,11 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
     return Estimates("ekf", mean, cov, valid, err, cov, r, used, obs)
 
 
+def _active_task(job, scene) -> dict:
+    """:func:`_active_trial` as a :func:`~sim.experiment.observation.map_trials` task."""
+    return _active_trial((*job, scene))
+
+
 def _active_trial(args) -> dict:
     """One trial of :func:`track_active` (top level, so that a worker process can run it).
 
@@ -282,22 +284,9 @@ def track_active(obs: Observations, cfg, mode: str, *, sigma_u2: float,
     seeds = seed_seq.spawn(len(trials))
     parts = [Observations(**{f: getattr(obs, f)[rows] for f in Observations.__dataclass_fields__})
              for rows in trials]
-    scene = None
-    if workers == 1:
-        if mode == "rendered":
-            from ..scene import SoccerScene
-            scene = SoccerScene(cfg.scene)
-        try:
-            results = [_active_trial((cfg, mode, sigma_u2, p, s, scene))
-                       for p, s in zip(parts, seeds)]
-        finally:
-            if scene is not None:
-                scene.close()
-    else:
-        ctx = mp.get_context("spawn")  # a fresh interpreter: no GL context crosses a fork
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            results = list(pool.map(_active_trial, [(cfg, mode, sigma_u2, p, s, None)
-                                                    for p, s in zip(parts, seeds)]))
+    jobs = [(cfg, mode, sigma_u2, p, s) for p, s in zip(parts, seeds)]
+    results = map_trials(_active_task, jobs, workers,
+                         cfg.scene if mode == "rendered" else None)
     cat = {k: np.concatenate([r[k] for r in results]) for k in results[0]}
     rig = cfg.scene.make_rig()
     lm = cfg.scene.landmark_positions()

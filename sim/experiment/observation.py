@@ -153,8 +153,41 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
     return out
 
 
-def _trial_task(args):
-    return run_trial(*args)
+def map_trials(task, jobs, workers: int, scene_config=None, bar=None) -> list:
+    """``[task(job, scene) for job in jobs]``, in order, for every per-trial loop.
+
+    ``workers == 1``: in this process, all tasks sharing one scene made from
+    ``scene_config`` (None: no scene) and closed at the end. ``workers > 1``: in spawned
+    processes (a fresh interpreter: no GL context crosses a fork), each task given
+    ``scene=None`` to make its own; ``task`` must then be a module-level function. Results
+    are identical either way. ``bar``: a progress bar updated per finished job.
+    """
+    out = []
+    if workers == 1:
+        scene = None
+        if scene_config is not None:
+            from ..scene import SoccerScene
+            scene = SoccerScene(scene_config)
+        try:
+            for job in jobs:
+                out.append(task(job, scene))
+                if bar is not None:
+                    bar.update()
+        finally:
+            if scene is not None:
+                scene.close()
+        return out
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        for f in [pool.submit(task, job, None) for job in jobs]:
+            out.append(f.result())
+            if bar is not None:
+                bar.update()
+    return out
+
+
+def _trial_task(job, scene):
+    return run_trial(*job, scene)
 
 
 def observe_all(cfg: ExperimentConfig, workers: int = 1, progress: bool = True) -> dict:
@@ -170,27 +203,9 @@ def observe_all(cfg: ExperimentConfig, workers: int = 1, progress: bool = True) 
     if not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     bar = tqdm(total=len(trials), desc="trials", unit="trial", disable=not progress)
-    results = [None] * len(trials)
-    if workers == 1:
-        scene = None
-        if "rendered" in cfg.modes:
-            from ..scene import SoccerScene
-            scene = SoccerScene(cfg.scene)
-        try:
-            for i, (t, s) in enumerate(zip(trials, seeds)):
-                results[i] = run_trial(t, i, s, cfg, scene)
-                bar.update()
-        finally:
-            if scene is not None:
-                scene.close()
-    else:
-        ctx = mp.get_context("spawn")  # a fresh interpreter: no GL context crosses a fork
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_trial_task, (t, i, s, cfg)) for i, (t, s)
-                       in enumerate(zip(trials, seeds))]
-            for i, f in enumerate(futures):
-                results[i] = f.result()
-                bar.update()
+    jobs = [(t, i, s, cfg) for i, (t, s) in enumerate(zip(trials, seeds))]
+    results = map_trials(_trial_task, jobs, workers,
+                         cfg.scene if "rendered" in cfg.modes else None, bar)
     bar.close()
     keys = results[0].keys()
     return {k: Observations.concatenate([r[k] for r in results]) for k in keys}
