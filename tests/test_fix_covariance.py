@@ -12,7 +12,8 @@ from localization.estimate import NoiseSpec, PoseEstimate
 from localization.globalfix import PROPAGATIONS, fix_candidates
 from localization.pipeline import LocalizationPipeline
 from localization.propagation import gauss_hermite, gauss_hermite_rule
-from test_propagation import RIG, SIGMA_THETA2, SIGMA_U2, _landmark, _random_poses
+from test_propagation import (RIG, SIGMA_THETA2, SIGMA_U2, _landmark, _noisy_single_inputs,
+                              _random_poses)
 
 
 # A toy estimator with polynomial outputs: (a b, a^2, b) of two noisy inputs a, b.
@@ -63,12 +64,7 @@ def test_single_landmark_full_pose_nees_matches_monte_carlo():
     evaluated at the measured inputs, so the errors are a scale mixture, not chi-square)."""
     rng = np.random.default_rng(51)
     n = 400
-    pose, pan = _random_poses(rng, n)
-    lm = _landmark(pose, pan, rng.uniform(0.5, 1.5, n), rng.uniform(-0.4, 0.4, n))
-    uv = RIG.project_world(pose, lm, pan) + rng.normal(0, math.sqrt(SIGMA_U2), (n, 4))
-    theta = pose[:, 2] + rng.normal(0, math.sqrt(SIGMA_THETA2), n)
-    args = (RIG, uv[:, 0], uv[:, 2], theta, lm[:, :2])
-    kw = dict(sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA2, pan=pan)
+    pose, args, kw = _noisy_single_inputs(rng, n, 0.5, 1.5)
     fo = single_landmark_pose(*args, **kw)
     gh = _second_moment(gauss_hermite(single_landmark_pose, *args, n_nodes=5, **kw), fo)
     mc = _second_moment(monte_carlo(single_landmark_pose, *args, rng=rng, n_samples=4000, **kw),

@@ -22,6 +22,18 @@ def _random_poses(rng, n):
     return np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-np.pi, np.pi, n)], rng.uniform(-1, 1, n)
 
 
+def _noisy_single_inputs(rng, n, near, far):
+    """``n`` random single-landmark observations with the landmark ``near``-``far`` m ahead
+    (bearing within +-0.4 rad): ``(pose, args, kwargs)`` for ``single_landmark_pose``, the
+    pixels and heading with the noise the estimator assumes."""
+    pose, pan = _random_poses(rng, n)
+    lm = _landmark(pose, pan, rng.uniform(near, far, n), rng.uniform(-0.4, 0.4, n))
+    uv = RIG.project_world(pose, lm, pan) + rng.normal(0, np.sqrt(SIGMA_U2), (n, 4))
+    theta = pose[:, 2] + rng.normal(0, np.sqrt(SIGMA_THETA2), n)
+    args = (RIG, uv[:, 0], uv[:, 2], theta, lm[:, :2])
+    return pose, args, dict(sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA2, pan=pan)
+
+
 def _single_case(depth=0.75, bearing=0.1):
     pose, pan = np.array([0.2, -0.1, 0.3]), 0.2
     lm = _landmark(pose, pan, depth, bearing)
@@ -101,12 +113,7 @@ def test_full_pose_nees_exposes_the_linearisation():
     gate), so only the order of magnitude is asserted for Monte Carlo, not the chi-square band."""
     rng = np.random.default_rng(43)
     n = 300
-    pose, pan = _random_poses(rng, n)
-    lm = _landmark(pose, pan, rng.uniform(0.5, 1.0, n), rng.uniform(-0.4, 0.4, n))
-    uv = RIG.project_world(pose, lm, pan) + rng.normal(0, np.sqrt(SIGMA_U2), (n, 4))
-    theta = pose[:, 2] + rng.normal(0, np.sqrt(SIGMA_THETA2), n)
-    args = (RIG, uv[:, 0], uv[:, 2], theta, lm[:, :2])
-    kw = dict(sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA2, pan=pan)
+    pose, args, kw = _noisy_single_inputs(rng, n, 0.5, 1.0)
     lo, hi = average_nees_band(n, 3)
     assert nees(single_landmark_pose(*args, **kw), pose).mean() > 2 * hi
     assert nees(unscented(single_landmark_pose, *args, **kw), pose).mean() > 2 * hi
