@@ -7,7 +7,7 @@ estimators to flag as invalid.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
 import numpy as np
@@ -58,11 +58,15 @@ class NoiseSpec:
         points: arguments that carry a trailing coordinate axis (e.g. ``landmark_xy``).
         mean: function with the estimator's own signature that returns ``(mean (..., 3),
             valid (...))`` without the covariance (the cheap path for sampling).
+        blocks: keyword of a correlated covariance ``(..., n, n)`` -> the ``n`` noisy inputs
+            it covers (e.g. ``pixel_cov`` -> ``(ul, ur)``); given, it replaces those inputs'
+            variances (their keyword is then None).
     """
 
     noisy: Mapping[str, str]
     points: tuple[str, ...]
     mean: Callable
+    blocks: Mapping[str, tuple] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------------------------

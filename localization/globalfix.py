@@ -78,6 +78,25 @@ def detection_pixels(det) -> tuple[float, float]:
 
 #: How a global fix's covariance is computed (:func:`fix_candidates`).
 PROPAGATIONS = ("first_order", "unscented", "gauss_hermite")
+#: Which pixel noise the estimators assume (:func:`fix_candidates`): ``"detection"``, each
+#: detection's own ``Detection.cov`` (``sigma_u2`` where a detection has none), or
+#: ``"constant"``, the paper's one ``sigma_u2`` for every pixel.
+PIXEL_NOISE = ("detection", "constant")
+
+
+def detection_pixel_cov(det, sigma_u2: float, pixel_noise: str = "detection"):
+    """The ``(2, 2)`` covariance (px^2) of a detection's ``(u_l, u_r)`` the estimators assume:
+    the ``(u_l, u_r)`` block of its ``cov`` (``(4, 4)`` over ``(u_l, v_l, u_r, v_r)``) with
+    ``pixel_noise="detection"``, else (or without a ``cov``) ``sigma_u2 I``; and whether it
+    came from the detection."""
+    cov = getattr(det, "cov", None) if pixel_noise == "detection" else None
+    if cov is None:
+        return float(sigma_u2) * np.eye(2), False
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (4, 4):
+        raise ValueError(f"a detection's cov must be (4, 4) over (u_l, v_l, u_r, v_r), got "
+                         f"shape {cov.shape}")
+    return cov[np.ix_((0, 2), (0, 2))], True
 #: Gauss-Hermite nodes per noisy input of ``"gauss_hermite"``: 125 points for one landmark
 #: and the heading, 625 for a pair. 3 nodes are enough for the single-landmark pose at the
 #: Fig. 3 heading noise, but in a seeded env rollout the two-landmark candidates' 3-D gate
@@ -116,7 +135,8 @@ def _estimate(estimator, propagation, *args, **kwargs) -> PoseEstimate:
 
 def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan,
                    *, sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0,
-                   propagation: str = "first_order") -> list[Fix]:
+                   propagation: str = "first_order",
+                   pixel_noise: str = "detection") -> list[Fix]:
     """All valid single-landmark and pair estimates of one observation (in no set order).
 
     Args:
@@ -128,13 +148,18 @@ def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, h
             noise the estimators assume.
         propagation: how each candidate's covariance is computed: ``"first_order"`` (the
             paper's ``J Sigma_i J^T``), ``"unscented"`` or ``"gauss_hermite"`` (see
-            :func:`_estimate`).
+            :func:`_estimate`); each propagates the full pixel covariance.
+        pixel_noise: ``"detection"`` (default): each detection's own ``(u_l, u_r)``
+            covariance (``Detection.cov``, :func:`detection_pixel_cov`), ``sigma_u2 I``
+            for a detection without one; ``"constant"``: ``sigma_u2`` for every pixel.
 
-    Raises ValueError for a detection of a landmark not in ``landmarks_xy`` or an unknown
-    propagation.
+    Raises ValueError for a detection of a landmark not in ``landmarks_xy``, an unknown
+    propagation or pixel_noise.
     """
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
+    if pixel_noise not in PIXEL_NOISE:
+        raise ValueError(f"pixel_noise must be one of {PIXEL_NOISE}, got {pixel_noise!r}")
     names = list(detections)
     unknown = [n for n in names if n not in landmarks_xy]
     if unknown:
@@ -144,18 +169,23 @@ def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, h
         return []
     px = np.array([detection_pixels(detections[n]) for n in names])  # (k, 2)
     xy = np.array([np.asarray(landmarks_xy[n], dtype=float)[:2] for n in names])
+    pcs = [detection_pixel_cov(detections[n], sigma_u2, pixel_noise) for n in names]
+    pc = np.array([c for c, _ in pcs])                                 # (k, 2, 2)
+    own = any(mine for _, mine in pcs)  # none of its own: sigma_u2, exactly as the paper
     out = []
     if heading is not None:
+        noise = {"pixel_cov": pc} if own else {"sigma_u2": sigma_u2}
         single = _estimate(single_landmark_pose, propagation, rig, px[:, 0], px[:, 1], heading,
-                           xy, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, pan=pan,
+                           xy, **noise, sigma_theta2=sigma_theta2, pan=pan,
                            sigma_pan2=sigma_pan2)
         out += [Fix(single.mean[k], single.cov[k], "single", (names[k],))
                 for k in np.flatnonzero(single.valid)]
     if len(names) >= 2:
         i, j = np.triu_indices(len(names), k=1)
+        noise = ({"pixel_cov1": pc[i], "pixel_cov2": pc[j]} if own
+                 else {"sigma_u2": sigma_u2})
         two = _estimate(two_landmark_pose, propagation, rig, px[i, 0], px[i, 1], px[j, 0],
-                        px[j, 1], xy[i], xy[j], sigma_u2=sigma_u2, pan=pan,
-                        sigma_pan2=sigma_pan2)
+                        px[j, 1], xy[i], xy[j], **noise, pan=pan, sigma_pan2=sigma_pan2)
         out += [Fix(two.mean[k], two.cov[k], "two", (names[i[k]], names[j[k]]))
                 for k in np.flatnonzero(two.valid)]
     return out
@@ -176,11 +206,12 @@ def best_fix(candidates) -> Fix:
 
 def global_fix(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan, *,
                sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0,
-               propagation: str = "first_order") -> Fix:
+               propagation: str = "first_order", pixel_noise: str = "detection") -> Fix:
     """:func:`best_fix` of :func:`fix_candidates` (same arguments)."""
     return best_fix(fix_candidates(rig, detections, landmarks_xy, heading, pan,
                                    sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
-                                   sigma_pan2=sigma_pan2, propagation=propagation))
+                                   sigma_pan2=sigma_pan2, propagation=propagation,
+                                   pixel_noise=pixel_noise))
 
 
 #: ``METHODS[code]`` is the method of a :func:`global_fix_batch` code.

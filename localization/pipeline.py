@@ -23,10 +23,10 @@ from typing import Mapping
 import numpy as np
 
 from .ekf import EKFTracker, StepReport
-from .globalfix import METHODS, PROPAGATIONS, Fix, fix_candidates, global_fix
+from .globalfix import METHODS, PIXEL_NOISE, PROPAGATIONS, Fix, fix_candidates, global_fix
 from .rig import StereoRig
 
-__all__ = ["Fix", "METHODS", "LocalizationPipeline"]
+__all__ = ["Fix", "METHODS", "PIXEL_NOISE", "LocalizationPipeline"]
 
 
 class LocalizationPipeline:
@@ -35,7 +35,8 @@ class LocalizationPipeline:
     Args:
         rig: the stereo rig the detections come from.
         landmarks: name -> world position (``(2,)`` or ``(3,)``; only x, y are used).
-        sigma_u2: pixel variance the estimators assume (px^2).
+        sigma_u2: pixel variance the estimators assume (px^2) with
+            ``pixel_noise="constant"``, and for a detection without its own ``cov``.
         sigma_theta2: heading-sensor variance (rad^2) for the single-landmark method.
         sigma_pan2: pan-encoder variance (rad^2).
         tracker: an :class:`EKFTracker` to run each step (None: global fixes only). Its
@@ -44,11 +45,17 @@ class LocalizationPipeline:
             (:func:`localization.globalfix.fix_candidates`): ``"gauss_hermite"`` (default; the
             one whose full-pose NEES is consistent, also for the near-singular two-landmark
             3x3), ``"first_order"`` (the paper's ``J Sigma_i J^T``) or ``"unscented"``.
+        pixel_noise: ``"detection"`` (default): the global fixes use each detection's own
+            pixel covariance (``Detection.cov``, e.g. the vision's fitted noise model; a
+            detection without one gets ``sigma_u2``); ``"constant"``: the paper's one
+            ``sigma_u2`` (:func:`localization.globalfix.fix_candidates`). The tracker gets
+            the detections as they are and decides for itself.
     """
 
     def __init__(self, rig: StereoRig, landmarks: Mapping[str, np.ndarray], *, sigma_u2: float,
                  sigma_theta2: float, sigma_pan2: float = 0.0,
-                 tracker: EKFTracker | None = None, propagation: str = "gauss_hermite"):
+                 tracker: EKFTracker | None = None, propagation: str = "gauss_hermite",
+                 pixel_noise: str = "detection"):
         for name, v in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2),
                         ("sigma_pan2", sigma_pan2)):
             if not (math.isfinite(v) and v >= 0):
@@ -65,6 +72,9 @@ class LocalizationPipeline:
         if propagation not in PROPAGATIONS:
             raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
         self.propagation = propagation
+        if pixel_noise not in PIXEL_NOISE:
+            raise ValueError(f"pixel_noise must be one of {PIXEL_NOISE}, got {pixel_noise!r}")
+        self.pixel_noise = pixel_noise
         self.tracker = tracker
         self.last_report: StepReport | None = None
 
@@ -76,7 +86,8 @@ class LocalizationPipeline:
 
     def _noise(self):
         return dict(sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2,
-                    sigma_pan2=self.sigma_pan2, propagation=self.propagation)
+                    sigma_pan2=self.sigma_pan2, propagation=self.propagation,
+                    pixel_noise=self.pixel_noise)
 
     def candidates(self, detections: Mapping, heading: float, pan: float) -> list[Fix]:
         """All valid single-landmark and pair estimates (in no particular order)."""

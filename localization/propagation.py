@@ -3,8 +3,9 @@ and Monte Carlo.
 
 Both take an estimator (``single_landmark_pose``, ``two_landmark_pose``, or any function with a
 ``noise_spec`` attribute, see :class:`localization.estimate.NoiseSpec`) and the very arguments
-one would pass to it. They perturb the noisy inputs (the u's, theta, phi) with the same diagonal
-``Sigma_i`` that the first-order method uses, evaluate the estimator's mean function vectorised
+one would pass to it. They perturb the noisy inputs (the u's, theta, phi) with the same
+``Sigma_i`` that the first-order method uses (diagonal, or with a detection's correlated
+``(u_l, u_r)`` block, ``pixel_cov``), evaluate the estimator's mean function vectorised
 over the perturbed inputs, and summarise the poses with the heading handled by
 :func:`localization.geometry.pose_residual` (circular mean for theta). Comparing the three shows
 where the linearisation breaks: at small disparity, range ``f b / d`` is heavy-tailed, so Monte
@@ -59,7 +60,11 @@ def _noise_spec(estimator):
 
 def _bind(estimator, args, kwargs):
     """First-order estimate (validates the call), the noisy input means ``(..., k)`` and their
-    variances ``(..., k)``, and a function that evaluates the mean at perturbed inputs."""
+    covariance ``(..., k, k)``, and a function that evaluates the mean at perturbed inputs.
+
+    The covariance is diagonal (the variances the estimator's ``noise_spec`` names) except
+    where a correlated block is given (``noise_spec.blocks``, e.g. a detection's
+    ``pixel_cov`` over ``(u_l, u_r)``): that block replaces those inputs' variances."""
     spec = _noise_spec(estimator)
     try:
         bound = inspect.signature(estimator).bind(*args, **kwargs)
@@ -67,16 +72,22 @@ def _bind(estimator, args, kwargs):
         raise ValueError(f"bad arguments for {estimator.__name__}: {exc}") from None
     bound.apply_defaults()
     values = dict(bound.arguments)
-    if any(values.get(k) is not None for k in ("pixel_cov", "pixel_cov1", "pixel_cov2")):
-        raise ValueError("pixel_cov is first-order only: the sampling methods perturb the "
-                         "inputs with sigma_u2 (a variance per pixel coordinate)")
     nominal = estimator(**values)           # validates every argument once
     shape = nominal.shape
     names = list(spec.noisy)
+    k = len(names)
     x = np.stack([np.broadcast_to(np.asarray(values[n], float), shape) for n in names], axis=-1)
-    var = np.stack([np.broadcast_to(np.asarray(values[v], float), shape)
-                    for v in spec.noisy.values()], axis=-1)
-    variance_names = set(spec.noisy.values())
+    cov = np.zeros(shape + (k, k))
+    blocks = {kw: cols for kw, cols in spec.blocks.items() if values.get(kw) is not None}
+    in_block = {n for cols in blocks.values() for n in cols}
+    for i, (n, v) in enumerate(spec.noisy.items()):
+        if n not in in_block:
+            cov[..., i, i] = np.broadcast_to(np.asarray(values[v], float), shape)
+    for kw, cols in blocks.items():
+        idx = [names.index(c) for c in cols]
+        block = np.broadcast_to(np.asarray(values[kw], float), shape + (len(idx), len(idx)))
+        cov[..., np.array(idx)[:, None], np.array(idx)[None, :]] = block
+    variance_names = set(spec.noisy.values()) | set(spec.blocks)
 
     def evaluate(points):
         """Poses ``(..., m, 3)`` and validity ``(..., m)`` at inputs ``points (..., m, k)``."""
@@ -84,8 +95,8 @@ def _bind(estimator, args, kwargs):
         for name, v in values.items():
             if name in spec.noisy:
                 call[name] = points[..., names.index(name)]
-            elif name in variance_names:
-                call[name] = 0.0            # the mean function ignores them
+            elif name in variance_names:    # the mean function ignores them
+                call[name] = None if name in spec.blocks or v is None else 0.0
             elif name in spec.points:
                 call[name] = np.asarray(v, float)[..., None, :]
             elif name != "rig" and np.ndim(v) > 0:
@@ -94,7 +105,22 @@ def _bind(estimator, args, kwargs):
                 call[name] = v
         return spec.mean(**call)
 
-    return nominal, x, var, evaluate
+    return nominal, x, cov, evaluate
+
+
+def sqrt_cov(cov: np.ndarray) -> np.ndarray:
+    """A square root ``S (..., k, k)`` with ``S S^T = cov`` of positive semi-definite ``cov
+    (..., k, k)``: ``sqrt`` of the diagonal where ``cov`` is diagonal (exactly the per-input
+    sigmas), else the symmetric root ``V sqrt(L) V^T`` (no Cholesky: a zero variance, e.g. a
+    pan without noise, is fine). Perturbing ``x + S t`` with ``t ~ N(0, I)`` gives inputs of
+    covariance ``cov``; for a quadrature rule the nodes ``t`` are moved the same way."""
+    cov = np.asarray(cov, dtype=float)
+    k = cov.shape[-1]
+    off = cov - np.eye(k) * cov
+    if not off.any():
+        return np.sqrt(np.maximum(cov, 0.0))
+    lam, vec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    return np.einsum("...ij,...j,...kj->...ik", vec, np.sqrt(np.maximum(lam, 0.0)), vec)
 
 
 def weighted_pose_mean(poses, weights):
@@ -115,23 +141,22 @@ def weighted_pose_cov(poses, mean, weights):
 def unscented(estimator, *args, alpha=1.0, beta=2.0, kappa=0.0, **kwargs) -> PoseEstimate:
     """Unscented-transform PoseEstimate of ``estimator(*args, **kwargs)``.
 
-    Sigma points ``x +- sqrt((k + lambda) sigma_j^2) e_j`` for the ``k`` noisy inputs (their
-    covariance is diagonal), ``lambda = alpha^2 (k + kappa) - k``; weights
+    Sigma points ``x +- sqrt(k + lambda) S e_j`` for the ``k`` noisy inputs (``S S^T`` their
+    covariance, :func:`sqrt_cov`: ``sigma_j e_j`` when it is diagonal),
+    ``lambda = alpha^2 (k + kappa) - k``; weights
     ``Wm0 = lambda / (k + lambda)``, ``Wc0 = Wm0 + 1 - alpha^2 + beta``,
     ``Wi = 1 / (2 (k + lambda))``.
     The defaults (``alpha = 1, beta = 2, kappa = 0``) give non-negative covariance weights.
     Invalid where the first-order estimate or any sigma point is invalid.
     """
-    nominal, x, var, evaluate = _bind(estimator, args, kwargs)
+    nominal, x, cov, evaluate = _bind(estimator, args, kwargs)
     k = x.shape[-1]
     lam = alpha ** 2 * (k + kappa) - k
     if not (np.isfinite(lam) and k + lam > 0):
         raise ValueError(f"alpha, kappa: need alpha^2 (k + kappa) > 0 (k = {k}), got "
                          f"alpha={alpha}, kappa={kappa}")
-    spread = np.sqrt((k + lam) * var)                      # (..., k)
-    offsets = np.concatenate([np.zeros(var.shape[:-1] + (1, k)),
-                              np.einsum("...j,ij->...ij", spread, np.eye(k)),
-                              -np.einsum("...j,ij->...ij", spread, np.eye(k))], axis=-2)
+    spread = np.sqrt(k + lam) * np.swapaxes(sqrt_cov(cov), -1, -2)   # (..., k, k) rows: S e_j
+    offsets = np.concatenate([np.zeros(cov.shape[:-2] + (1, k)), spread, -spread], axis=-2)
     poses, ok = evaluate(x[..., None, :] + offsets)        # (..., 2k+1, 3)
     wm = np.full(2 * k + 1, 0.5 / (k + lam))
     wc = wm.copy()
@@ -166,8 +191,10 @@ def gauss_hermite_rule(n_nodes: int, dim: int):
 def gauss_hermite(estimator, *args, n_nodes: int = 3, **kwargs) -> PoseEstimate:
     """Gauss-Hermite (tensor-product cubature) PoseEstimate of ``estimator(*args, **kwargs)``.
 
-    Nodes ``x + sigma_j t_a`` on the product grid of the ``n_nodes``-point probabilists'
-    Gauss-Hermite rule over the inputs with a non-zero variance anywhere in the batch
+    Nodes ``x + S t_a`` on the product grid ``t_a`` of the ``n_nodes``-point probabilists'
+    Gauss-Hermite rule over the inputs with a non-zero variance anywhere in the batch, ``S``
+    a square root of their covariance (:func:`sqrt_cov`: ``diag(sigma_j)`` when it is
+    diagonal; a correlated ``pixel_cov`` block turns the grid with it)
     (``n_nodes ** k`` points; for ``n_nodes = 3``: ``t = 0, +-sqrt(3)`` with weights ``2/3,
     1/6``); mean and covariance are the weighted circular mean and covariance of the poses
     at the nodes. Nodes where the estimator is invalid (an input pushed below the rig's
@@ -175,13 +202,15 @@ def gauss_hermite(estimator, *args, n_nodes: int = 3, **kwargs) -> PoseEstimate:
     counterpart of :func:`monte_carlo` dropping invalid samples. Invalid where the nominal
     estimate is invalid.
     """
-    nominal, x, var, evaluate = _bind(estimator, args, kwargs)
+    nominal, x, cov, evaluate = _bind(estimator, args, kwargs)
     k = x.shape[-1]
+    var = np.diagonal(cov, axis1=-2, axis2=-1)
     noisy = np.flatnonzero(np.any(var.reshape(-1, k) > 0, axis=0))
     t, weights = gauss_hermite_rule(n_nodes, len(noisy))       # (m, len(noisy)), (m,)
-    offsets = np.zeros((len(weights), k))
-    offsets[:, noisy] = t
-    poses, ok = evaluate(x[..., None, :] + np.sqrt(var)[..., None, :] * offsets)
+    root = sqrt_cov(cov[..., noisy[:, None], noisy[None, :]])  # (..., n, n)
+    offsets = np.zeros(x.shape[:-1] + (len(weights), k))
+    offsets[..., noisy] = np.einsum("...ij,mj->...mi", root, t)
+    poses, ok = evaluate(x[..., None, :] + offsets)
     wv = np.where(ok, weights, 0.0)
     total = wv.sum(axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -198,7 +227,8 @@ def monte_carlo(estimator, *args, rng: np.random.Generator, n_samples: int = 10_
                 return_samples: bool = False, **kwargs) -> MonteCarloEstimate:
     """Monte Carlo MonteCarloEstimate of ``estimator(*args, **kwargs)``.
 
-    Draws ``n_samples`` Gaussian perturbations of the noisy inputs per batch entry from ``rng``
+    Draws ``n_samples`` Gaussian perturbations of the noisy inputs (of their full covariance,
+    a correlated ``pixel_cov`` included) per batch entry from ``rng``
     (memory ~ ``batch * n_samples * k`` floats), keeps the samples whose estimate is valid, and
     returns their circular-mean pose, sample covariance (``n - 1``), median and valid fraction.
     Invalid where the first-order estimate is invalid or fewer than 2 samples are valid.
@@ -207,9 +237,14 @@ def monte_carlo(estimator, *args, rng: np.random.Generator, n_samples: int = 10_
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 2):
         raise ValueError(f"n_samples must be an integer >= 2, got {n_samples!r}")
-    nominal, x, var, evaluate = _bind(estimator, args, kwargs)
+    nominal, x, cov, evaluate = _bind(estimator, args, kwargs)
     noise = rng.standard_normal(x.shape[:-1] + (int(n_samples), x.shape[-1]))
-    poses, ok = evaluate(x[..., None, :] + np.sqrt(var)[..., None, :] * noise)
+    root = sqrt_cov(cov)
+    if root.ndim < 2 or not (root - np.eye(x.shape[-1]) * root).any():  # diagonal: as before
+        offsets = np.diagonal(root, axis1=-2, axis2=-1)[..., None, :] * noise
+    else:
+        offsets = np.einsum("...ij,...mj->...mi", root, noise)
+    poses, ok = evaluate(x[..., None, :] + offsets)
     n_ok = ok.sum(axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         w = ok / n_ok[..., None]

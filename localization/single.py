@@ -67,7 +67,7 @@ def single_landmark_pose(rig, ul, ur, theta, landmark_xy, *, sigma_u2=None, sigm
         pan: head pan angle (rad); sigma_pan2 its variance (rad^2).
         pixel_cov: instead of ``sigma_u2``, the covariance ``(..., 2, 2)`` of ``(u_l, u_r)``
             (px^2), e.g. per detection from :class:`localization.vision.PixelNoiseModel`.
-            First-order only: :mod:`localization.propagation` perturbs ``sigma_u2``.
+            The sampling methods of :mod:`localization.propagation` perturb with it too.
 
     All inputs broadcast. Returns a PoseEstimate with ``mean (..., 3)``, ``cov (..., 3, 3)``
     (first-order, its top-left 2x2 block is the paper's Sigma_p) and ``valid (...)``, False
@@ -138,4 +138,4 @@ def single_landmark_mean(rig, ul, ur, theta, landmark_xy, *, sigma_u2=None, sigm
 
 single_landmark_pose.noise_spec = NoiseSpec(
     noisy={"ul": "sigma_u2", "ur": "sigma_u2", "theta": "sigma_theta2", "pan": "sigma_pan2"},
-    points=("landmark_xy",), mean=single_landmark_mean)
+    points=("landmark_xy",), mean=single_landmark_mean, blocks={"pixel_cov": ("ul", "ur")})

@@ -107,8 +107,8 @@ def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, si
         pan: head pan angle (rad); sigma_pan2 its variance (rad^2).
         pixel_cov1, pixel_cov2: instead of ``sigma_u2``, the covariance ``(..., 2, 2)`` of
             ``(u_l, u_r)`` of landmark 1 and of landmark 2 (px^2), e.g. per detection from
-            :class:`localization.vision.PixelNoiseModel`. First-order only:
-            :mod:`localization.propagation` perturbs ``sigma_u2``.
+            :class:`localization.vision.PixelNoiseModel` (the sampling methods of
+            :mod:`localization.propagation` perturb with it too).
 
     Returns a PoseEstimate (``mean (..., 3)``, first-order ``cov (..., 3, 3)``, ``valid (...)``);
     invalid with NaN where a disparity is at or below ``rig.min_disparity`` or the range
@@ -169,4 +169,5 @@ def two_landmark_mean(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, si
 two_landmark_pose.noise_spec = NoiseSpec(
     noisy={"ul1": "sigma_u2", "ur1": "sigma_u2", "ul2": "sigma_u2", "ur2": "sigma_u2",
            "pan": "sigma_pan2"},
-    points=("landmark1_xy", "landmark2_xy"), mean=two_landmark_mean)
+    points=("landmark1_xy", "landmark2_xy"), mean=two_landmark_mean,
+    blocks={"pixel_cov1": ("ul1", "ur1"), "pixel_cov2": ("ul2", "ur2")})

@@ -19,7 +19,7 @@ from gymnasium import spaces
 from localization.constants import (BORDER_MARGIN_PX, ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V,
                                     SIGMA_THETA2_FIG3, SIGMA_U2_PAPER)
 from localization.ekf import EKFTracker
-from localization.globalfix import PROPAGATIONS
+from localization.globalfix import PIXEL_NOISE, PROPAGATIONS
 from localization.pipeline import Fix, LocalizationPipeline
 
 from . import overlay
@@ -74,6 +74,11 @@ class EnvConfig:
             covariance) is computed: ``"gauss_hermite"`` (consistent full-pose NEES, also for
             the two-landmark 3x3), ``"first_order"`` (the paper's) or ``"unscented"``
             (:data:`localization.globalfix.PROPAGATIONS`).
+        pixel_noise: which pixel noise the global fix assumes: ``"detection"`` (default),
+            each detection's own covariance ``Detection.cov`` (the rendered sensor's fitted
+            noise model of the camera; the synthetic sensor's exact ``sigma_u2 I``; a
+            detection without one gets ``sigma_u2``), or ``"constant"``, the paper's
+            ``sigma_u2`` for every pixel (:data:`localization.globalfix.PIXEL_NOISE`).
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -92,6 +97,7 @@ class EnvConfig:
     odometry_sigma_v: float = ODOMETRY_SIGMA_V
     odometry_sigma_omega: float = ODOMETRY_SIGMA_OMEGA
     propagation: str = "gauss_hermite"
+    pixel_noise: str = "detection"
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -113,6 +119,9 @@ class EnvConfig:
         if self.propagation not in PROPAGATIONS:
             raise ValueError(f"propagation must be one of {PROPAGATIONS}, got "
                              f"{self.propagation!r}")
+        if self.pixel_noise not in PIXEL_NOISE:
+            raise ValueError(f"pixel_noise must be one of {PIXEL_NOISE}, got "
+                             f"{self.pixel_noise!r}")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -193,6 +202,11 @@ class StereoSoccerEnv(gym.Env):
                             keyword (overrides ``config``; e.g. ``camera="low_light"``,
                             ``tracking=True``); an unknown keyword raises ``ValueError``
                             listing the valid ones.
+    Pixel noise             ``pixel_noise="detection"`` (default): the global fix
+                            propagates each detection's own pixel covariance
+                            (``Detection.cov``: the camera's fitted noise model, rendered;
+                            ``sigma_u2 I``, synthetic) with ``propagation``;
+                            ``"constant"``: the paper's one ``sigma_u2``.
     Tracking                ``tracking=True``: an EKF (:class:`localization.ekf.EKFTracker`,
                             Q from :func:`localization.ekf.odometry_Q`) is initialised from
                             the first valid global fix, then each step predicts with the
@@ -294,7 +308,8 @@ class StereoSoccerEnv(gym.Env):
                                  propagation=config.propagation)
         self.pipeline = LocalizationPipeline(self.rig, landmarks, sigma_u2=config.sigma_u2,
                                              sigma_theta2=config.sigma_theta2, tracker=tracker,
-                                             propagation=config.propagation)
+                                             propagation=config.propagation,
+                                             pixel_noise=config.pixel_noise)
 
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = self._make_observation_space()

@@ -144,15 +144,17 @@ def _poses_pans(poses, pans):
     return poses, pans
 
 
-def _detections(names, pixels, areas):
-    """name -> Detection for the finite rows of ``pixels (L, 4)``."""
+def _detections(names, pixels, areas, cov=None):
+    """name -> Detection for the finite rows of ``pixels (L, 4)``; ``cov (4, 4)`` (the same
+    for each) or None."""
     from localization.vision import Detection  # lazy: OpenCV
 
     out = {}
     for i in np.flatnonzero(np.all(np.isfinite(pixels), axis=-1)):
         ul, vl, ur, vr = (float(c) for c in pixels[i])
         a = int(round(areas[i]))
-        out[names[i]] = Detection(ul, vl, ur, vr, a, a)
+        out[names[i]] = Detection(ul, vl, ur, vr, a, a,
+                                  cov=None if cov is None else cov.copy())
     return out
 
 
@@ -214,7 +216,9 @@ class SyntheticStereoSensor:
         return true, measured, cov
 
     def measure(self, pose, pan, rng: np.random.Generator, motion=None) -> SensorReading:
-        """Noisy detections of the visible landmarks at one ``pose (3,)`` and ``pan``."""
+        """Noisy detections of the visible landmarks at one ``pose (3,)`` and ``pan``; each
+        carries as ``cov`` the covariance of the noise it was given (``sigma_u2 I`` for
+        :class:`GaussianPixelNoise`; None for a corruptor without a ``sigma_u2``)."""
         check_motion(motion)
         _, measured = self.observe(np.asarray(pose, dtype=float)[None], pan, rng)
         measured = measured[0]
@@ -223,7 +227,9 @@ class SyntheticStereoSensor:
             depth = self.rig.f * self.rig.baseline / (measured[:, 0] - measured[:, 2])
         area = np.where(np.isfinite(depth) & (depth > 0),
                         math.pi * (self.rig.f * self.radii / depth) ** 2, 0.0)
-        return SensorReading(_detections(self.names, measured, area))
+        s2 = getattr(self.noise, "sigma_u2", None)
+        cov = None if s2 is None else float(s2) * np.eye(4)
+        return SensorReading(_detections(self.names, measured, area, cov))
 
 
 class LazyScene:

@@ -168,6 +168,34 @@ def test_synthetic_stereo_renders_images_but_uses_synthetic_detections():
     env.close()
 
 
+def test_pixel_noise_option_and_synthetic_detections_carry_their_noise():
+    """The synthetic sensor's detections carry the covariance of the noise they were given,
+    so ``pixel_noise="detection"`` (the default) and ``"constant"`` give the same fixes; a
+    detection with its own ``cov`` is what the env's pipeline propagates."""
+    env = StereoSoccerEnv(sensor="synthetic", obs_mode="features", sigma_u2=0.5)
+    const = StereoSoccerEnv(sensor="synthetic", obs_mode="features", sigma_u2=0.5,
+                            pixel_noise="constant")
+    assert env.config.pixel_noise == "detection" and env.pipeline.pixel_noise == "detection"
+    assert const.pipeline.pixel_noise == "constant"
+    _, a = env.reset(seed=5)
+    _, b = const.reset(seed=5)
+    assert a["detections"]
+    for d in a["detections"].values():
+        np.testing.assert_array_equal(d.cov, 0.5 * np.eye(4))
+    np.testing.assert_allclose(a["estimate_cov"], b["estimate_cov"], rtol=1e-12)
+    tight = {n: d._replace(cov=0.01 * np.eye(4)) for n, d in a["detections"].items()}
+    fix = env.pipeline.fix(tight, a["heading"], a["pan"])
+    p = env.pipeline
+    ref = LocalizationPipeline(p.rig, {lm.name: lm.position for lm in env.config.scene.landmarks},
+                               sigma_u2=0.01, sigma_theta2=p.sigma_theta2,
+                               pixel_noise="constant").fix(a["detections"], a["heading"], a["pan"])
+    np.testing.assert_allclose(fix.cov, ref.cov, rtol=1e-9)
+    assert not np.allclose(fix.cov, a["estimate_cov"], rtol=0.05)
+    with pytest.raises(ValueError, match="pixel_noise"):
+        EnvConfig(pixel_noise="per_blob")
+    env.close(), const.close()
+
+
 # --- kinematics ---------------------------------------------------------------------------
 def test_unicycle_arc_matches_circle_and_limits():
     robot = KinematicRobot(2.2, 1.8, 0.1, math.radians(120), 0.3, 1.5, 1.5)

@@ -120,3 +120,52 @@ def test_fix_candidates_propagations():
         fix_candidates(RIG, dets, lms, 0.0, 0.0, sigma_u2=1, sigma_theta2=1, propagation="x")
     with pytest.raises(ValueError, match="propagation"):
         LocalizationPipeline(RIG, lms, sigma_u2=1, sigma_theta2=1, propagation="taylor")
+
+
+def test_fixes_use_each_detections_own_pixel_covariance():
+    """``pixel_noise="detection"`` (the default): a detection's ``cov`` decides its fix's
+    covariance, with every propagation, as the estimator called with that ``pixel_cov``; a
+    detection without one gets ``sigma_u2``; ``"constant"`` is the paper's ``sigma_u2``."""
+    from localization.vision import Detection
+
+    pose, pan = np.array([0.1, -0.2, 0.15]), 0.0
+    lms = {"blue": (1.15, 0.55, 0.15), "magenta": (1.15, -0.55, 0.15)}
+    uv = {k: RIG.project_world(pose, np.array(v), pan) for k, v in lms.items()}
+    cov4 = np.diag([0.05, 0.1, 0.06, 0.1])
+    cov4[0, 2] = cov4[2, 0] = 0.04
+    plain = {k: Detection(*u, 40, 40) for k, u in uv.items()}
+    own = {k: d._replace(cov=cov4) for k, d in plain.items()}
+    kw = dict(sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA2)
+    for p in PROPAGATIONS:
+        with_cov = fix_candidates(RIG, own, lms, pose[2], pan, propagation=p, **kw)
+        const = fix_candidates(RIG, own, lms, pose[2], pan, propagation=p,
+                               pixel_noise="constant", **kw)
+        without = fix_candidates(RIG, plain, lms, pose[2], pan, propagation=p, **kw)
+        for a, b in zip(const, without):
+            np.testing.assert_array_equal(a.cov, b.cov)
+        for a, b in zip(with_cov, const):  # 0.05 px^2 (corr.) against 0.9: far tighter
+            assert np.trace(a.cov[:2, :2]) < 0.2 * np.trace(b.cov[:2, :2]), p
+    single = [f for f in fix_candidates(RIG, own, lms, pose[2], pan, propagation="first_order",
+                                        **kw) if f.method == "single"][0]
+    d = own[single.landmarks[0]]
+    ref = single_landmark_pose(RIG, d.ul, d.ur, pose[2], np.array(lms[single.landmarks[0]])[:2],
+                               pixel_cov=cov4[np.ix_((0, 2), (0, 2))],
+                               sigma_theta2=SIGMA_THETA2, pan=pan)
+    np.testing.assert_allclose(single.cov, ref.cov, rtol=1e-12)
+    # Mixed: the landmark without a cov is estimated with sigma_u2 I.
+    mixed = {"blue": own["blue"], "magenta": plain["magenta"]}
+    m = {f.landmarks: f for f in fix_candidates(RIG, mixed, lms, pose[2], pan,
+                                                propagation="first_order", **kw)}
+    c = {f.landmarks: f for f in fix_candidates(RIG, plain, lms, pose[2], pan,
+                                                propagation="first_order", **kw)}
+    np.testing.assert_allclose(m[("magenta",)].cov, c[("magenta",)].cov, rtol=1e-12)
+    pipe = LocalizationPipeline(RIG, lms, **kw)
+    assert pipe.pixel_noise == "detection"
+    np.testing.assert_allclose(pipe.fix(own, pose[2], pan).cov,
+                               min(fix_candidates(RIG, own, lms, pose[2], pan,
+                                                  propagation="gauss_hermite", **kw),
+                                   key=lambda f: np.trace(f.cov[:2, :2])).cov)
+    with pytest.raises(ValueError, match="pixel_noise"):
+        LocalizationPipeline(RIG, lms, pixel_noise="paper", **kw)
+    with pytest.raises(ValueError, match=r"\(4, 4\)"):
+        fix_candidates(RIG, {"blue": plain["blue"]._replace(cov=np.eye(2))}, lms, 0.0, 0.0, **kw)

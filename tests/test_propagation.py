@@ -6,6 +6,9 @@ import pytest
 from localization import (StereoRig, angle_residual, average_nees_band, gate_coverage,
                           monte_carlo, nees, pose_residual, robot_to_world, single_landmark_pose,
                           two_landmark_pose, unscented)
+from localization.propagation import gauss_hermite, sqrt_cov
+from localization.single import single_landmark_mean
+from localization.two import two_landmark_mean
 
 RIG = StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1)
 SIGMA_U2, SIGMA_THETA2 = 0.9, np.radians(3.5) ** 2   # the paper's Fig. 3 values
@@ -178,6 +181,71 @@ def test_shapes_seeding_and_samples():
     assert (ut.mean.shape, ut.cov.shape, ut.valid.shape) == ((2, 3, 3), (2, 3, 3, 3), (2, 3))
     one = unscented(single_landmark_pose, *args, **kw)
     np.testing.assert_allclose(ut.mean[1, 2], one.mean)
+
+
+# A detection's (u_l, u_r) covariance with a strong positive correlation: the disparity's
+# variance 0.30 + 0.35 - 2 * 0.2 = 0.25 px^2 is far below the 0.65 of independent errors.
+PIXEL_COV = np.array([[0.30, 0.20], [0.20, 0.35]])
+
+
+def _sampled_cov(mean_fn, args, kw, blocks, rng, n=200_000):
+    """Independent truth: the pose covariance of ``mean_fn`` at inputs drawn directly from the
+    correlated distribution (``blocks``: argument indices of each correlated (u_l, u_r) pair,
+    with its 2x2 covariance; ``theta`` at index 3 of the single estimator, if noisy)."""
+    a = list(args)
+    for (i, j), c in blocks:
+        d = rng.multivariate_normal([a[i], a[j]], c, size=n)
+        a[i], a[j] = d[:, 0], d[:, 1]
+    if "sigma_theta2" in kw:
+        a[3] = a[3] + rng.normal(0, np.sqrt(kw["sigma_theta2"]), n)
+    poses, ok = mean_fn(*a, pan=kw["pan"])
+    return np.cov(poses[ok, :2].T)
+
+
+@pytest.mark.parametrize("method", ["single", "two"])
+def test_sampling_methods_propagate_a_correlated_pixel_covariance(method):
+    """Gauss-Hermite, unscented and Monte Carlo with ``pixel_cov`` against the covariance of
+    poses at inputs sampled from that correlated distribution (seeded); dropping the
+    correlation is measurably wrong, and ``sigma_u2 I`` as a block equals ``sigma_u2``."""
+    rng = np.random.default_rng(47)
+    if method == "single":
+        _, args, kw = _single_case(depth=1.2)
+        kw.pop("sigma_u2")
+        fn, mean_fn, cov_kw = single_landmark_pose, single_landmark_mean, {"pixel_cov": PIXEL_COV}
+        truth = _sampled_cov(mean_fn, args, kw, [((1, 2), PIXEL_COV)], rng)
+    else:
+        args, kw = _two_case(None)
+        kw.pop("sigma_u2"), kw.pop("sigma_pan2")
+        fn, mean_fn = two_landmark_pose, two_landmark_mean
+        cov_kw = {"pixel_cov1": PIXEL_COV, "pixel_cov2": PIXEL_COV[::-1, ::-1]}
+        truth = _sampled_cov(mean_fn, args, kw, [((1, 2), PIXEL_COV),
+                                                 ((3, 4), PIXEL_COV[::-1, ::-1])], rng)
+    diag = {k: np.diag(np.diag(v)) for k, v in cov_kw.items()}
+    ests = {"gh": gauss_hermite(fn, *args, n_nodes=5, **cov_kw, **kw),
+            "ut": unscented(fn, *args, **cov_kw, **kw),
+            "mc": monte_carlo(fn, *args, rng=rng, n_samples=100_000, **cov_kw, **kw),
+            "first": fn(*args, **cov_kw, **kw)}
+    for name, e in ests.items():
+        assert e.valid, name
+        np.testing.assert_allclose(e.cov[:2, :2], truth, rtol=0.1 if name != "first" else 0.25,
+                                   atol=0.03 * np.abs(truth).max(), err_msg=name)
+    wrong = gauss_hermite(fn, *args, n_nodes=5, **diag, **kw).cov[:2, :2]
+    assert np.linalg.norm(wrong - truth) > 0.3 * np.linalg.norm(truth)
+    s2 = 0.4
+    same = {k: s2 * np.eye(2) for k in cov_kw}
+    for rule in (lambda **k: gauss_hermite(fn, *args, **k, **kw),
+                 lambda **k: unscented(fn, *args, **k, **kw)):
+        np.testing.assert_allclose(rule(**same).cov, rule(sigma_u2=s2).cov, rtol=1e-12,
+                                   atol=1e-15)
+
+
+def test_sqrt_cov_is_a_square_root_also_where_singular():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(6, 4, 3))
+    cov = a @ np.swapaxes(a, -1, -2)                      # rank 3 of 4: singular
+    root = sqrt_cov(cov)
+    np.testing.assert_allclose(root @ np.swapaxes(root, -1, -2), cov, atol=1e-10)
+    np.testing.assert_array_equal(sqrt_cov(np.diag([4.0, 0.0, 9.0])), np.diag([2.0, 0.0, 3.0]))
 
 
 def test_invalid_nominal_gives_invalid_results():

@@ -230,8 +230,9 @@ def test_pixel_cov_malformed(kw, match):
         single_landmark_pose(RIG, 170.0, 160.0, 0.0, [1.0, 0.0], sigma_theta2=0.01, **kw)
 
 
-def test_propagation_says_pixel_cov_is_first_order_only():
+def test_propagation_takes_pixel_cov_too():
     from localization import unscented
-    with pytest.raises(ValueError, match="first-order only"):
-        unscented(single_landmark_pose, RIG, 170.0, 160.0, 0.0, [1.0, 0.0], sigma_theta2=0.01,
-                  pixel_cov=np.eye(2))
+    args = (RIG, 170.0, 160.0, 0.0, [1.0, 0.0])
+    a = unscented(single_landmark_pose, *args, sigma_theta2=0.01, pixel_cov=np.eye(2))
+    b = unscented(single_landmark_pose, *args, sigma_theta2=0.01, sigma_u2=1.0)
+    assert a.valid and np.allclose(a.cov, b.cov, rtol=1e-12, atol=0)
