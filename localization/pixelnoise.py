@@ -1,6 +1,7 @@
 """A per-detection model of the pixel error of a landmark detection (px^2), fitted against truth.
 
-A detection's error has two parts, both measured on rendered views (``scripts/fit_pixel_noise.py``):
+A detection's error has two parts and a term for how the two images' parts go together, all
+measured on rendered views (``scripts/fit_pixel_noise.py``):
 
 * **noise** -- what changes from frame to frame of the same view (shot and read noise through
   the segmentation): the variance of a blob centroid whose edge pixels flip at random is
@@ -12,9 +13,24 @@ A detection's error has two parts, both measured on rendered views (``scripts/fi
   noise: no correlation.
 * **systematic** -- what is fixed for a view but differs between views (blur mixing the sphere
   with what lies behind it, Bayer and chroma phase, the sphere's tessellation, the centroid's
-  perspective and distortion residuals): ``var_sys = c + e / r^2``, with a correlation
-  ``rho`` between the left and the right image (both see the same scene). For an estimator
-  fed one frame of one view it is noise like any other, and on robot_qvga it dominates.
+  perspective and distortion residuals): ``var_sys = c + e / r^2`` per coordinate. For an
+  estimator fed one frame of one view it is noise like any other, and on robot_qvga it
+  dominates (~90 % of the error's second moment).
+* **disparity** -- how the systematic errors of ``u_l`` and ``u_r`` go together, fitted as the
+  systematic variance of the disparity error itself (``r`` the mean of the two radii, ``d``
+  the detection's disparity)::
+
+      var_sys_d = c_d + f_d / r + e_d / r^2 + (p_d + q_d / r) (1 - cos(pi d - psi))
+
+  and ``cov_sys(u_l, u_r) = (var_sys_l + var_sys_r - var_sys_d) / 2``. The disparity carries
+  the range, so this is the term that matters at small disparity. The periodic term is the
+  camera's 2-pixel colour period (Bayer mosaic, 4:2:2 chroma): a blob's centroid error
+  depends on where the blob lies on that period, and the two images see the blob at phases
+  that differ by ``d``, so their errors are alike (cancel in the disparity) at even ``d`` and
+  unrelated at odd ``d``. Measured on robot_qvga at 4.5-6.5 px radius: disparity error 0.013
+  px^2 at ``d mod 2 ~ 0`` and 0.061 px^2 at ``~ 0.8``. One constant correlation ``rho``
+  (format 2, still read; used for ``v``) cannot follow that: it under-predicted the disparity
+  error by ~1.8x at 1.5-2 m (``d ~ 5``).
 
 :meth:`PixelNoiseModel.predict` gives the sum as a ``(4, 4)`` covariance over
 ``(u_l, v_l, u_r, v_r)`` (the cross terms between u and v are not modelled: zeros);
@@ -40,7 +56,8 @@ __all__ = ["PixelNoiseModel"]
 
 _COORDS = ("ul", "vl", "ur", "vr")
 _SIDE = (0, 0, 1, 1)  # which image each coordinate comes from
-_FORMAT = "pixel_noise_model/2"
+_FORMAT = "pixel_noise_model/3"
+_FORMATS = ("pixel_noise_model/2", _FORMAT)  # 2: no disparity term (u_l, u_r by rho)
 
 
 def _nonneg_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -82,6 +99,36 @@ def _features(det, typical_noise, typical_core):
     return r, np.array(noise) ** 2, np.array(weak)
 
 
+def _fit_disparity(r, d, y, n_psi=48, n_iter=4):
+    """``(c_d, f_d, e_d, p_d, q_d, psi)`` of ``var_sys_d`` from per-view squared disparity
+    errors ``y`` (noise removed) at radii ``r`` and disparities ``d``: the phase ``psi`` by
+    grid search, the coefficients (>= 0) by iteratively reweighted least squares with
+    weights ``1 / var^2`` (a squared Gaussian error of variance ``v`` has variance ``2 v^2``:
+    the Gaussian likelihood's fit, so that ``y / var`` averages 1 at small and large
+    variances alike, which is what coverage needs; plain least squares is ruled by the
+    largest errors)."""
+    best = None
+    for psi in np.linspace(0.0, 2 * math.pi, n_psi, endpoint=False):
+        A = _disparity_columns(r, d, psi)
+        w = np.ones(len(y))
+        for _ in range(n_iter):
+            coef = _nonneg_lstsq(A * w[:, None], y * w)
+            v = np.maximum(A @ coef, 1e-6)
+            w = 1.0 / v
+        nll = float(np.sum(y / v + np.log(v)))  # Gaussian negative log-likelihood (x 2)
+        if best is None or nll < best[0]:
+            best = (nll, (*coef.tolist(), float(psi)))
+    return best[1]
+
+
+def _disparity_columns(r, d, psi):
+    """``(..., 5)`` ``[1, 1/r, 1/r^2, w, w/r]``, ``w = 1 - cos(pi d - psi)``: the terms of
+    ``var_sys_d`` (module docstring)."""
+    r, d = np.broadcast_arrays(np.asarray(r, dtype=float), np.asarray(d, dtype=float))
+    w = 1.0 - np.cos(math.pi * d - psi)
+    return np.stack([np.ones_like(r), 1.0 / r, 1.0 / r ** 2, w, w / r], axis=-1)
+
+
 @dataclass(frozen=True)
 class PixelNoiseModel:
     """Per-detection pixel covariance (see the module docstring).
@@ -90,7 +137,11 @@ class PixelNoiseModel:
         noise: ``(4, 3)`` ``(a, b, g)`` per coordinate ``(u_l, v_l, u_r, v_r)``:
             ``var_noise = (a + b sigma^2 + g (1 - core)) / r`` (px^2; sigma in DN, r in px).
         systematic: ``(4, 2)`` ``(c, e)``: ``var_sys = c + e / r^2``.
-        rho: ``(2,)`` correlation of the systematic errors between the images, for u and v.
+        rho: ``(2,)`` correlation of the systematic errors between the images, for u and v
+            (for u only where ``disparity`` is None).
+        disparity: ``(6,)`` ``(c_d, f_d, e_d, p_d, q_d, psi)`` of ``var_sys_d`` (module
+            docstring; psi in rad), the systematic variance of the disparity error ``u_l -
+            u_r``, which sets the ``(u_l, u_r)`` covariance; None: ``rho[0]`` does.
         typical_noise: sigma (DN) used where a detection does not carry one.
         typical_core: core fraction used where a detection does not carry one.
         camera: name of what it was fitted on (informational).
@@ -102,6 +153,7 @@ class PixelNoiseModel:
     typical_noise: float = 0.0
     typical_core: float = 1.0
     camera: str = ""
+    disparity: tuple | None = None
 
     def __post_init__(self):
         for name, cols in (("noise", 3), ("systematic", 2)):
@@ -115,6 +167,12 @@ class PixelNoiseModel:
             raise ValueError(f"PixelNoiseModel.rho must be 2 correlations in [-1, 1], got "
                              f"{self.rho!r}")
         object.__setattr__(self, "rho", tuple(rho.tolist()))
+        if self.disparity is not None:
+            d = np.asarray(self.disparity, dtype=float)
+            if d.shape != (6,) or not np.all(np.isfinite(d)) or (d[:5] < 0).any():
+                raise ValueError(f"PixelNoiseModel.disparity must be 6 finite numbers (c_d, "
+                                 f"f_d, e_d, p_d, q_d >= 0, psi), got {self.disparity!r}")
+            object.__setattr__(self, "disparity", tuple(d.tolist()))
         if not (math.isfinite(self.typical_noise) and self.typical_noise >= 0):
             raise ValueError(f"PixelNoiseModel.typical_noise must be >= 0, got "
                              f"{self.typical_noise!r}")
@@ -147,10 +205,25 @@ class PixelNoiseModel:
             r = _features(det, self.typical_noise, self.typical_core)[0]
             c = np.asarray(self.systematic)
             for k, (i, j) in enumerate(((0, 2), (1, 3))):  # (u_l, u_r), (v_l, v_r)
-                si = math.sqrt(c[i, 0] + c[i, 1] / r[0] ** 2)
-                sj = math.sqrt(c[j, 0] + c[j, 1] / r[1] ** 2)
-                cov[i, j] = cov[j, i] = self.rho[k] * si * sj
+                vi = c[i, 0] + c[i, 1] / r[0] ** 2
+                vj = c[j, 0] + c[j, 1] / r[1] ** 2
+                bound = math.sqrt(vi * vj)
+                if k == 0 and self.disparity is not None:
+                    # The disparity's own systematic variance: cov = (v_l + v_r - v_d) / 2.
+                    vd = float(self.disparity_variance(float(np.mean(r)),
+                                                       float(det.ul) - float(det.ur)))
+                    cov[i, j] = min(max(0.5 * (vi + vj - vd), -bound), bound)
+                else:
+                    cov[i, j] = self.rho[k] * bound
+                cov[j, i] = cov[i, j]
         return cov
+
+    def disparity_variance(self, r, d) -> np.ndarray:
+        """``var_sys_d`` (px^2, module docstring) at mean blob radius ``r`` and disparity
+        ``d`` (px; arrays broadcast)."""
+        if self.disparity is None:
+            raise ValueError("this model has no disparity term (format 2): rho sets (u_l, u_r)")
+        return _disparity_columns(r, d, self.disparity[5]) @ np.asarray(self.disparity[:5])
 
     # --- fitting ---------------------------------------------------------------------------
     @classmethod
@@ -209,24 +282,34 @@ class PixelNoiseModel:
             gi, gj = gmean[:, i], gmean[:, j]
             den = math.sqrt(float(np.mean(gi * gi) * np.mean(gj * gj)))
             rho.append(float(np.clip(np.mean(gi * gj) / den, -1, 1)) if den > 0 else 0.0)
+        # The disparity error per view, less the noise of both images that survives averaging.
+        first = np.unique(inverse, return_index=True)[1]
+        vn = sum((noise[k, 0] + noise[k, 1] * s2[first, side] + noise[k, 2] * weak[first, side])
+                 / r[first, side] for k, side in ((0, 0), (2, 1)))
+        rd = r[first].mean(axis=1)
+        dd = np.bincount(inverse, np.array([float(x.ul) - float(x.ur) for x in dets])) / counts
+        y = (gmean[:, 0] - gmean[:, 2]) ** 2 - vn / counts
+        disparity = _fit_disparity(rd, dd, y)
         return cls(noise=noise, systematic=sysc, rho=tuple(rho), typical_noise=typical,
-                   typical_core=typical_core, camera=camera)
+                   typical_core=typical_core, camera=camera, disparity=tuple(disparity))
 
     # --- files -----------------------------------------------------------------------------
     def to_dict(self) -> dict:
         return {"format": _FORMAT, "camera": self.camera, "coords": list(_COORDS),
                 "noise": [list(x) for x in self.noise],
                 "systematic": [list(x) for x in self.systematic], "rho": list(self.rho),
-                "typical_noise": self.typical_noise, "typical_core": self.typical_core}
+                "typical_noise": self.typical_noise, "typical_core": self.typical_core,
+                "disparity": None if self.disparity is None else list(self.disparity)}
 
     @classmethod
     def from_dict(cls, d) -> "PixelNoiseModel":
-        if not isinstance(d, dict) or d.get("format") != _FORMAT:
-            raise ValueError(f"not a pixel noise model (need format {_FORMAT!r})")
+        if not isinstance(d, dict) or d.get("format") not in _FORMATS:
+            raise ValueError(f"not a pixel noise model (need format {' or '.join(_FORMATS)})")
         try:
             return cls(noise=d["noise"], systematic=d["systematic"], rho=d["rho"],
                        typical_noise=float(d["typical_noise"]),
-                       typical_core=float(d["typical_core"]), camera=str(d.get("camera", "")))
+                       typical_core=float(d["typical_core"]), camera=str(d.get("camera", "")),
+                       disparity=d.get("disparity"))
         except KeyError as exc:
             raise ValueError(f"pixel noise model: missing field {exc}") from None
 

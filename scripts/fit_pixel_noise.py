@@ -3,8 +3,11 @@
 JSON files that ship with the package (``assets/pixel_noise/<preset>.json``).
 
 Each random view is rendered ``--seeds`` times with independent camera noise: the spread of
-its detections fits the noise part, their mean error the systematic part
-(``localization.pixelnoise``).
+its detections fits the noise part, their mean error the systematic part and the disparity
+term (``localization.pixelnoise``). The systematic part is ~90 % of the error on robot_qvga
+and is measured once per view, so many views with few seeds each beat few views with many
+(150 views x 8 seeds fitted one constant u_l/u_r correlation from ~180 landmark views and
+under-predicted the disparity error 1.8x at 1.5-2 m).
 
     python scripts/fit_pixel_noise.py --preset robot_qvga --preset low_light
 """
@@ -31,8 +34,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", action="append", choices=sorted(PRESETS),
                     help="camera preset to fit (repeatable; default: robot_qvga and low_light)")
-    ap.add_argument("--views", type=int, default=150, help="random views per preset")
-    ap.add_argument("--seeds", type=int, default=8, help="noise draws per view")
+    ap.add_argument("--views", type=int, default=1500, help="random views per preset")
+    ap.add_argument("--seeds", type=int, default=2, help="noise draws per view")
     ap.add_argument("--seed", type=int, default=0, help="seed of the views and the noise")
     ap.add_argument("--out-dir", type=Path, default=OUT, help="where the JSON files go")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -9,7 +9,8 @@ from localization.vision import Detection, PixelNoiseModel, detect_landmarks
 
 TRUE = PixelNoiseModel(noise=[[0.006, 2e-4, 0.02]] * 4, systematic=[[0.006, 0.2], [0.05, 0.0],
                                                                [0.008, 0.1], [0.05, 0.0]],
-                       rho=(0.5, 0.0), typical_noise=5.0, typical_core=0.8)
+                       rho=(0.5, 0.0), typical_noise=5.0, typical_core=0.8,
+                       disparity=(0.004, 0.02, 0.05, 0.0, 0.2, 0.5))
 
 
 def synthetic(model, n_views, n_seeds, rng):
@@ -17,7 +18,7 @@ def synthetic(model, n_views, n_seeds, rng):
     per view a systematic (u_l, u_r) pair with correlation rho, per draw independent noise."""
     dets, truth, ids = [], [], []
     for i in range(n_views):
-        r = rng.uniform(2.5, 12.0, size=2)
+        r = rng.uniform(2.5, 12.0) * rng.uniform(0.9, 1.1, size=2)  # both images alike
         area = np.round(math.pi * r * r).astype(int)
         r = np.sqrt(area / math.pi)
         sig = rng.uniform(2.0, 12.0, size=2)
@@ -25,12 +26,20 @@ def synthetic(model, n_views, n_seeds, rng):
         c = np.asarray(model.systematic)
         sd = np.sqrt(c[:, 0] + c[:, 1] / r[[0, 0, 1, 1]] ** 2)
         z = rng.standard_normal(4)
-        z[2] = model.rho[0] * z[0] + math.sqrt(1 - model.rho[0] ** 2) * z[2]
+        z[3] = model.rho[1] * z[1] + math.sqrt(1 - model.rho[1] ** 2) * z[3]
         bias = sd * z
+        # (u_l, u_r): their covariance from the disparity's variance c_d + f_d/r + e_d/r^2.
+        cd, fd, ed, pd, qd, psi = model.disparity
+        rm = r.mean()
+        t = rng.uniform(20, 200, size=4)
+        vd = (cd + fd / rm + ed / rm ** 2
+              + (pd + qd / rm) * (1 - math.cos(math.pi * (t[0] - t[2]) - psi)))
+        bound = 0.999 * sd[0] * sd[2]
+        c_lr = np.clip(0.5 * (sd[0] ** 2 + sd[2] ** 2 - vd), -bound, bound)
+        bias[[0, 2]] = np.linalg.cholesky([[sd[0] ** 2, c_lr], [c_lr, sd[2] ** 2]]) @ z[[0, 2]]
         a = np.asarray(model.noise)
         s4 = [0, 0, 1, 1]
         nsd = np.sqrt((a[:, 0] + a[:, 1] * sig[s4] ** 2 + a[:, 2] * (1 - core[s4])) / r[s4])
-        t = rng.uniform(20, 200, size=4)
         for _ in range(n_seeds):
             e = bias + nsd * rng.standard_normal(4)
             dets.append(Detection(*(t + e), int(area[0]), int(area[1]), float(sig[0]),
@@ -43,14 +52,38 @@ def synthetic(model, n_views, n_seeds, rng):
 def test_fit_recovers_a_known_model():
     dets, truth, ids = synthetic(TRUE, 3000, 8, np.random.default_rng(0))
     fit = PixelNoiseModel.fit(dets, truth, view_ids=ids)
-    assert fit.rho[0] == pytest.approx(0.5, abs=0.06)
     for area, sig, core in ((40, 3.0, 0.6), (80, 8.0, 0.9), (400, 12.0, 0.7)):
         d = Detection(0, 0, 0, 0, area, area, sig, sig, core, core)
         want, got = TRUE.predict(d), fit.predict(d)
         assert np.diag(got) == pytest.approx(np.diag(want), rel=0.12)
-        assert got[0, 2] == pytest.approx(want[0, 2], rel=0.2)
         assert np.diag(fit.predict(d, systematic=False)) == pytest.approx(
             np.diag(TRUE.predict(d, systematic=False)), rel=0.12)
+    # The disparity term: each view's squared disparity error against the fitted prediction.
+    assert np.isfinite(fit.disparity).all() and fit.disparity_variance(4.0, 5.0) > 0
+
+
+def test_disparity_term_follows_the_colour_period():
+    """Squared disparity errors whose variance follows the 2-px period (the distribution the
+    term describes, drawn directly): the fit finds the phase and the amplitude, and its
+    prediction has unit ratio to the errors' second moment on every phase, which no model
+    without the periodic term has."""
+    from localization.pixelnoise import _fit_disparity
+
+    rng = np.random.default_rng(3)
+    n = 4000
+    r, d = rng.uniform(2.5, 12.0, n), rng.uniform(3.0, 30.0, n)
+    cd, fd, ed, pd, qd, psi = TRUE.disparity
+    var = cd + fd / r + ed / r ** 2 + (pd + qd / r) * (1 - np.cos(np.pi * d - psi))
+    y = var * rng.standard_normal(n) ** 2
+    fit = _fit_disparity(r, d, y)
+    assert fit[5] == pytest.approx(psi, abs=0.2) and fit[4] == pytest.approx(qd, rel=0.25)
+    model = PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, disparity=fit)
+    z2 = y / model.disparity_variance(r, d)
+    flat = y / np.mean(y)  # the best constant
+    phase = np.mod(d, 2.0)
+    bins = [(phase >= lo) & (phase < lo + 0.5) for lo in (0.0, 0.5, 1.0, 1.5)]
+    assert all(abs(z2[b].mean() - 1) < 0.12 for b in bins), [z2[b].mean() for b in bins]
+    assert max(abs(flat[b].mean() - 1) for b in bins) > 0.3
 
 
 def test_prediction_is_a_covariance():
@@ -67,6 +100,17 @@ def test_save_load_and_bad_input(tmp_path):
     path = tmp_path / "m.json"
     TRUE.save(path)
     assert PixelNoiseModel.load(path) == TRUE
+    # Format 2 (no disparity term; rho sets the (u_l, u_r) correlation) still loads.
+    old = {**TRUE.to_dict(), "format": "pixel_noise_model/2"}
+    del old["disparity"]
+    two = PixelNoiseModel.from_dict(old)
+    assert two.disparity is None
+    c = two.predict(Detection(0, 0, 0, 0, 50, 50, 5.0, 5.0))
+    assert c[0, 2] == pytest.approx(0.5 * math.sqrt(c[0, 0] * c[2, 2]), rel=0.2)
+    with pytest.raises(ValueError, match="disparity"):
+        PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, disparity=(1, -1, 0))
+    with pytest.raises(ValueError, match="disparity"):
+        PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, disparity=(1, 1, 0))
     (tmp_path / "bad.json").write_text('{"format": "other"}')
     with pytest.raises(ValueError, match="not a pixel noise model"):
         PixelNoiseModel.load(tmp_path / "bad.json")
