@@ -506,7 +506,9 @@ def _coarse_rois(image, palette):
     xs, ys = pts.reshape(-1, 2).T  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
     vals = cls[ys, xs]
     rois = {}
-    for k1 in np.unique(vals):
+    for k1 in np.flatnonzero(np.bincount(vals)).tolist():  # the classes present
+        if k1 == 0:
+            continue
         sel = vals == k1
         yk, xk = ys[sel], xs[sel]
         x0, x1, y0, y1 = int(xk.min()), int(xk.max()), int(yk.min()), int(yk.max())
@@ -665,12 +667,24 @@ def find_blobs(image: np.ndarray, palette: Palette, *, min_area: int = 6,
     """
     _check_image(image, "image")
     _check_palette(palette)
+    gate = _make_gate(min_area, max_elongation, min_ellipse_iou, shape_min_area,
+                      min_core_fraction)
+    return _blobs_of(image, palette, _coarse_rois(image, palette), gate)
+
+
+def _make_gate(min_area=6, max_elongation=1.5, min_ellipse_iou=0.85, shape_min_area=30,
+               min_core_fraction=0.45) -> _Gate:
+    """The shape gate of :func:`find_blobs`' options (the same defaults)."""
     if not 0.0 <= min_core_fraction <= 1.0:
         raise ValueError(f"min_core_fraction must be in [0, 1], got {min_core_fraction!r}")
-    gate = _Gate(int(min_area), float(max_elongation), float(min_ellipse_iou),
+    return _Gate(int(min_area), float(max_elongation), float(min_ellipse_iou),
                  int(shape_min_area), float(min_core_fraction))
+
+
+def _blobs_of(image, palette, rois, gate):
+    """``{name: [Blob, ...]}`` of the classes of ``rois`` (:func:`_coarse_rois`)."""
     out = {}
-    for k, roi in _coarse_rois(image, palette).items():
+    for k, roi in rois.items():
         blobs = _blobs_in_roi(image, palette, k, roi, gate)
         if blobs:
             out[palette.classes[k].name] = blobs
@@ -714,21 +728,23 @@ def blob_noise(image: np.ndarray, blob: Blob) -> float:
     return float(math.sqrt(float(np.mean(diff * diff)) / 2.0))
 
 
-def _centroids(blobs, rig):
-    """``{name: [(u, v), ...]}`` parallel to ``blobs``: the blob centroids, undistorted to
-    the ideal pinhole image when ``rig`` has lens distortion (``rig.dist_coeffs``)."""
-    out = {name: [(b.u, b.v) for b in bs] for name, bs in blobs.items()}
+def _centroids(left, right, rig):
+    """``({name: [(u, v), ...]}, ...)`` parallel to the blobs of ``left`` and ``right``: the
+    blob centroids, undistorted to the ideal pinhole image when ``rig`` has lens distortion
+    (``rig.dist_coeffs``; both images in one call)."""
+    outs = [{name: [(b.u, b.v) for b in bs] for name, bs in blobs.items()}
+            for blobs in (left, right)]
     dist = getattr(rig, "dist_coeffs", None)
-    if dist is None or not any(c != 0.0 for c in dist) or not out:
-        return out
-    names = [(name, i) for name, cs in out.items() for i in range(len(cs))]
-    pts = np.array([out[name][i] for name, i in names], dtype=float).reshape(-1, 1, 2)
+    if dist is None or not any(c != 0.0 for c in dist) or not (outs[0] or outs[1]):
+        return outs
+    where = [(o, name, i) for o in outs for name, cs in o.items() for i in range(len(cs))]
+    pts = np.array([o[name][i] for o, name, i in where], dtype=float).reshape(-1, 1, 2)
     K = np.array([[rig.f, 0.0, rig.ou], [0.0, rig.f, rig.ov], [0.0, 0.0, 1.0]])
     ideal = cv2.undistortPoints(pts, K, np.asarray(dist, dtype=float), P=K,
                                 criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
-    for (name, i), (u, v) in zip(names, ideal):
-        out[name][i] = (float(u), float(v))
-    return out
+    for (o, name, i), (u, v) in zip(where, ideal):
+        o[name][i] = (float(u), float(v))
+    return outs
 
 
 def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
@@ -784,9 +800,19 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                          f"{type(noise_model).__name__}")
     gated = rig is not None and all(hasattr(rig, a) for a in
                                     ("baseline", "min_disparity", "cam_height", "height"))
-    bl = find_blobs(left, palette, **gate)
-    br = find_blobs(right, palette, **gate)
-    cl, cr = _centroids(bl, rig), _centroids(br, rig)
+    try:
+        g = _make_gate(**gate)
+    except TypeError as exc:
+        raise TypeError(f"detect_landmarks: {exc}") from None
+    # A landmark must be in both images: the right image is searched only for the colours
+    # the left one has, and blobs are measured only for colours that both have (most frames
+    # hold no landmark or one).
+    rois_l = _coarse_rois(left, palette)
+    rois_r = _coarse_rois(right, palette) if rois_l else {}
+    both = rois_l.keys() & rois_r.keys()
+    bl = _blobs_of(left, palette, {k: rois_l[k] for k in both}, g)
+    br = _blobs_of(right, palette, {k: rois_r[k] for k in both}, g)
+    cl, cr = _centroids(bl, br, rig)
     dets, chosen = {}, {}
     for name in palette.names:
         cands = []
