@@ -487,9 +487,9 @@ def classify(image: np.ndarray, palette: Palette) -> np.ndarray:
     return palette.classify(image)
 
 
-def _coarse_rois(image, palette):
+def _coarse_rois(image, palette, only=None):
     """``{class index k: (x0, y0, x1, y1)}`` full-resolution ROIs (exclusive ends)
-    around every coarse pixel of class k.
+    around every coarse pixel of class k (of the classes in ``only``, if given).
 
     Where a class's coarse pixels are scattered (sensor noise, demosaicing fringes along
     lines), only those that lie in a 2x2 full-resolution square of their class count:
@@ -507,7 +507,7 @@ def _coarse_rois(image, palette):
     vals = cls[ys, xs]
     rois = {}
     for k1 in np.flatnonzero(np.bincount(vals)).tolist():  # the classes present
-        if k1 == 0:
+        if k1 == 0 or (only is not None and k1 - 1 not in only):
             continue
         sel = vals == k1
         yk, xk = ys[sel], xs[sel]
@@ -808,7 +808,7 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     # the left one has, and blobs are measured only for colours that both have (most frames
     # hold no landmark or one).
     rois_l = _coarse_rois(left, palette)
-    rois_r = _coarse_rois(right, palette) if rois_l else {}
+    rois_r = _coarse_rois(right, palette, only=rois_l.keys()) if rois_l else {}
     both = rois_l.keys() & rois_r.keys()
     bl = _blobs_of(left, palette, {k: rois_l[k] for k in both}, g)
     br = _blobs_of(right, palette, {k: rois_r[k] for k in both}, g)
