@@ -162,8 +162,8 @@ def test_unsupported_configurations_raise_clear_errors():
         StereoSoccerVectorEnv(2, "rgb_array", **FAST)
     with pytest.raises(ValueError, match="sensor object"):
         StereoSoccerVectorEnv(2, sensor=SyntheticStereoSensor(RIG, SC.landmarks), obs_mode="features")
-    with pytest.raises(ValueError, match="unknown keyword 'pixel_noise'"):
-        vec(2, pixel_noise=1.0)
+    with pytest.raises(ValueError, match="unknown keyword 'pixel_sigma'"):
+        vec(2, pixel_sigma=1.0)
     with pytest.raises(ValueError, match="num_envs"):
         StereoSoccerVectorEnv(0, **FAST)
     with pytest.raises(ValueError, match="autoreset_mode"):

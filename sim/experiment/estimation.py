@@ -73,12 +73,11 @@ def estimator_call(obs: Observations, method: str, rig, landmarks, *, sigma_u2: 
     """The estimator call for every step where ``method`` has the landmarks it needs.
 
     ``sigma_u2=None``: each detection's own ``(u_l, u_r)`` covariance (``obs.pixel_cov``, the
-    vision's noise model) instead of one constant; first-order only.
+    vision's noise model) instead of one constant.
 
     Returns ``(rows (m,), used (n, 2), estimator, args, kwargs)``: calling
-    ``estimator(*args, **kwargs)`` gives the estimates of steps ``rows``; with a constant
-    ``sigma_u2`` the same call works with ``localization.propagation.unscented`` /
-    ``monte_carlo``.
+    ``estimator(*args, **kwargs)`` gives the estimates of steps ``rows``; the same call works
+    with ``localization.propagation.unscented`` / ``gauss_hermite`` / ``monte_carlo``.
     """
     import localization
 

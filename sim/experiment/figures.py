@@ -148,7 +148,7 @@ def fig_propagation(summary: dict, path):
             key = RunKey.parse(run)
             if key.method != method:
                 continue
-            ls = "-" if key.mode == "synthetic" else "--"
+            ls = {"synthetic": "-", "rendered_modelled": ":"}.get(key.mode, "--")
             for p, (col, mk) in styles.items():
                 r = res[p] if sub is None else res[p][sub]
                 labs = list(r["by_range"])

@@ -85,9 +85,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
             runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(cfg.sigma_u2)}
     if propagation:
         # The scene camera's snapshot runs only: the camera study's extra cameras have no
-        # propagation, and a per-detection covariance is first order only.
-        snapshots = [k for k in ests if k.method not in ("ekf", "ekf_active") and not k.camera
-                     and k.mode != "rendered_modelled"]
+        # propagation. rendered_modelled propagates each detection's own pixel covariance.
+        snapshots = [k for k in ests if k.method not in ("ekf", "ekf_active") and not k.camera]
         seeds = np.random.SeedSequence([cfg.seed, 1]).spawn(2 * len(snapshots))
         summary["propagation"] = {}
         for i, key in enumerate(snapshots):
