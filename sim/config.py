@@ -9,6 +9,14 @@ import numpy as np
 from localization import StereoRig
 
 from .camera import PRESETS, CameraModel
+from .lighting import Lighting
+
+#: The worlds a scene can be built in: ``"plain"`` (scene.xml as it is) and ``"robocup"``
+#: (scene.xml plus assets/robocup.xml: carpet, lines, coloured goals, walls with clutter,
+#: a ball and other robots).
+WORLDS = ("plain", "robocup")
+#: Other robots in the robocup world when ``SceneConfig.n_robots`` is None, and the most.
+DEFAULT_ROBOTS, MAX_ROBOTS = 3, 4
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,11 @@ class SceneConfig:
     ``sim.camera.PRESETS`` (a name is replaced by its model). ``seed`` seeds the scene's
     own random generator, which the camera's noise draws from when ``render_stereo`` is
     given no ``rng``: the same config and the same calls give the same images.
+
+    ``world``: one of :data:`WORLDS`. ``n_robots``: other robots in the robocup world
+    (0-4; ``None``: 3 in robocup, 0 in plain; :attr:`robot_count` is the resolved number).
+    ``lighting``: the hall lights (:class:`sim.lighting.Lighting`; the default is
+    scene.xml's lights exactly); ``light_level`` multiplies its intensity.
     """
 
     field_length: float = 2.2
@@ -75,6 +88,9 @@ class SceneConfig:
     pan_limit_deg: float = 120.0  # the pan hinge turns within +-pan_limit_deg
     camera: CameraModel | str = "robot_qvga"
     seed: int = 0
+    world: str = "plain"
+    n_robots: int | None = None
+    lighting: Lighting = Lighting()
 
     def __post_init__(self):
         if isinstance(self.camera, str):
@@ -99,11 +115,32 @@ class SceneConfig:
         if not 90.0 <= self.pan_limit_deg < 180.0:
             raise ValueError("SceneConfig.pan_limit_deg must be in [90, 180) (the head "
                              f"must reach at least +-90 deg), got {self.pan_limit_deg}")
+        if self.world not in WORLDS:
+            raise ValueError(f"SceneConfig.world must be one of {WORLDS}, got {self.world!r}")
+        if self.n_robots is not None:
+            n = self.n_robots
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) \
+                    or not 0 <= n <= MAX_ROBOTS:
+                raise ValueError(f"SceneConfig.n_robots must be None or an integer in "
+                                 f"0..{MAX_ROBOTS}, got {n!r}")
+            if self.world == "plain" and n != 0:
+                raise ValueError("SceneConfig.n_robots: the plain world has no other robots "
+                                 "(use world='robocup')")
+        if not isinstance(self.lighting, Lighting):
+            raise ValueError(f"SceneConfig.lighting must be a sim.lighting.Lighting, got "
+                             f"{type(self.lighting).__name__}")
         names = [lm.name for lm in self.landmarks]
         if len(set(names)) != len(names):
             raise ValueError(f"SceneConfig.landmarks: names must be unique, got {names}")
         if len(self.landmarks) < 1:
             raise ValueError("SceneConfig.landmarks: need at least one landmark")
+
+    @property
+    def robot_count(self) -> int:
+        """The number of other robots in the scene (``n_robots`` resolved)."""
+        if self.n_robots is not None:
+            return int(self.n_robots)
+        return DEFAULT_ROBOTS if self.world == "robocup" else 0
 
     @property
     def effective_fovy_deg(self) -> float:

@@ -1,8 +1,10 @@
 """The MuJoCo soccer scene and its off-screen stereo renderer.
 
-``SoccerScene`` loads ``assets/scene.xml`` with :class:`mujoco.MjSpec`, edits it from a
-:class:`sim.config.SceneConfig` (camera fovy and positions, head position, field size,
-landmarks, light level, off-screen buffer) and compiles it. The same config gives the
+``SoccerScene`` loads ``assets/scene.xml`` (world ``"plain"``) or
+``assets/robocup_scene.xml`` (world ``"robocup"``: scene.xml plus robocup.xml) with
+:class:`mujoco.MjSpec`, edits it from a :class:`sim.config.SceneConfig` (camera fovy and
+positions, head position, field size, landmarks, the robocup world's layout and robots,
+lighting, off-screen buffer) and compiles it. The same config gives the
 :class:`localization.StereoRig` (``config.make_rig()``), so the cameras that render and
 the estimators that use them share one set of parameters.
 
@@ -17,6 +19,13 @@ to take a picture).
 happen while rendering, then :meth:`sim.camera.CameraModel.process` applies the optics,
 sensor and image pipeline. The ground truth (``segment_stereo``, ``landmark_masks``,
 ``true_pixels``) stays the ideal pinhole view at the pose given, i.e. at mid-exposure.
+
+Moving actors (robocup world): the other robots and the ball are mocap bodies; every
+render and segmentation takes ``robots`` ``(n_robots, 3)`` poses ``[x, y, theta]`` and
+``ball`` ``(2,)`` ``[x, y]`` (``None``: their home positions in robocup.xml), written into
+``mocap_pos``/``mocap_quat`` before ``mj_kinematics``. They stand still during an exposure.
+``visible_fraction`` is the occlusion ground truth. ``set_lighting`` changes the lights of
+the compiled model in place (:mod:`sim.lighting`).
 """
 from __future__ import annotations
 
@@ -37,6 +46,7 @@ except Exception as _err:  # mujoco loads its GL backend (MUJOCO_GL) on import
     raise RuntimeError(gl_help(_err)) from _err
 from . import exposure as xp
 from .config import SceneConfig
+from .lighting import HallLights, Lighting
 from .render import StereoRenderer, fixed_camera
 
 #: Joint names in assets/robot.xml: qpos of the first three is the pose [x, y, theta].
@@ -46,6 +56,12 @@ CAMERAS = ("cam_left", "cam_right")
 TOP_CAMERA = "top"
 _LANDMARK_PREFIX = "landmark_"
 _LINE_HALF_WIDTH = 0.01  # 2 cm field lines, drawn inside the field boundary
+#: The MJCF file of each world (SceneConfig.world).
+WORLD_FILES = {"plain": "scene.xml", "robocup": "robocup_scene.xml"}
+BALL = "ball"  # the ball's mocap body (robocup.xml)
+ROBOT_PREFIX = "bot_"  # the other robots' mocap bodies: bot_0, bot_1, ...
+_PENALTY_DEPTH, _PENALTY_HALF_WIDTH = 0.25, 0.4  # robocup penalty areas (m)
+_HIDDEN_GROUP = 5  # a geom group MjvOption does not draw by default
 _TOPDOWN_SIZE = (240, 320)  # default (H, W) of render_topdown
 
 
@@ -76,8 +92,9 @@ def _frozen(values) -> np.ndarray:
     return a
 
 
-def _scale(values, k):
-    return [float(v) * k for v in values]
+def _yaw(quat) -> float:
+    """Yaw (rad) of a unit quaternion ``[w, x, y, z]`` that turns about z only."""
+    return 2.0 * math.atan2(float(quat[3]), float(quat[0]))
 
 
 def _layout_field(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
@@ -99,6 +116,42 @@ def _layout_field(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     spec.geom("line_centre").size[:2] = [lw, hw]
     # Overhead camera height grows with the field so that it stays in view.
     spec.camera(TOP_CAMERA).pos[2] = 2.7 * max(cfg.field_length / 2.2, cfg.field_width / 1.8)
+
+
+def _layout_robocup(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    """The robocup world's edits of scene.xml's field, and robocup.xml sized for ``cfg``.
+
+    Textured carpet (and the centre circle's inner disc: both centred at the origin with a
+    texuniform material, so the pattern runs on), goals in yellow (-x) and blue (+x), the
+    penalty lines and the walls at the surround's edge; the robots beyond
+    ``cfg.robot_count`` are deleted. The default field reproduces robocup.xml's numbers.
+    """
+    hl, hw, lw = cfg.field_length / 2, cfg.field_width / 2, _LINE_HALF_WIDTH
+    for name in ("carpet", "centre_circle_inner"):
+        spec.geom(name).material = "carpet_textured"
+    for suffix, colour in (("neg_x", "goal_yellow"), ("pos_x", "goal_blue")):
+        for geom in spec.body(f"goal_{suffix}").geoms:
+            geom.material = colour
+    half_w = min(_PENALTY_HALF_WIDTH, hw - 0.1)
+    x_in, x_out = hl - 2 * lw, hl - _PENALTY_DEPTH + 2 * lw  # between goal and front line
+    for sign, suffix in ((-1, "neg_x"), (1, "pos_x")):
+        front = spec.geom(f"penalty_{suffix}_front")
+        front.pos[:2] = [sign * (hl - _PENALTY_DEPTH + lw), 0.0]
+        front.size[:2] = [lw, half_w]
+        for side_sign, side in ((1, "pos_y"), (-1, "neg_y")):
+            g = spec.geom(f"penalty_{suffix}_side_{side}")
+            g.pos[:2] = [sign * (x_in + x_out) / 2, side_sign * (half_w - lw)]
+            g.size[:2] = [(x_in - x_out) / 2, lw]
+    # The walls stand on the surround's edge (see _layout_field), long enough to close it.
+    sx, sy = spec.geom("surround").size[:2]
+    for name, pos, half_len in (("neg_x", (-sx, 0), sy), ("pos_x", (sx, 0), sy),
+                                ("neg_y", (0, -sy), sx), ("pos_y", (0, sy), sx)):
+        spec.body(f"wall_{name}").pos[:2] = pos
+        spec.geom(f"wall_{name}").size[1] = half_len + 0.04
+    robots = sorted((b for b in spec.bodies if b.name.startswith(ROBOT_PREFIX)),
+                    key=lambda b: int(b.name[len(ROBOT_PREFIX):]))
+    for body in robots[cfg.robot_count:]:
+        spec.delete(body)
 
 
 def _place_landmarks(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
@@ -143,13 +196,28 @@ def render_layout(cfg: SceneConfig, rig=None) -> tuple[int, int]:
 
 
 def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
-    """``assets/scene.xml`` edited for ``cfg`` (not yet compiled).
+    """The world's MJCF (:data:`WORLD_FILES`) edited for ``cfg``, lights included (not yet
+    compiled).
 
     The off-screen buffer fits a side-by-side stereo pair at ``cfg``'s resolution, or its
     camera's supersampled render with its distortion margin, ``(k (H + 2m), 2 k (W + 2m))``
     (see :func:`render_layout`), or is ``buffer_size`` ``(H, W)``.
     """
-    spec = mujoco.MjSpec.from_file(str(assets_dir() / "scene.xml"))
+    spec = _unlit_spec(cfg, buffer_size)
+    _light(spec, cfg)
+    return spec
+
+
+def _light(spec: mujoco.MjSpec, cfg: SceneConfig) -> HallLights:
+    """Apply ``cfg.lighting`` and ``cfg.light_level`` to ``spec``; returns the file's lights."""
+    hall = HallLights(spec)
+    hall.apply_to_spec(spec, cfg.lighting, cfg.light_level)
+    return hall
+
+
+def _unlit_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
+    """:func:`build_spec` but with the lights as the MJCF has them."""
+    spec = mujoco.MjSpec.from_file(str(assets_dir() / WORLD_FILES[cfg.world]))
     rig = cfg.make_rig()
     for cam_name, sign in zip(CAMERAS, (1.0, -1.0)):  # left camera at head Y = +b/2
         cam = spec.camera(cam_name)
@@ -160,13 +228,9 @@ def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
     limit = cfg.pan_limit_deg if spec.compiler.degree else math.radians(cfg.pan_limit_deg)
     pan.range = [-limit, limit]  # in the unit of scene.xml's <compiler angle=...>
     _layout_field(spec, cfg)
+    if cfg.world == "robocup":
+        _layout_robocup(spec, cfg)
     _place_landmarks(spec, cfg)
-    k = cfg.light_level
-    for light in spec.lights:
-        light.diffuse = _scale(light.diffuse, k)
-    head = spec.visual.headlight
-    head.ambient = _scale(head.ambient, k)
-    head.diffuse = _scale(head.diffuse, k)
     if buffer_size is None:
         k, m = render_layout(cfg, rig)
         buffer_size = (k * (cfg.height + 2 * m), 2 * k * (cfg.width + 2 * m))
@@ -186,6 +250,11 @@ class SoccerScene:
         rig: the :class:`StereoRig` of the rendered cameras (``config.make_rig()``).
         model: the compiled ``mujoco.MjModel``.
         landmarks: ``dict`` name -> :class:`Landmark`, in ``config.landmarks`` order.
+        n_robots: the number of other robots (``config.robot_count``; 0 in plain).
+        robot_home: ``(n_robots, 3)`` their home poses ``[x, y, theta]`` (robocup.xml).
+        ball_home: ``(2,)`` the ball's home ``[x, y]``; None in a world without a ball.
+        lighting: the :class:`sim.lighting.Lighting` in effect (``config.lighting`` until
+            :meth:`set_lighting`).
     """
 
     def __init__(self, config: SceneConfig | None = None):
@@ -195,7 +264,10 @@ class SoccerScene:
             raise ValueError(f"config must be a SceneConfig or None, got {type(config).__name__}")
         self.config = config
         self.rig = config.make_rig()
-        self.model = build_spec(config).compile()
+        spec = _unlit_spec(config)
+        self._hall = _light(spec, config)
+        self.model = spec.compile()
+        self.lighting = config.lighting
         self.landmarks = {lm.name: Landmark(lm.name, _frozen(lm.position), tuple(lm.rgba))
                           for lm in config.landmarks}
         self._positions = config.landmark_positions()
@@ -207,7 +279,18 @@ class SoccerScene:
         self._geom_to_landmark = np.full(m.ngeom, -1, dtype=np.int64)
         for i, lm in enumerate(config.landmarks):
             self._geom_to_landmark[m.geom(f"{_LANDMARK_PREFIX}{lm.name}_sphere").id] = i
+        self._landmark_geoms = np.flatnonzero(self._geom_to_landmark >= 0)
         self._top_camera = fixed_camera(m, TOP_CAMERA)
+        # The other robots and the ball: mocap ids and home poses from the MJCF.
+        self.n_robots = config.robot_count
+        bots = [m.body(f"{ROBOT_PREFIX}{i}") for i in range(self.n_robots)]
+        self._robot_mocap = np.array([m.body_mocapid[b.id] for b in bots], dtype=np.int64)
+        self.robot_home = np.array([[*m.body_pos[b.id][:2], _yaw(m.body_quat[b.id])]
+                                    for b in bots]).reshape(-1, 3)
+        self.robot_home.setflags(write=False)
+        has_ball = config.world == "robocup"
+        self._ball_mocap = int(m.body_mocapid[m.body(BALL).id]) if has_ball else None
+        self.ball_home = _frozen(m.body_pos[m.body(BALL).id][:2]) if has_ball else None
         self._data = mujoco.MjData(m)
         self._data_right = mujoco.MjData(m)  # the right camera's instant (stage 2)
         self._scale, self._margin = render_layout(config, self.rig)
@@ -279,6 +362,47 @@ class SoccerScene:
                              f"+-{self._pan_limit:.4f} rad (pan_limit_deg={self.config.pan_limit_deg})")
         return p, phi
 
+    def _actors(self, robots, ball):
+        """Validated ``(robots (n, 3), ball (2,) or None)``; None gives the home poses."""
+        n = self.n_robots
+        if robots is None:
+            r = self.robot_home
+        else:
+            try:
+                r = np.asarray(robots, dtype=float)
+            except (TypeError, ValueError):
+                r = np.empty(0)
+            if r.shape != (n, 3) or not np.all(np.isfinite(r)):
+                raise ValueError(f"robots must be a finite ({n}, 3) array of poses [x, y, "
+                                 f"theta] (this scene has {n} other robots), got "
+                                 f"{np.shape(robots) if r.size else robots!r}")
+        if ball is None:
+            b = self.ball_home
+        elif self._ball_mocap is None:
+            raise ValueError(f"ball: the {self.config.world!r} world has no ball "
+                             "(use SceneConfig(world='robocup'))")
+        else:
+            try:
+                b = np.asarray(ball, dtype=float)
+            except (TypeError, ValueError):
+                b = np.empty(0)
+            if b.shape != (2,) or not np.all(np.isfinite(b)):
+                raise ValueError(f"ball must be 2 finite numbers [x, y], got {ball!r}")
+        return r, b
+
+    def _place_actors(self, actors, datas=None) -> None:
+        """Write the actors' poses into the mocap arrays of ``datas`` (default: both
+        cameras' ``MjData``); ``mj_kinematics`` then moves their geoms."""
+        robots, ball = actors
+        for d in (self._data, self._data_right) if datas is None else datas:
+            if len(robots):
+                d.mocap_pos[self._robot_mocap, :2] = robots[:, :2]
+                half = robots[:, 2] / 2
+                d.mocap_quat[self._robot_mocap] = np.stack(
+                    [np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)], -1)
+            if ball is not None:
+                d.mocap_pos[self._ball_mocap, :2] = ball
+
     def _set_state(self, pose, pan, model=None, data=None):
         m = self.model if model is None else model
         d = self._data if data is None else data
@@ -306,14 +430,15 @@ class SoccerScene:
                 self.model, self.rig.height, self.rig.width, CAMERAS))
         return self._renderer
 
-    def _render_pair(self, pose, pan, segmentation):
+    def _render_pair(self, pose, pan, segmentation, actors):
         pose, pan = self._check(pose, pan)
         r = self._stereo_renderer()
+        self._place_actors(actors)
         self._set_state(pose, pan)
         return r.render_geom_ids(self._data) if segmentation else r.render(self._data)
 
     # --- rendering ------------------------------------------------------------
-    def render_stereo(self, pose, pan=0.0, *, rng=None, motion=None):
+    def render_stereo(self, pose, pan=0.0, *, rng=None, motion=None, robots=None, ball=None):
         """Both cameras' images, taken by ``config.camera``, of robot ``pose`` ``[x, y,
         theta]`` with head pan ``pan``.
 
@@ -321,7 +446,10 @@ class SoccerScene:
         the ground truth to compare with (``true_pixels``, ``segment_stereo`` at the same
         arguments). ``motion = (v_x, v_y, omega, pan_rate)`` is the robot's velocity in
         its own frame and the head's pan rate during the exposure (m/s, m/s, rad/s,
-        rad/s), constant; ``None``: static. The right camera's exposure is centred
+        rad/s), constant; ``None``: static (the other robots and the ball stand still
+        during the exposure). ``robots`` ``(n_robots, 3)`` poses ``[x, y, theta]`` and
+        ``ball`` ``(2,)`` ``[x, y]`` place the robocup world's actors (``None``: their home
+        positions). The right camera's exposure is centred
         ``camera.stereo_offset_s`` later. ``rng``: the ``numpy.random.Generator`` the
         camera's noise draws from; ``None``: the scene's own (seeded by ``config.seed``
         when the scene is made, so the same scene and the same calls give the same
@@ -334,6 +462,7 @@ class SoccerScene:
         """
         pose, pan = self._check(pose, pan)
         motion = xp.check_motion(motion)
+        actors = self._actors(robots, ball)
         if rng is None:
             rng = self._rng
         elif not isinstance(rng, np.random.Generator):
@@ -341,7 +470,8 @@ class SoccerScene:
                              f"{type(rng).__name__}")
         cam = self.config.camera
         if cam.is_ideal:  # exactly today's render: no conversions at all
-            return self._render_pair(pose, pan, segmentation=False)
+            return self._render_pair(pose, pan, False, actors)
+        self._place_actors(actors)
         m, K, ws = self._margin, self._camera_matrix, self._work
         # Integrated exposures come as linear light, a plain render as it is.
         return tuple((cam.process if img.dtype == np.uint8 else cam.process_linear)(
@@ -425,21 +555,59 @@ class SoccerScene:
         return xp.area_downsample_linear(img, gamma, k, out=ws.get(("pixels", i), small),
                                          work=ws)
 
-    def segment_stereo(self, pose, pan=0.0):
-        """Ground-truth landmark labels from MuJoCo's segmentation rendering.
+    def segment_stereo(self, pose, pan=0.0, *, robots=None, ball=None):
+        """Ground-truth landmark labels from MuJoCo's segmentation rendering (with the
+        actors at ``robots``/``ball`` as in :meth:`render_stereo`).
 
         Returns:
             ``(labels_left, labels_right)``: ``int64 (H, W)``, the index of the landmark
             (order of ``config.landmarks``) whose sphere covers the pixel, else -1.
         """
-        ids = self._render_pair(pose, pan, segmentation=True)
-        left, right = (np.where(g >= 0, self._geom_to_landmark[np.maximum(g, 0)], -1) for g in ids)
-        return left, right
+        ids = self._render_pair(pose, pan, True, self._actors(robots, ball))
+        return self._labels(ids)
 
-    def landmark_masks(self, pose, pan=0.0):
+    def _labels(self, ids):
+        return tuple(np.where(g >= 0, self._geom_to_landmark[np.maximum(g, 0)], -1) for g in ids)
+
+    def landmark_masks(self, pose, pan=0.0, *, robots=None, ball=None):
         """``dict`` name -> ``(mask_left, mask_right)``, bool ``(H, W)`` each."""
-        left, right = self.segment_stereo(pose, pan)
+        left, right = self.segment_stereo(pose, pan, robots=robots, ball=ball)
         return {name: (left == i, right == i) for i, name in enumerate(self.landmarks)}
+
+    def visible_fraction(self, pose, pan=0.0, *, robots=None, ball=None):
+        """Occlusion ground truth: how much of each landmark sphere's image is visible.
+
+        For each camera, the landmark's pixels in the segmentation (:meth:`segment_stereo`)
+        over the pixels its sphere covers when nothing else is drawn (a segmentation render
+        with every other geom, other landmarks included, moved to a hidden geom group).
+        The image border is not occlusion: a sphere half outside the image but otherwise
+        free is 1.
+
+        Returns:
+            ``dict`` name -> ``(frac_left, frac_right)``, floats in [0, 1], NaN where the
+            sphere covers no pixel of that image.
+        """
+        pose, pan = self._check(pose, pan)
+        seen = self._labels(self._render_pair(pose, pan, True, self._actors(robots, ball)))
+        out = {}
+        for i, name in enumerate(self.landmarks):
+            alone = self._alone_pixels(pose, pan, self._landmark_geoms[i])
+            fr = [float(np.count_nonzero(lab == i)) / a if a else math.nan
+                  for lab, a in zip(seen, alone)]
+            out[name] = (fr[0], fr[1])
+        return out
+
+    def _alone_pixels(self, pose, pan, geom):
+        """``(left, right)`` pixel counts of geom ``geom`` rendered with no other geom."""
+        g = self.model.geom_group
+        saved = g.copy()
+        g[:] = _HIDDEN_GROUP
+        g[geom] = saved[geom]
+        try:
+            ids = self._stereo_renderer().render_geom_ids(self._data)  # state set by caller
+        finally:
+            g[:] = saved
+        return tuple(int(np.count_nonzero(side == geom)) for side in ids)
 
     def true_pixels(self, pose, pan=0.0):
         """Exact projections of the landmarks' feature points.
@@ -451,7 +619,21 @@ class SoccerScene:
         uv = self.rig.project_world(pose, self._positions, pan)
         return {name: uv[i] for i, name in enumerate(self.landmarks)}
 
-    def render_topdown(self, pose=None, pan=0.0, size=_TOPDOWN_SIZE):
+    def set_lighting(self, lighting: Lighting) -> None:
+        """Change the hall lights in place (:class:`sim.lighting.Lighting`; ``config.
+        light_level`` still multiplies the intensity): the compiled models' light and
+        headlight arrays are rewritten, nothing is recompiled, the next render shows it."""
+        if not isinstance(lighting, Lighting):
+            raise ValueError(f"lighting must be a sim.lighting.Lighting, got "
+                             f"{type(lighting).__name__}")
+        level = self.config.light_level
+        self._hall.apply_to_model(self.model, lighting, level)
+        if self._top is not None:
+            self._hall.apply_to_model(self._top[0], lighting, level)
+        self.lighting = lighting
+
+    def render_topdown(self, pose=None, pan=0.0, size=_TOPDOWN_SIZE, *, robots=None,
+                       ball=None):
         """The field from the fixed overhead camera ``top`` (image right = world +x,
         image up = world +y).
 
@@ -461,6 +643,7 @@ class SoccerScene:
             size: ``(H, W)`` of the image (any size: the overhead view has its own
                 model copy whose off-screen buffer fits it, so the stereo model's
                 buffer stays at the camera resolution).
+            robots, ball: the actors, as in :meth:`render_stereo`.
 
         Returns:
             a new ``uint8 (H, W, 3)`` array.
@@ -468,6 +651,7 @@ class SoccerScene:
         if pose is None:
             pose = self.model.key("home").qpos[self._pose_qpos]
         pose, pan = self._check(pose, pan)
+        actors = self._actors(robots, ball)
         try:
             h, w = (int(s) for s in size)
         except (TypeError, ValueError):
@@ -477,9 +661,11 @@ class SoccerScene:
         if self._top is None or (self._top[2].height, self._top[2].width) != (h, w):
             self.close_topdown()
             model = build_spec(self.config, buffer_size=(h, w)).compile()
+            self._hall.apply_to_model(model, self.lighting, self.config.light_level)
             self._top = (model, mujoco.MjData(model),
                          self._gl(lambda: mujoco.Renderer(model, height=h, width=w)))
         model, data, r = self._top
+        self._place_actors(actors, (data,))
         self._set_state(pose, pan, model, data)
         r.update_scene(data, camera=self._top_camera)
         return r.render()
