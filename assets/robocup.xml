@@ -17,19 +17,19 @@
      renderer pays per geom and per textured pixel. -->
 <mujoco model="robocup_world">
   <asset>
-    <!-- Procedural textures (deterministic: MuJoCo seeds its own generator). -->
-    <texture name="carpet_fibres" type="2d" builtin="flat" width="128" height="128"
+    <!-- Procedural textures (deterministic: MuJoCo seeds its own generator), small and
+         few: textured pixels dominate the robocup world's extra render cost. -->
+    <texture name="carpet_fibres" type="2d" builtin="flat" width="32" height="32"
              rgb1="0.12 0.43 0.15" mark="random" random="0.25" markrgb="0.17 0.52 0.20"/>
-    <texture name="wall_tiles" type="2d" builtin="checker" width="64" height="64"
-             rgb1="0.60 0.58 0.54" rgb2="0.54 0.52 0.49" mark="random" random="0.05"
-             markrgb="0.40 0.39 0.37"/>
     <texture name="banner_checks" type="2d" builtin="checker" width="32" height="32"
              rgb1="0.95 0.95 0.95" rgb2="0.10 0.10 0.12"/>
     <!-- texuniform: texrepeat counts repetitions per metre, the same on every geom. -->
     <material name="carpet_textured" texture="carpet_fibres" texrepeat="6 6" texuniform="true"
               specular="0" shininess="0" reflectance="0"/>
-    <material name="wall" texture="wall_tiles" texrepeat="2 2" texuniform="true"
-              specular="0" shininess="0" reflectance="0"/>
+    <!-- Plain walls: on the software renderer a textured pixel costs about twice an
+         untextured one, and the walls fill the upper half of most views. -->
+    <material name="wall" rgba="0.58 0.56 0.52 1" specular="0" shininess="0" reflectance="0"/>
+    <material name="skirting" rgba="0.30 0.28 0.26 1" specular="0" shininess="0" reflectance="0"/>
     <material name="goal_yellow" rgba="0.92 0.80 0.08 1" specular="0" shininess="0" reflectance="0"/>
     <material name="goal_blue" rgba="0.10 0.22 0.85 1" specular="0" shininess="0" reflectance="0"/>
     <material name="ball" rgba="1.0 0.42 0.02 1" specular="0" shininess="0" reflectance="0"/>
@@ -84,24 +84,28 @@
          its y axis along the wall. -->
     <body name="wall_neg_x" pos="-2.0 0 0">
       <geom name="wall_neg_x" class="wall" pos="-0.02 0 1.0" size="0.02 1.74 1.0"/>
+      <geom name="wall_neg_x_skirting" class="wall" pos="0.005 0 0.06" size="0.005 1.74 0.06" material="skirting"/>
       <geom name="wall_neg_x_poster_red" class="poster" pos="0.003 0.9 0.85" size="0.003 0.3 0.22" material="poster_red"/>
       <geom name="wall_neg_x_banner" class="poster" pos="0.003 -0.5 1.1" size="0.003 0.7 0.15" material="banner"/>
       <geom name="wall_neg_x_box" class="robocup_visual" pos="0.2 -1.2 0.15" size="0.2 0.25 0.15" material="cardboard"/>
     </body>
     <body name="wall_pos_x" pos="2.0 0 0" euler="0 0 180">
       <geom name="wall_pos_x" class="wall" pos="-0.02 0 1.0" size="0.02 1.74 1.0"/>
+      <geom name="wall_pos_x_skirting" class="wall" pos="0.005 0 0.06" size="0.005 1.74 0.06" material="skirting"/>
       <geom name="wall_pos_x_poster_yellow" class="poster" pos="0.003 0.6 0.9" size="0.003 0.25 0.3" material="poster_yellow"/>
       <geom name="wall_pos_x_poster_white" class="poster" pos="0.003 -0.4 0.75" size="0.003 0.35 0.25"/>
       <geom name="wall_pos_x_crate" class="robocup_visual" pos="0.25 -1.3 0.2" size="0.2 0.2 0.2" material="crate_blue"/>
     </body>
     <body name="wall_pos_y" pos="0 1.7 0" euler="0 0 -90">
       <geom name="wall_pos_y" class="wall" pos="-0.02 0 1.0" size="0.02 2.04 1.0"/>
+      <geom name="wall_pos_y_skirting" class="wall" pos="0.005 0 0.06" size="0.005 2.04 0.06" material="skirting"/>
       <geom name="wall_pos_y_poster_blue" class="poster" pos="0.003 -0.8 1.0" size="0.003 0.4 0.25" material="poster_blue"/>
       <geom name="wall_pos_y_poster_cyan" class="poster" pos="0.003 0.9 0.7" size="0.003 0.3 0.2" material="poster_cyan"/>
       <geom name="wall_pos_y_extinguisher" class="robocup_visual" type="cylinder" pos="0.1 1.6 0.2" size="0.06 0.2" material="extinguisher"/>
     </body>
     <body name="wall_neg_y" pos="0 -1.7 0" euler="0 0 90">
       <geom name="wall_neg_y" class="wall" pos="-0.02 0 1.0" size="0.02 2.04 1.0"/>
+      <geom name="wall_neg_y_skirting" class="wall" pos="0.005 0 0.06" size="0.005 2.04 0.06" material="skirting"/>
       <geom name="wall_neg_y_banner" class="poster" pos="0.003 0.3 1.2" size="0.003 0.9 0.12" material="banner"/>
       <geom name="wall_neg_y_poster_white" class="poster" pos="0.003 -1.1 0.8" size="0.003 0.3 0.3"/>
       <geom name="wall_neg_y_boxes" class="robocup_visual" pos="0.2 1.4 0.1" size="0.15 0.3 0.1" material="cardboard"/>

@@ -61,6 +61,7 @@ WORLD_FILES = {"plain": "scene.xml", "robocup": "robocup_scene.xml"}
 BALL = "ball"  # the ball's mocap body (robocup.xml)
 ROBOT_PREFIX = "bot_"  # the other robots' mocap bodies: bot_0, bot_1, ...
 _PENALTY_DEPTH, _PENALTY_HALF_WIDTH = 0.25, 0.4  # robocup penalty areas (m)
+_SURROUND_HALF_THICKNESS = 0.0005
 _HIDDEN_GROUP = 5  # a geom group MjvOption does not draw by default
 _TOPDOWN_SIZE = (240, 320)  # default (H, W) of render_topdown
 
@@ -142,12 +143,18 @@ def _layout_robocup(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
             g = spec.geom(f"penalty_{suffix}_side_{side}")
             g.pos[:2] = [sign * (x_in + x_out) / 2, side_sign * (half_w - lw)]
             g.size[:2] = [(x_in - x_out) / 2, lw]
+    # The surround as a thin box, not a plane: MuJoCo draws a plane as a grid of quads,
+    # which costs ~10 % of a render on the software renderer (its top face stays at z=0).
+    surround = spec.geom("surround")
+    surround.type = mujoco.mjtGeom.mjGEOM_BOX
+    surround.size[2], surround.pos[2] = _SURROUND_HALF_THICKNESS, -_SURROUND_HALF_THICKNESS
     # The walls stand on the surround's edge (see _layout_field), long enough to close it.
-    sx, sy = spec.geom("surround").size[:2]
+    sx, sy = surround.size[:2]
     for name, pos, half_len in (("neg_x", (-sx, 0), sy), ("pos_x", (sx, 0), sy),
                                 ("neg_y", (0, -sy), sx), ("pos_y", (0, sy), sx)):
         spec.body(f"wall_{name}").pos[:2] = pos
-        spec.geom(f"wall_{name}").size[1] = half_len + 0.04
+        for part in ("", "_skirting"):
+            spec.geom(f"wall_{name}{part}").size[1] = half_len + 0.04
     robots = sorted((b for b in spec.bodies if b.name.startswith(ROBOT_PREFIX)),
                     key=lambda b: int(b.name[len(ROBOT_PREFIX):]))
     for body in robots[cfg.robot_count:]:
