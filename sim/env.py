@@ -23,7 +23,9 @@ from localization.globalfix import PROPAGATIONS
 from localization.pipeline import Fix, LocalizationPipeline
 
 from . import overlay
+from .actors import ActorState, RandomWalkActors
 from .config import SceneConfig
+from .lighting import LightingRandomization
 from .robot import KinematicRobot, RobotState
 from .sensors import (HeadingSensor, LazyScene, OdometrySensor, RenderedStereoSensor,
                       StereoSensor, SyntheticStereoSensor)
@@ -74,6 +76,11 @@ class EnvConfig:
             covariance) is computed: ``"gauss_hermite"`` (consistent full-pose NEES, also for
             the two-landmark 3x3), ``"first_order"`` (the paper's) or ``"unscented"``
             (:data:`localization.globalfix.PROPAGATIONS`).
+        lighting_randomization: a :class:`sim.lighting.LightingRandomization` to draw the
+            hall lights from ``np_random`` at every ``reset`` (domain randomisation; its
+            default range is intensity x0.7-1.3, 3500-6500 K, key light tilted up to 30
+            deg), or ``None`` (default): the scene's ``lighting`` throughout. Rendered
+            images only (the synthetic sensor sees no light).
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -92,6 +99,7 @@ class EnvConfig:
     odometry_sigma_v: float = ODOMETRY_SIGMA_V
     odometry_sigma_omega: float = ODOMETRY_SIGMA_OMEGA
     propagation: str = "gauss_hermite"
+    lighting_randomization: LightingRandomization | None = None
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -113,6 +121,11 @@ class EnvConfig:
         if self.propagation not in PROPAGATIONS:
             raise ValueError(f"propagation must be one of {PROPAGATIONS}, got "
                              f"{self.propagation!r}")
+        if self.lighting_randomization is not None and not isinstance(
+                self.lighting_randomization, LightingRandomization):
+            raise ValueError("lighting_randomization must be a sim.lighting."
+                             "LightingRandomization or None, got "
+                             f"{type(self.lighting_randomization).__name__}")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -206,6 +219,18 @@ class StereoSoccerEnv(gym.Env):
                             ``N(0, odometry_sigma_omega^2)`` on ``omega``, drawn from
                             ``env.np_random`` (same seed, same track).
                             The reward still scores the global fix.
+    World                   ``world="robocup"`` (a :class:`sim.config.SceneConfig` field):
+                            the other robots (``n_robots``, default 3) and the ball move
+                            each step by a seeded random walk
+                            (:class:`sim.actors.RandomWalkActors`: uniform start, Gaussian
+                            velocity kicks, top speeds 0.25 / 0.4 m/s, bouncing off the
+                            field edges; no collisions), drawn from ``env.np_random``; the
+                            rendered sensor sees them (they occlude). The synthetic sensor
+                            and the native vector env ignore them (no occlusion there).
+    Lighting                ``lighting_randomization=LightingRandomization()``: the hall
+                            lights are drawn from ``env.np_random`` at each ``reset``
+                            (intensity x0.7-1.3, 3500-6500 K, key light up to 30 deg off
+                            vertical); default ``None``: the scene's ``lighting``.
     ======================= ==============================================================
 
     ``info`` (reset and step): ``pose`` (true ``[x, y, theta]``), ``pan``, ``heading``
@@ -219,6 +244,9 @@ class StereoSoccerEnv(gym.Env):
     fused / gated out this step) and the episode's counts ``track_n_accepted``,
     ``track_n_rejected`` (landmark updates), ``track_n_heading_accepted``,
     ``track_n_heading_rejected`` and ``track_n_reinit`` (re-initialisations).
+    In the robocup world also ``robots`` (``(n_robots, 3)`` poses) and ``ball`` (``(2,)``);
+    with ``lighting_randomization`` also ``lighting`` (the episode's
+    :class:`sim.lighting.Lighting`).
 
     ``sensor="synthetic"`` with ``obs_mode="stereo"`` renders the images for the
     observation, but the pipeline uses the synthetic detections (images and detections
@@ -281,6 +309,12 @@ class StereoSoccerEnv(gym.Env):
         else:
             self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.sigma_u2,
                                                 config.border_margin_px)
+        # The robocup world's other robots and ball (None: a world without actors).
+        self.actors = (RandomWalkActors(sc.field_length, sc.field_width, sc.robot_count,
+                                        ball=True, margin=config.field_margin)
+                       if sc.world == "robocup" else None)
+        self._actor_state: ActorState | None = None
+        self._lighting = None
         self.heading_sensor = HeadingSensor(config.sigma_theta2)
         self.odometry_sensor = OdometrySensor(config.odometry_sigma_v,
                                               config.odometry_sigma_omega)
@@ -341,6 +375,12 @@ class StereoSoccerEnv(gym.Env):
             if not math.isfinite(pan):
                 raise ValueError(f"options['pan'] must be a finite angle, got {options['pan']!r}")
         self._state = self.robot.reset(pose, pan)
+        # Draws only where enabled, so a plain env's random stream is what it always was.
+        if self.config.lighting_randomization is not None:
+            self._lighting = self.config.lighting_randomization.sample(self.np_random)
+            self._scene.set_lighting(self._lighting)
+        if self.actors is not None:
+            self._actor_state = self.actors.reset(self.np_random)
         self._render_rng = self.np_random.spawn(1)[0]  # spawning draws nothing from the stream
         self._steps = 0
         self.pipeline.reset()
@@ -353,6 +393,9 @@ class StereoSoccerEnv(gym.Env):
         command = self.robot.scale_action(action)  # ValueError for NaN / wrong shape
         before = self._state.pose
         self._state = self.robot.step(self._state, command, self.config.dt)
+        if self.actors is not None:
+            self._actor_state = self.actors.step(self._actor_state, self.config.dt,
+                                                 self.np_random)
         self._steps += 1
         odometry = (self.odometry_sensor.measure(before, self._state.pose, self.config.dt,
                                                  self.np_random)
@@ -373,11 +416,19 @@ class StereoSoccerEnv(gym.Env):
         v, omega, pan_rate = st.command
         return np.array([v, 0.0, omega, pan_rate])
 
+    def _actor_kwargs(self) -> dict:
+        """``robots=``, ``ball=`` for the sensor and the scene (empty without actors, so a
+        plain world's sensor is called as it always was)."""
+        a = self._actor_state
+        return {} if a is None else {"robots": a.robots, "ball": a.ball}
+
     def _observe(self, odometry):
         """Sense at the current state: heading measurement, detections, estimate, obs."""
         st = self._state
+        actors = self._actor_kwargs()
         heading = self.heading_sensor.measure(st.pose[2], self.np_random)
-        reading = self.sensor.measure(st.pose, st.pan, self.np_random, self._motion(st))
+        reading = self.sensor.measure(st.pose, st.pan, self.np_random, self._motion(st),
+                                      **actors)
         fix = self.pipeline.step(reading.detections, heading, st.pan, odometry, self.config.dt)
         self._reading, self._fix = reading, fix
         self._images = None if reading.left is None else (reading.left, reading.right)
@@ -386,7 +437,7 @@ class StereoSoccerEnv(gym.Env):
         if self.config.obs_mode == "stereo":
             if self._images is None:  # synthetic sensor: render for the observation only
                 self._images = self._scene.get().render_stereo(
-                    st.pose, st.pan, rng=self.np_random, motion=self._motion(st))
+                    st.pose, st.pan, rng=self.np_random, motion=self._motion(st), **actors)
             obs["left"], obs["right"] = self._images
         else:
             feats = np.zeros(self._feat_low.shape, np.float32)
@@ -407,6 +458,11 @@ class StereoSoccerEnv(gym.Env):
                 "detections": dict(reading.detections)}
         if self.config.tracking:
             info.update(self._track_info(st))
+        if actors:
+            info["robots"] = actors["robots"].copy()
+            info["ball"] = actors["ball"].copy()
+        if self._lighting is not None:
+            info["lighting"] = self._lighting
         return obs, info
 
     def _track_info(self, st: RobotState) -> dict:
@@ -437,7 +493,7 @@ class StereoSoccerEnv(gym.Env):
         if self._images is None:  # nothing rendered this step: its own generator, so that
             # rendering does not change the episode's random stream
             self._images = scene.render_stereo(st.pose, st.pan, rng=self._render_rng,
-                                               motion=self._motion(st))
+                                               motion=self._motion(st), **self._actor_kwargs())
         left, right = self._images
         sc = self.config.scene
         view = overlay.TopdownView.fit(sc.field_length, sc.field_width, self._landmark_xy,

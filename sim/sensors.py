@@ -20,8 +20,9 @@ In the spirit of dm_control's observables, the exact measurement and the noise a
   omega]`` (:func:`localization.motion.odometry_from_poses`) plus ``N(0, sigma_v^2)`` on
   each linear component and ``N(0, sigma_omega^2)`` on the turn rate.
 
-Stereo sensors share one interface: ``measure(pose, pan, rng, motion=None) ->
-SensorReading`` for one step and ``observe(poses, pans, rng, motions=None) -> (true,
+Stereo sensors share one interface: ``measure(pose, pan, rng, motion=None, *, robots=None,
+ball=None) -> SensorReading`` for one step (the robocup world's actors, which only the
+rendered sensor sees) and ``observe(poses, pans, rng, motions=None) -> (true,
 measured)`` for a batch (``(n, L, 4)`` pixels, NaN where unseen). Every random draw comes
 from the ``rng`` passed in.
 """
@@ -74,6 +75,7 @@ class StereoSensor(Protocol):
 
     def measure(self, pose, pan, rng: np.random.Generator,
                 motion=None) -> SensorReading: ...
+    # In the robocup world the env also passes robots=, ball= (keywords).
 
 
 # ----------------------------------------------------------------------------- corruptors
@@ -213,8 +215,10 @@ class SyntheticStereoSensor:
         cov = np.where(seen[..., None, None], s2 * np.eye(4), np.nan)
         return true, measured, cov
 
-    def measure(self, pose, pan, rng: np.random.Generator, motion=None) -> SensorReading:
-        """Noisy detections of the visible landmarks at one ``pose (3,)`` and ``pan``."""
+    def measure(self, pose, pan, rng: np.random.Generator, motion=None, *, robots=None,
+                ball=None) -> SensorReading:
+        """Noisy detections of the visible landmarks at one ``pose (3,)`` and ``pan``
+        (``robots``/``ball`` are accepted and ignored: nothing occludes here)."""
         check_motion(motion)
         _, measured = self.observe(np.asarray(pose, dtype=float)[None], pan, rng)
         measured = measured[0]
@@ -234,12 +238,21 @@ class LazyScene:
     def __init__(self, config: SceneConfig):
         self.config = config
         self._scene = None
+        self._lighting = None  # set_lighting before the scene exists: applied when made
 
     def get(self):
         if self._scene is None:
             from .scene import SoccerScene  # lazy: imports mujoco's renderer
             self._scene = SoccerScene(self.config)
+            if self._lighting is not None:
+                self._scene.set_lighting(self._lighting)
         return self._scene
+
+    def set_lighting(self, lighting) -> None:
+        """:meth:`sim.scene.SoccerScene.set_lighting`, now or when the scene is made."""
+        self._lighting = lighting
+        if self._scene is not None:
+            self._scene.set_lighting(lighting)
 
     @property
     def created(self) -> bool:
@@ -251,7 +264,7 @@ class LazyScene:
             scene.close()
 
     def __getstate__(self):
-        return {"config": self.config, "_scene": None}
+        return {"config": self.config, "_scene": None, "_lighting": self._lighting}
 
 
 class RenderedStereoSensor:
@@ -273,15 +286,17 @@ class RenderedStereoSensor:
         return {"scene": self.scene, "_detect": None}
 
     def measure(self, pose, pan, rng: np.random.Generator | None = None,
-                motion=None) -> SensorReading:
-        """Render at ``pose (3,)``/``pan`` (mid-exposure, moving by ``motion``) with the
-        camera noise drawn from ``rng``, and segment with the scene's detector
+                motion=None, *, robots=None, ball=None) -> SensorReading:
+        """Render at ``pose (3,)``/``pan`` (mid-exposure, moving by ``motion``; the robocup
+        world's actors at ``robots``/``ball``, None: home) with the camera noise drawn from
+        ``rng``, and segment with the scene's detector
         (:func:`sim.vision_presets.scene_detector`: physical gates, per-detection ``cov``)."""
         scene = self.scene.get()
         if self._detect is None:
             from .vision_presets import scene_detector  # lazy: OpenCV
             self._detect = scene_detector(scene)
-        left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion))
+        left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion),
+                                          robots=robots, ball=ball)
         return SensorReading(self._detect(left, right), left, right)
 
     def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None, *,
