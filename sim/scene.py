@@ -286,7 +286,12 @@ class SoccerScene:
         self._geom_to_landmark = np.full(m.ngeom, -1, dtype=np.int64)
         for i, lm in enumerate(config.landmarks):
             self._geom_to_landmark[m.geom(f"{_LANDMARK_PREFIX}{lm.name}_sphere").id] = i
-        self._landmark_geoms = np.flatnonzero(self._geom_to_landmark >= 0)
+        # Each landmark's own geoms (sphere, pole): what visible_fraction draws alone.
+        self._landmark_parts = [
+            np.array([g for g in (f"{_LANDMARK_PREFIX}{lm.name}_sphere",
+                                  f"{_LANDMARK_PREFIX}{lm.name}_pole")
+                      if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) >= 0
+                      for g in [m.geom(g).id]]) for lm in config.landmarks]
         self._top_camera = fixed_camera(m, TOP_CAMERA)
         # The other robots and the ball: mocap ids and home poses from the MJCF.
         self.n_robots = config.robot_count
@@ -586,7 +591,9 @@ class SoccerScene:
 
         For each camera, the landmark's pixels in the segmentation (:meth:`segment_stereo`)
         over the pixels its sphere covers when nothing else is drawn (a segmentation render
-        with every other geom, other landmarks included, moved to a hidden geom group).
+        with every other geom, other landmarks included, moved to a hidden geom group; its
+        own pole, which hides a sliver of the sphere from below, stays: a free landmark
+        is 1).
         The image border is not occlusion: a sphere half outside the image but otherwise
         free is 1.
 
@@ -598,23 +605,24 @@ class SoccerScene:
         seen = self._labels(self._render_pair(pose, pan, True, self._actors(robots, ball)))
         out = {}
         for i, name in enumerate(self.landmarks):
-            alone = self._alone_pixels(pose, pan, self._landmark_geoms[i])
+            alone = self._alone_pixels(pose, pan, self._landmark_parts[i])
             fr = [float(np.count_nonzero(lab == i)) / a if a else math.nan
                   for lab, a in zip(seen, alone)]
             out[name] = (fr[0], fr[1])
         return out
 
-    def _alone_pixels(self, pose, pan, geom):
-        """``(left, right)`` pixel counts of geom ``geom`` rendered with no other geom."""
+    def _alone_pixels(self, pose, pan, parts):
+        """``(left, right)`` pixel counts of ``parts[0]`` (a sphere) rendered with no other
+        geom but ``parts``."""
         g = self.model.geom_group
         saved = g.copy()
         g[:] = _HIDDEN_GROUP
-        g[geom] = saved[geom]
+        g[parts] = saved[parts]
         try:
             ids = self._stereo_renderer().render_geom_ids(self._data)  # state set by caller
         finally:
             g[:] = saved
-        return tuple(int(np.count_nonzero(side == geom)) for side in ids)
+        return tuple(int(np.count_nonzero(side == parts[0])) for side in ids)
 
     def true_pixels(self, pose, pan=0.0):
         """Exact projections of the landmarks' feature points.
