@@ -34,7 +34,7 @@ GOALS = {"env_over_render": (">=", 0.75), "camera_process_pair_ms": ("<=", 1.0),
          "batch_estimates_per_s": (">=", 1e6), "batch_over_loop": (">=", 100.0),
          "native_vector_steps_per_s": (">=", 2e5), "native_vector_over_single": (">=", 40.0),
          "vector_env_speedup": (">=", 1.6), "sweep_speedup": (">=", 1.6),
-         "best_pan_ms": ("<=", 1.0)}
+         "best_pan_ms": ("<=", 1.0), "robocup_over_plain_render": ("<=", 1.5)}
 
 
 def rate(fn, n, repeats):
@@ -195,6 +195,27 @@ def bench_render(scene, n, repeats, seed=0):
     out["landmarks_per_pair"] = float(np.mean([len(detect_landmarks(lp, rp, pal, rig=rig))
                                                for lp, rp in pairs]))
     return out
+
+
+def bench_world(scene, n, repeats, seed=0):
+    """A pair in the robocup world (default camera, home actors) against the plain world's
+    ``scene`` at the same poses (landmarks in view), in alternating blocks; the ratio is
+    the median of the blocks' CPU-time ratios (CPU time: least inflated by other load)."""
+    states = poses_seeing_landmarks(scene, np.random.default_rng(seed), 16)
+    with SoccerScene(scene.config.replace(world="robocup")) as robocup:
+        fns = [lambda s=s: [s.render_stereo(p, a) for p, a in states] for s in (scene, robocup)]
+        for fn in fns:
+            fn()
+        cpu = [[], []]
+        for _ in range(max(repeats, n // len(states))):
+            for times, fn in zip(cpu, fns):
+                c = time.process_time()
+                fn()
+                times.append((time.process_time() - c) / len(states))
+    ratios = [b / a for a, b in zip(*cpu)]
+    return {"plain_render_pair_cpu_ms": 1e3 * statistics.median(cpu[0]),
+            "robocup_render_pair_cpu_ms": 1e3 * statistics.median(cpu[1]),
+            "robocup_over_plain_render": statistics.median(ratios)}
 
 
 def bench_env(sensor, n, repeats, seed=0):
@@ -395,7 +416,7 @@ def main(argv=None):
     n, reps = (100, 5) if q else (300, 9)
     rng = np.random.default_rng(args.seed)
     res = {}
-    stages = ["render, env, detect", "env (synthetic)", "native vector env",
+    stages = ["render, env, detect", "robocup world", "env (synthetic)", "native vector env",
               "batch estimation", "best_pan", "vector env", "memory"] + (
                   [] if q else ["reproduction", "sweep"])
     from tqdm import tqdm
@@ -405,6 +426,8 @@ def main(argv=None):
             bar.set_postfix_str(stage)
             if stage == "render, env, detect":
                 res.update(bench_render(scene, n, reps, args.seed))
+            elif stage == "robocup world":
+                res.update(bench_world(scene, n // 10, reps, args.seed))
             elif stage == "env (synthetic)":
                 res["env_step_synthetic_per_s"] = bench_env("synthetic", 4 * n, reps)
             elif stage == "native vector env":

@@ -1,7 +1,7 @@
 """Overview picture for the README: the rendered stereo pair and a top-down view.
 
-Example:
-    python scripts/make_picture.py --out assets/overview.png
+Example (the README's picture: the robocup world, its robots and ball at home):
+    python scripts/make_picture.py --world robocup --out assets/overview.png
 """
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from sim.config import WORLDS  # noqa: E402
 
 # Robot near the +x half, body turned, head panned back so it looks at the -x goal
 # end and sees the red and yellow landmarks (about 1.5 m away).
@@ -87,8 +89,10 @@ def main(argv=None):
                         metavar=("X", "Y", "THETA"), help="robot pose (m, m, rad)")
     parser.add_argument("--pan", type=float, default=DEFAULT_PAN, help="head pan (rad)")
     parser.add_argument("--dpi", type=int, default=100, help="PNG resolution")
+    parser.add_argument("--world", default="plain", choices=WORLDS,
+                        help="the world to show (default: plain)")
     args = parser.parse_args(argv)
-    with sim.SoccerScene() as scene:
+    with sim.SoccerScene(sim.SceneConfig(world=args.world)) as scene:
         fig = make_figure(scene, list(args.pose), args.pan)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=args.dpi)

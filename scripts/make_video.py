@@ -3,6 +3,7 @@
 the estimate and its 2-sigma ellipse, and the left/right images with detections.
 
     python scripts/make_video.py --out video.mp4 --policy rect --steps 300
+    python scripts/make_video.py --out robocup.mp4 --world robocup --steps 100
 
 Works with no display and no variables set (MuJoCo renders through EGL).
 """
@@ -14,6 +15,8 @@ import sys
 import sim  # noqa: F401  (GL backend choice before mujoco is imported)
 import gymnasium as gym
 
+from sim.config import WORLDS
+from sim.lighting import LightingRandomization
 from sim.policies import POLICIES, make_policy
 from sim.video import record
 
@@ -34,12 +37,18 @@ def main(argv=None):
     ap.add_argument("--fps", type=float, default=None, help="frames per second "
                     "(default: the env's control rate)")
     ap.add_argument("--sensor", default="rendered", choices=("rendered", "synthetic"))
+    ap.add_argument("--world", default="plain", choices=WORLDS,
+                    help="plain, or robocup (moving robots and ball; default: plain)")
+    ap.add_argument("--random-lighting", action="store_true",
+                    help="draw the hall lights per episode (LightingRandomization defaults)")
     args = ap.parse_args(argv)
     if args.steps < 1:
         ap.error("--steps must be >= 1")
 
     env = gym.make("sim:StereoSoccer-v0", render_mode="rgb_array", sensor=args.sensor,
-                   tracking=args.tracking or args.policy == "active",
+                   tracking=args.tracking or args.policy == "active", world=args.world,
+                   lighting_randomization=LightingRandomization() if args.random_lighting
+                   else None,
                    max_episode_steps=max(args.steps, 2))
     try:
         policy = make_policy(args.policy, seed=args.seed, trial=args.trial)

@@ -503,7 +503,8 @@ class StereoSoccerEnv(gym.Env):
                                    scene.landmarks.values(), st.pose, st.pan, self.rig,
                                    fix.mean, fix.cov,
                                    track_mean=None if track is None else track.mean,
-                                   track_cov=None if track is None else track.cov)
+                                   track_cov=None if track is None else track.cov,
+                                   **self._actor_kwargs())
         colors = {n: lm.rgba for n, lm in scene.landmarks.items()}
         true_uv = scene.true_pixels(st.pose, st.pan)
         dets = self._reading.detections

@@ -20,6 +20,8 @@ TRUE_COLOR = (255, 255, 255)
 ESTIMATE_COLOR = (255, 160, 0)
 FOV_COLOR = (200, 200, 90)
 TRACK_COLOR = (90, 200, 255)
+TEAM_COLORS = ((225, 20, 15), (20, 50, 225))  # robocup.xml team_red, team_blue
+BALL_COLOR = (255, 107, 5)
 TEXT_BAR_HEIGHT = 22
 
 
@@ -74,7 +76,8 @@ def ellipse_points(mean_xy, cov_xy, k: float = 2.0, n: int = 48) -> np.ndarray:
 
 def draw_topdown(view: TopdownView, field_length: float, field_width: float, landmarks,
                  pose, pan: float, rig, estimate_mean=None, estimate_cov=None,
-                 fov_length: float = 1.5, track_mean=None, track_cov=None) -> np.ndarray:
+                 fov_length: float = 1.5, track_mean=None, track_cov=None, robots=None,
+                 ball=None) -> np.ndarray:
     """The field seen from above.
 
     Args:
@@ -86,6 +89,9 @@ def draw_topdown(view: TopdownView, field_length: float, field_width: float, lan
             Drawn as a cross with its 2-sigma ellipse.
         track_mean, track_cov: an EKF track, the same way, as a circle (another colour).
         fov_length: how far (m) to draw the field-of-view wedge.
+        robots, ball: the robocup world's other robots ``(n, 3)`` (dark discs with their
+            team's colour, red for even indices and blue for odd as in robocup.xml) and ball
+            ``(2,)`` (orange); None: not drawn.
 
     Returns: ``uint8 (view.height, view.width, 3)``.
     """
@@ -99,6 +105,14 @@ def draw_topdown(view: TopdownView, field_length: float, field_width: float, lan
     for lm in landmarks:
         cv2.circle(img, tuple(view.to_px(np.asarray(lm.position)[:2])), r_lm, rgb255(lm.rgba),
                    -1, cv2.LINE_AA)
+    r_bot = max(2, int(round(0.04 * view.scale)))
+    for i, bot in enumerate(() if robots is None else np.asarray(robots, dtype=float)):
+        c = tuple(view.to_px(bot[:2]))
+        cv2.circle(img, c, r_bot, (45, 45, 50), -1, cv2.LINE_AA)
+        cv2.circle(img, c, max(1, r_bot // 2), TEAM_COLORS[i % 2], -1, cv2.LINE_AA)
+    if ball is not None:
+        cv2.circle(img, tuple(view.to_px(np.asarray(ball, dtype=float))),
+                   max(2, int(round(0.025 * view.scale))), BALL_COLOR, -1, cv2.LINE_AA)
     x, y, th = (float(v) for v in pose)
     head = np.array([x + rig.xc * math.cos(th), y + rig.xc * math.sin(th)])
     a = th + pan
