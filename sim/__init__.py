@@ -6,6 +6,7 @@ configure_gl_backend()  # must run before mujoco's rendering module is imported
 import gymnasium as _gym  # noqa: E402
 
 from .config import LandmarkSpec, SceneConfig, default_landmarks  # noqa: E402
+from .lighting import Lighting, LightingRandomization  # noqa: E402
 
 if "StereoSoccer-v0" not in _gym.registry:
     # Episode length is gymnasium's TimeLimit (gym.make(..., max_episode_steps=N) overrides).
@@ -22,4 +23,5 @@ def __getattr__(name):
     raise AttributeError(f"module 'sim' has no attribute {name!r}")
 
 
-__all__ = ["SceneConfig", "LandmarkSpec", "default_landmarks", "SoccerScene", "Landmark"]
+__all__ = ["SceneConfig", "LandmarkSpec", "default_landmarks", "SoccerScene", "Landmark",
+           "Lighting", "LightingRandomization"]

@@ -93,6 +93,15 @@ def _frozen(values) -> np.ndarray:
     return a
 
 
+def _as_finite(values, shape):
+    """``values`` as a float array of ``shape``, or None if it is not finite numbers of it."""
+    try:
+        a = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return a if a.shape == shape and np.all(np.isfinite(a)) else None
+
+
 def _yaw(quat) -> float:
     """Yaw (rad) of a unit quaternion ``[w, x, y, z]`` that turns about z only."""
     return 2.0 * math.atan2(float(quat[3]), float(quat[0]))
@@ -316,10 +325,12 @@ class SoccerScene:
 
     # --- pickling: drop GL resources and MjData, rebuild from the config ---------
     def __getstate__(self):
-        return {"config": self.config}
+        return {"config": self.config, "lighting": self.lighting}
 
     def __setstate__(self, state):
         self.__init__(state["config"])
+        if state.get("lighting", self.lighting) != self.lighting:
+            self.set_lighting(state["lighting"])
 
     # --- lifetime -------------------------------------------------------------
     def close(self) -> None:
@@ -357,11 +368,8 @@ class SoccerScene:
 
     # --- validation and state -------------------------------------------------
     def _check(self, pose, pan):
-        try:
-            p = np.asarray(pose, dtype=float)
-        except (TypeError, ValueError):
-            p = np.empty(0)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
+        p = _as_finite(pose, (3,))
+        if p is None:
             raise ValueError(f"pose must be 3 finite numbers [x, y, theta], got {pose!r}")
         try:
             phi = float(pan)
@@ -377,29 +385,16 @@ class SoccerScene:
     def _actors(self, robots, ball):
         """Validated ``(robots (n, 3), ball (2,) or None)``; None gives the home poses."""
         n = self.n_robots
-        if robots is None:
-            r = self.robot_home
-        else:
-            try:
-                r = np.asarray(robots, dtype=float)
-            except (TypeError, ValueError):
-                r = np.empty(0)
-            if r.shape != (n, 3) or not np.all(np.isfinite(r)):
-                raise ValueError(f"robots must be a finite ({n}, 3) array of poses [x, y, "
-                                 f"theta] (this scene has {n} other robots), got "
-                                 f"{np.shape(robots) if r.size else robots!r}")
-        if ball is None:
-            b = self.ball_home
-        elif self._ball_mocap is None:
+        r = self.robot_home if robots is None else _as_finite(robots, (n, 3))
+        if r is None:
+            raise ValueError(f"robots must be a finite ({n}, 3) array of poses [x, y, theta] "
+                             f"(this scene has {n} other robots), got {robots!r}")
+        if ball is not None and self._ball_mocap is None:
             raise ValueError(f"ball: the {self.config.world!r} world has no ball "
                              "(use SceneConfig(world='robocup'))")
-        else:
-            try:
-                b = np.asarray(ball, dtype=float)
-            except (TypeError, ValueError):
-                b = np.empty(0)
-            if b.shape != (2,) or not np.all(np.isfinite(b)):
-                raise ValueError(f"ball must be 2 finite numbers [x, y], got {ball!r}")
+        b = self.ball_home if ball is None else _as_finite(ball, (2,))
+        if b is None and ball is not None:
+            raise ValueError(f"ball must be 2 finite numbers [x, y], got {ball!r}")
         return r, b
 
     def _place_actors(self, actors, datas=None) -> None:

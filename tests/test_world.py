@@ -7,6 +7,7 @@ a projected edge; image statistics for the lighting.
 """
 import json
 import math
+import pickle
 from pathlib import Path
 
 import sim  # first: it chooses the headless GL backend before mujoco is imported
@@ -227,9 +228,13 @@ def test_set_lighting_brighter_warmer_and_back(robocup):
     finally:
         robocup.set_lighting(Lighting())
     np.testing.assert_array_equal(robocup.render_stereo(pose, pan)[0], base)
-    # The config's lighting is what set_lighting gives, and light_level scales it.
+    # The config's lighting is what set_lighting gives; a pickled scene keeps its lighting.
     with SoccerScene(ROBOCUP.replace(lighting=Lighting(intensity=1.3))) as s:
         np.testing.assert_array_equal(s.render_stereo(pose, pan)[0], bright)
+        s.set_lighting(Lighting(colour_temperature_k=3500.0))
+        with pickle.loads(pickle.dumps(s)) as copy:
+            assert copy.lighting == s.lighting
+            np.testing.assert_array_equal(copy.render_stereo(pose, pan)[0], warm)
 
 
 # --- errors ---------------------------------------------------------------------
