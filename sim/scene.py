@@ -570,8 +570,14 @@ class SoccerScene:
             ``(labels_left, labels_right)``: ``int64 (H, W)``, the index of the landmark
             (order of ``config.landmarks``) whose sphere covers the pixel, else -1.
         """
-        ids = self._render_pair(pose, pan, True, self._actors(robots, ball))
-        return self._labels(ids)
+        return self._labels(self.geom_ids(pose, pan, robots=robots, ball=ball))
+
+    def geom_ids(self, pose, pan=0.0, *, robots=None, ball=None):
+        """MuJoCo's segmentation: ``(left, right)`` ``int64 (H, W)``, the id of the geom
+        seen at each pixel (-1: none; ``model.geom(i).name`` names it, e.g. ``ball``,
+        ``bot_0_marker``, ``goal_neg_x_back``, ``wall_pos_x_poster_yellow``), with the
+        actors as in :meth:`render_stereo`: the labels for distractors."""
+        return self._render_pair(pose, pan, True, self._actors(robots, ball))
 
     def _labels(self, ids):
         return tuple(np.where(g >= 0, self._geom_to_landmark[np.maximum(g, 0)], -1) for g in ids)
@@ -597,7 +603,7 @@ class SoccerScene:
             sphere covers no pixel of that image.
         """
         pose, pan = self._check(pose, pan)
-        seen = self._labels(self._render_pair(pose, pan, True, self._actors(robots, ball)))
+        seen = self.segment_stereo(pose, pan, robots=robots, ball=ball)
         out = {}
         for i, name in enumerate(self.landmarks):
             alone = self._alone_pixels(pose, pan, self._landmark_parts[i])

@@ -150,6 +150,8 @@ def test_actors_appear_where_the_rig_projects_them(robocup):
     left, _ = robocup.render_stereo(pose, pan, robots=FAR, ball=ball)
     r, g, b = _pixel(left, uv[:2])
     assert r > g + 40 > b + 60, (r, g, b)
+    ids = robocup.geom_ids(pose, pan, robots=FAR, ball=ball)[0]
+    assert robocup.model.geom(int(ids[int(round(uv[1])), int(round(uv[0]))])).name == "ball"
     # Moved away, the same pixel is carpet again (green dominant).
     left, _ = robocup.render_stereo(pose, pan, robots=FAR, ball=[-1.0, -0.8])
     r, g, b = _pixel(left, uv[:2])
