@@ -36,10 +36,12 @@ Documented behaviour for hard cases:
 
 * **Image border**: a blob whose bounding box touches the image border (its
   centroid would be biased) is *dropped*, never reported.
-* **Partial occlusion**: a blob that still looks like an ellipse and agrees in
-  area with the other image is reported (its centroid may be biased by the
-  occluded part); heavier occlusion fails the shape gate or the left/right
-  area check and the landmark is dropped.
+* **Partial occlusion** (:class:`OcclusionPolicy`): a landmark whose blob misses
+  more than half of its disc (estimated from the blob's major axis and the
+  disparity's sphere size) is dropped; a less occluded one that still looks like
+  an ellipse and agrees in area with the other image is reported, its ``cov``
+  grown by the centroid shift the hidden part can cause. Heavier occlusion also
+  fails the shape gate or the left/right area check.
 * **Light level**: classification uses hue and saturation with a low value
   floor, so a uniformly dimmer or brighter scene gives the same detections.
 * **Distractors** of a landmark's colour: rejected when their blob is not
@@ -50,8 +52,9 @@ u to the right, v down.
 """
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Mapping, NamedTuple, Sequence
 
 import cv2
@@ -60,6 +63,7 @@ import numpy as np
 from .pixelnoise import PixelNoiseModel
 
 __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "PhysicalGate",
+           "OcclusionPolicy", "missing_fraction", "occlusion_cov",
            "PixelNoiseModel", "blob_noise", "classify", "find_blobs", "segment", "sphere_centre", "detect_landmarks"]
 
 _COARSE_STEP = 2
@@ -219,7 +223,9 @@ class Palette:
 
     @classmethod
     def fit(cls, images: Sequence[np.ndarray], masks_by_name: Sequence[Mapping[str, np.ndarray]],
-            *, hue_quantile: float = 0.02, margin_deg: float = 4.0, bits: int = 6) -> "Palette":
+            *, hue_quantile: float = 0.02, margin_deg: float = 4.0, bits: int = 6,
+            background: Sequence[np.ndarray] | None = None,
+            max_background_ratio: float = 1.0) -> "Palette":
         """Fit HSV classes to labelled images (e.g. a few real-camera frames).
 
         Args:
@@ -228,9 +234,22 @@ class Palette:
             hue_quantile: fraction of labelled pixels allowed outside each class's
                 hue range and below its saturation / value floors (edge pixels).
             margin_deg: extra hue tolerance on each side.
+            background: optional, per image, a bool mask ``(H, W)`` of pixels known NOT to
+                be a landmark (distractors of a landmark's hue included: a goal, a ball, a
+                team marker). Then each look-up-table cell that the HSV boxes give to a
+                class is cleared back to background where the labelled background pixels
+                in it outnumber that class's labelled pixels ``max_background_ratio`` to one
+                (:func:`_carve_background`): a colour table, as teams calibrate on site.
+            max_background_ratio: see ``background``.
         """
         if len(images) != len(masks_by_name) or not images:
             raise ValueError("images and masks_by_name must be non-empty and of equal length")
+        if background is not None and len(background) != len(images):
+            raise ValueError(f"background must have one mask per image ({len(images)}), got "
+                             f"{len(background)}")
+        if not (isinstance(max_background_ratio, (int, float)) and max_background_ratio > 0):
+            raise ValueError(f"max_background_ratio must be a number > 0, got "
+                             f"{max_background_ratio!r}")
         pixels: dict[str, list] = {}
         for img, masks in zip(images, masks_by_name):
             _check_image(img, "images[i]")
@@ -252,7 +271,40 @@ class Palette:
             classes.append(ColourClass(name, centre, min(tol, 180.0),
                                        float(np.quantile(s, hue_quantile)) * 0.9,
                                        float(np.quantile(v, hue_quantile)) * 0.8))
-        return cls.from_classes(classes, bits=bits)
+        palette = cls.from_classes(classes, bits=bits)
+        if background is None:
+            return palette
+        bg = []
+        for img, m in zip(images, background):
+            m = np.asarray(m)
+            if m.shape != img.shape[:2]:
+                raise ValueError(f"background mask has shape {m.shape}, image {img.shape[:2]}")
+            bg.append(img[m.astype(bool)])
+        return _carve_background(palette, {n: np.concatenate(c) for n, c in pixels.items()},
+                                 np.concatenate(bg), max_background_ratio)
+
+    # --- files ---------------------------------------------------------------------
+    def save(self, path) -> None:
+        """Write the palette (classes, look-up table, core table) to ``path`` (``.npz``,
+        compressed: a few kB)."""
+        meta = json.dumps({"bits": self.bits, "classes": [asdict(c) for c in self.classes]})
+        with open(path, "wb") as fh:  # a file object: numpy would append .npz to a name
+            np.savez_compressed(fh, meta=np.array(meta), lut=self.lut, core=self.core)
+
+    @classmethod
+    def load(cls, path) -> "Palette":
+        """Read a palette written by :meth:`save`; ValueError if it is not one."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                lut, core = z["lut"].copy(), z["core"].copy()
+            classes = tuple(ColourClass(**c) for c in meta["classes"])
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise ValueError(f"{path}: not a palette file written by Palette.save ({exc})") \
+                from None
+        lut.flags.writeable = False
+        core.flags.writeable = False
+        return cls(classes=classes, lut=lut, bits=int(meta["bits"]), core=core)
 
     # --- use -----------------------------------------------------------------------
     def classify(self, image: np.ndarray) -> np.ndarray:
@@ -274,6 +326,23 @@ class Palette:
         idx <<= self.bits
         idx |= q[..., 2]
         return idx
+
+
+def _carve_background(palette, class_pixels, background_pixels, ratio):
+    """``palette`` with every class cell cleared where labelled background pixels outnumber
+    that class's labelled pixels ``ratio`` to one (counts over all calibration frames: the
+    per-cell majority vote of a colour table). Core cells follow their class cells."""
+    n = palette.lut.size
+    bg = np.bincount(palette._cells(background_pixels).ravel(), minlength=n)
+    lut, core = palette.lut.copy(), palette.core.copy()
+    for k, name in enumerate(palette.names):
+        own = np.bincount(palette._cells(class_pixels[name]).ravel(), minlength=n)
+        clear = (lut == k + 1) & (bg > ratio * own)
+        lut[clear] = 0
+        core[clear] = False
+    lut.flags.writeable = False
+    core.flags.writeable = False
+    return type(palette)(classes=palette.classes, lut=lut, bits=palette.bits, core=core)
 
 
 def _class_tables(classes, bits):
@@ -411,6 +480,74 @@ class PhysicalGate:
             raise ValueError(f"PhysicalGate.min_range must be > 0 m, got {self.min_range}")
         if self.radius_frac >= 1:
             raise ValueError(f"PhysicalGate.radius_frac must be < 1, got {self.radius_frac}")
+
+
+@dataclass(frozen=True)
+class OcclusionPolicy:
+    """What :func:`detect_landmarks` does with a landmark that is partly hidden (by a robot,
+    the ball, a pole) — policy *drop below half, inflate above*:
+
+    * Each chosen blob's *missing share* is estimated (:func:`missing_fraction`): the
+      occluded part of the disc that the blob's major axis (an occluder cuts a chord but
+      leaves the full width across it) and, with the landmark's shape, its disparity
+      predict.
+    * A landmark whose blob misses more than ``max_missing`` in either image is **not
+      reported** (a less than half visible landmark is dropped).
+    * Every other detection's ``cov`` grows by the centroid shift such a cut can cause
+      (:func:`occlusion_cov`): a disc of radius ``r`` cut by a chord loses a segment whose
+      centroid lies at most ``r`` from the centre, so the visible part's centroid moves by at
+      most ``m r / (1 - m)``; that bound times ``sigma_per_bound`` is added as a standard
+      deviation to ``u`` and ``v`` of that image. Estimated shares up to ``deadzone`` (what
+      pixelisation and the sphere's elliptic image give a whole disc) add nothing.
+
+    So a partially occluded landmark is never reported with a confident, wrong centroid.
+    """
+
+    max_missing: float = 0.5
+    deadzone: float = 0.12
+    sigma_per_bound: float = 0.5
+
+    def __post_init__(self):
+        for name in ("max_missing", "deadzone", "sigma_per_bound"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"OcclusionPolicy.{name} must be a finite number >= 0, got {v!r}")
+        if not 0 < self.max_missing < 1 or self.deadzone >= 1:
+            raise ValueError("OcclusionPolicy: max_missing must be in (0, 1) and deadzone < 1")
+
+
+def missing_fraction(blob: Blob, expected_radius_px: float | None = None) -> float:
+    """Estimated share of a landmark's disc that is hidden, from one blob: ``1 - area /
+    (pi r^2)`` with ``r`` the larger of the blob's semi-major axis ``2 sqrt(lambda_max)``
+    and ``expected_radius_px`` (e.g. ``R d / b`` from the disparity), clipped to [0, 1]."""
+    lam = _eig2(*blob.moments)[1]
+    r = max(2.0 * math.sqrt(max(lam, 0.0)), expected_radius_px or 0.0)
+    if r <= 0:
+        return 0.0
+    return float(min(1.0, max(0.0, 1.0 - blob.area / (math.pi * r * r))))
+
+
+def occlusion_cov(missing: Sequence[float], radii_px: Sequence[float],
+                  policy: OcclusionPolicy) -> np.ndarray:
+    """``(4, 4)`` px^2 added to a detection's covariance of ``(u_l, v_l, u_r, v_r)`` for the
+    estimated ``missing`` shares and disc radii ``radii_px`` (left, right) of its blobs
+    (see :class:`OcclusionPolicy`). Zero for whole discs."""
+    var = []
+    for m, r in zip(missing, radii_px):
+        m_eff = max(0.0, m - policy.deadzone)
+        bound = m_eff * r / max(1.0 - m_eff, 1e-6)
+        var.append((policy.sigma_per_bound * bound) ** 2)
+    return np.diag([var[0], var[0], var[1], var[1]])
+
+
+def _occlusion(a, b, rig, shape, d, policy):
+    """``(missing (2,), radii (2,))`` of the chosen left/right blobs."""
+    exp = shape.radius * d / rig.baseline if (shape is not None and rig is not None
+                                              and hasattr(rig, "baseline")) else None
+    miss = (missing_fraction(a, exp), missing_fraction(b, exp))
+    radii = tuple(max(2.0 * math.sqrt(max(_eig2(*x.moments)[1], 0.0)), exp or 0.0)
+                  for x in (a, b))
+    return miss, radii
 
 
 def _check_shapes(shapes, palette):
@@ -736,6 +873,7 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                      shapes: Mapping[str, LandmarkShape] | None = None,
                      physical: PhysicalGate = PhysicalGate(),
                      noise_model: PixelNoiseModel | None = None,
+                     occlusion: OcclusionPolicy = OcclusionPolicy(),
                      return_blobs: bool = False, **gate):
     """Detect the palette's landmarks in a rectified stereo pair.
 
@@ -757,6 +895,10 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
             landmarks, for the radius and height gates (e.g. from the scene config:
             ``sim.vision_presets.landmark_shapes``); ignored without ``rig``.
         physical: the gates' tolerances.
+        occlusion: what happens to partly hidden landmarks (:class:`OcclusionPolicy`):
+            more than ``max_missing`` hidden in an image: dropped; otherwise the
+            centroid shift the hidden part can cause is added to ``cov`` (with a
+            ``noise_model``; without one ``cov`` stays None).
         noise_model: a :class:`PixelNoiseModel` (e.g. the camera preset's,
             ``sim.vision_presets.default_pixel_noise_model``): each detection's ``cov``
             is its prediction; None leaves ``cov`` None.
@@ -779,6 +921,8 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     shapes = _check_shapes(shapes, palette)
     if not isinstance(physical, PhysicalGate):
         raise ValueError(f"physical must be a PhysicalGate, got {type(physical).__name__}")
+    if not isinstance(occlusion, OcclusionPolicy):
+        raise ValueError(f"occlusion must be an OcclusionPolicy, got {type(occlusion).__name__}")
     if noise_model is not None and not isinstance(noise_model, PixelNoiseModel):
         raise ValueError(f"noise_model must be a PixelNoiseModel, got "
                          f"{type(noise_model).__name__}")
@@ -801,6 +945,9 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                     cands.append((a.area + b.area, a, b, (au, av), (bu, bv)))
         if cands:
             _, a, b, (ul, vl), (ur, vr) = max(cands, key=lambda t: t[0])
+            miss, radii = _occlusion(a, b, rig, shapes.get(name), ul - ur, occlusion)
+            if max(miss) > occlusion.max_missing:
+                continue  # less than half of it in view: its centroid says little
             if rig is not None:
                 ul, vl = sphere_centre(ul, vl, a.moments, rig.f, rig.ou, rig.ov)
                 ur, vr = sphere_centre(ur, vr, b.moments, rig.f, rig.ou, rig.ov)
@@ -810,7 +957,8 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                 if noise_model.uses_noise_level:  # measured only where it is used (cost)
                     det = det._replace(noise_left=blob_noise(left, a),
                                        noise_right=blob_noise(right, b))
-                det = det._replace(cov=noise_model.predict(det))
+                det = det._replace(cov=noise_model.predict(det)
+                                   + occlusion_cov(miss, radii, occlusion))
             dets[name] = det
             chosen[name] = (a, b)
     return (dets, chosen) if return_blobs else dets
