@@ -47,6 +47,15 @@ def main(argv=None):
                          "the rendered runs, each further one adds its camera study "
                          f"rendered[NAME]/...); presets: {', '.join(PRESETS)}; default: the "
                          f"scene's ({SceneConfig().camera.name})")
+    ap.add_argument("--world", default="plain",
+                    help="world the rendered modes render (plain or robocup); robocup also "
+                         "randomises the hall lighting per trial (unless --fixed-lighting) and "
+                         "adds the world study (plain vs robocup vision, --world-views views each)")
+    ap.add_argument("--world-views", type=int, default=None,
+                    help="views per world of the world study (default: 500 with --world "
+                         "robocup, else 0 = none)")
+    ap.add_argument("--fixed-lighting", action="store_true",
+                    help="keep the scene's lighting (no per-trial lighting randomisation)")
     ap.add_argument("--mc-samples", type=int, default=1000,
                     help="Monte Carlo samples per estimate for the propagation figure")
     ap.add_argument("--no-propagation", action="store_true",
@@ -61,9 +70,17 @@ def main(argv=None):
         unknown = [c for c in cams if c not in PRESETS]
         if unknown:
             raise ValueError(f"--camera: unknown preset(s) {unknown}; presets: {list(PRESETS)}")
+        scene_kw = {} if args.world == "plain" else {"world": args.world}
+        cluttered = args.world != "plain"
+        views = args.world_views if args.world_views is not None else (500 if cluttered else 0)
+        lighting = None
+        if cluttered and not args.fixed_lighting:
+            from sim.lighting import LightingRandomization
+            lighting = LightingRandomization()
         cfg = ExperimentConfig(sigma_u2=args.sigma_u2,
                                sigma_theta2=deg2_to_rad2(args.sigma_theta2_deg2),
-                               scene=SceneConfig(camera=cams[0]),
+                               scene=SceneConfig(camera=cams[0], **scene_kw),
+                               lighting_randomization=lighting, world_views=views,
                                extra_cameras=tuple(cams[1:]),
                                seed=args.seed, trials_scale=args.trials_scale,
                                n_steps=args.steps, modes=modes)

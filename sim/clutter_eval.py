@@ -30,7 +30,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from .calibration import _clutter_kw, random_clutter
-from .evaluate import CHI2_95, _as_detection, _silhouettes
+from .evaluate import CHI2_95, _as_detection, _clean, _silhouettes
 
 VERSION = "clutter-v1"
 DISTRACTOR_KINDS = ("ball", "goal", "robot", "marker")  # never to be reported as landmarks
@@ -143,9 +143,10 @@ def geom_kinds(scene) -> np.ndarray:
             kind = "ball"
         elif "goal" in both:
             kind = "goal"
-        elif "marker" in both or "team" in both:
+        elif "marker" in both or "team" in both or "band" in both:
             kind = "marker"
-        elif "robot" in both or "head" in both or "cam" in both:
+        elif any(k in both for k in ("robot", "bot_", "head", "cam", "chassis", "wheel",
+                                     "mast")):
             kind = "robot"
         elif any(k in both for k in ("carpet", "line", "surround", "field", "floor", "circle",
                                      "penalty")):
@@ -260,7 +261,8 @@ class ClutterCard:
                 "no_distractor_reported": self.distractor_reports() == 0}
 
     def summary(self) -> dict:
-        return {"meta": dict(self.meta), "recall_80pct_visible_2m": self.recall(),
+        """Everything the card reports, JSON-ready (NaN -> None)."""
+        return _clean({"meta": dict(self.meta), "recall_80pct_visible_2m": self.recall(),
                 "n_expected": self.n_expected(), "recall_all_visible_50pct": self.recall(0.5,
                                                                                        math.inf),
                 "precision": self.precision(), "coverage_95": self.coverage(),
@@ -268,7 +270,7 @@ class ClutterCard:
                 "wrong_assignments": self.wrong_assignments(),
                 "occluded_reported": self.n_occluded_reported(),
                 "occluded_confident_wrong": self.occluded_confident_wrong(),
-                "false_positives": self.false_positives(), "criteria": self.criteria()}
+                "false_positives": self.false_positives(), "criteria": self.criteria()})
 
     def to_markdown(self) -> str:
         s = self.summary()

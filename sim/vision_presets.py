@@ -15,7 +15,7 @@ from localization.vision import LandmarkShape, PixelNoiseModel
 from ._assets import assets_dir
 
 __all__ = ["landmark_shapes", "default_pixel_noise_model", "pixel_noise_path",
-           "collect_pixel_errors", "scene_detector"]
+           "collect_pixel_errors", "scene_detector", "scene_palette"]
 
 
 def landmark_shapes(config) -> dict[str, LandmarkShape]:
@@ -79,15 +79,28 @@ def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Gener
     return dets, np.array(truth).reshape(-1, 4), np.array(ids, dtype=int)
 
 
+def scene_palette(scene):
+    """The palette the scene's detector uses: in a world other than ``plain`` the palette
+    calibrated for that world and shipped (:func:`sim.calibration.shipped_palette`: fitted
+    over the default lighting randomisation, with the world's distractors as background),
+    else (or where none is shipped) the nominal ``scene.palette``."""
+    world = getattr(scene.config, "world", "plain")
+    if world != "plain":
+        from .calibration import palette_path, shipped_palette
+        if palette_path(world).is_file():
+            return shipped_palette(world)
+    return scene.palette
+
+
 def scene_detector(scene):
     """``detect(left, right) -> {name: Detection}``: :func:`localization.vision.detect_landmarks`
-    with everything the scene knows bound: its palette, its rig (undistorted pixels, the
+    with everything the scene knows bound: its palette (:func:`scene_palette`), its rig (undistorted pixels, the
     physical gates), the landmark shapes, and the pixel-noise model shipped for its camera
     preset (``Detection.cov``; None for a camera without one, e.g. a custom model). The one
     detector the rendered sensor, the experiment and the scorecard's built-in entry use."""
     from localization.vision import detect_landmarks
 
-    palette, rig = scene.palette, scene.rig
+    palette, rig = scene_palette(scene), scene.rig
     shapes = landmark_shapes(scene.config)
     try:
         model = default_pixel_noise_model(scene.config.camera)

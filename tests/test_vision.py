@@ -477,3 +477,77 @@ def test_scene_recall_with_the_physical_gates(camera, scene):
     finally:
         if own is not None:
             own.close()
+
+
+# --------------------------------------------------------------------------- issue 15 additions
+def test_palette_save_load_round_trip(tmp_path, palette):
+    path = tmp_path / "p.npz"
+    palette.save(path)
+    back = Palette.load(path)
+    assert back.classes == palette.classes and back.bits == palette.bits
+    assert np.array_equal(back.lut, palette.lut) and np.array_equal(back.core, palette.core)
+    assert path.stat().st_size < 50_000
+    (tmp_path / "bad.npz").write_bytes(b"not a palette")
+    with pytest.raises(ValueError, match="palette file"):
+        Palette.load(tmp_path / "bad.npz")
+
+
+def test_palette_fit_background_carves_a_distractor_of_the_same_hue_out():
+    """An orange ball labelled background beside a red landmark: the HSV box fitted to the
+    red pixels alone would reach the ball's colour once widened; the carved table refuses
+    the cells where the ball's pixels outnumber the landmark's, and keeps the landmark."""
+    red, ball = (200, 20, 15), (205, 60, 10)  # hue 2 deg and 14 deg
+    img = field_image()
+    draw_disc(img, 80, 100, 10, red)
+    draw_disc(img, 200, 100, 10, ball)
+    yy, xx = np.mgrid[:240, :320]
+    lm = (xx - 80) ** 2 + (yy - 100) ** 2 <= 81
+    bg = (xx - 80) ** 2 + (yy - 100) ** 2 > 144
+    wide = Palette.fit([img], [{"red": lm}], margin_deg=20.0)
+    assert classify(img, wide)[100, 200] == 1  # the widened box takes the ball
+    carved = Palette.fit([img], [{"red": lm}], margin_deg=20.0, background=[bg])
+    assert classify(img, carved)[100, 200] == 0
+    assert classify(img, carved)[100, 80] == 1
+    with pytest.raises(ValueError, match="background"):
+        Palette.fit([img], [{"red": lm}], background=[bg, bg])
+
+
+def _occluded_pair(cut_fraction, r=9.0, disparity=9.0):
+    """A red disc at (100, 120) in the left image (shifted by the disparity in the right)
+    whose lower part is hidden by a grey bar: ``cut_fraction`` of the disc's height."""
+    left, right = stereo_discs([("red", 100.0, 120.0, r)], disparity)
+    top = int(round(120 + r - 2 * r * cut_fraction))
+    for img, u in ((left, 100.0), (right, 100.0 - disparity)):
+        img[top:, int(u - 2 * r):int(u + 2 * r)] = (90, 90, 90)
+    return left, right
+
+
+def test_occlusion_policy_drops_less_than_half_visible_and_inflates_cov_otherwise(palette):
+    """A disc hidden by a straight edge (a robot in front): whole -> the model's cov; a
+    quarter hidden -> reported, its cov grown to cover the centroid shift (error within
+    3 sigma); more than half hidden -> not reported. True centre (100, 120)."""
+    from localization.vision import OcclusionPolicy, PixelNoiseModel, missing_fraction
+
+    model = PixelNoiseModel(noise=[[0.0, 0.0, 0.0]] * 4, systematic=[[0.01, 0.0]] * 4)
+    out = {}
+    for cut in (0.0, 0.3, 0.65):
+        left, right = _occluded_pair(cut)
+        dets, blobs = detect_landmarks(left, right, palette, noise_model=model,
+                                       return_blobs=True, max_elongation=3.0,
+                                       min_ellipse_iou=0.5)
+        out[cut] = (dets.get("red"), blobs.get("red"))
+    whole, _ = out[0.0]
+    assert whole.cov[0, 0] == pytest.approx(0.01)
+    part, (bl, _) = out[0.3]
+    assert part is not None and 0.15 < missing_fraction(bl) < 0.4
+    err = np.array(part[:4]) - (100.0, 120.0, 91.0, 120.0)
+    assert abs(err[1]) > 1.0  # the centroid is biased upwards ...
+    assert np.all(np.abs(err) <= 3 * np.sqrt(np.diag(part.cov)))  # ... and says so
+    assert out[0.65][0] is None  # more than half hidden: not reported
+    # With the drop threshold lifted it would be reported, its cov larger still.
+    left, right = _occluded_pair(0.65)
+    lax = detect_landmarks(left, right, palette, noise_model=model, max_elongation=3.0,
+                           min_ellipse_iou=0.5, occlusion=OcclusionPolicy(max_missing=0.95))
+    assert lax["red"].cov[1, 1] > part.cov[1, 1]
+    with pytest.raises(ValueError, match="OcclusionPolicy"):
+        detect_landmarks(left, right, palette, occlusion=0.5)

@@ -46,6 +46,11 @@ class ExperimentConfig:
         extra_cameras: more cameras (:class:`sim.camera.CameraModel` or preset names) whose
             rendered runs, pixel error and recall the camera study adds
             (``rendered[<camera>]/<method>``).
+        lighting_randomization: None (the scene's lighting throughout) or a
+            ``sim.lighting.LightingRandomization``: each rendered trial and each world-study
+            view draws its own hall lighting from it.
+        world_views: views per world of the world study (:mod:`.worlds`: the vision's recall,
+            precision and coverage in the plain world and in ``scene.world``); 0: none.
     """
 
     sigma_u2: float = SIGMA_U2_PAPER
@@ -64,6 +69,8 @@ class ExperimentConfig:
     active: bool = True
     scene: SceneConfig = field(default_factory=SceneConfig)
     extra_cameras: tuple = ()
+    lighting_randomization: object = None
+    world_views: int = 0
 
     def __post_init__(self):
         for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega",
@@ -84,6 +91,15 @@ class ExperimentConfig:
                              f"{self.odometry_dt!r}")
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"ExperimentConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if isinstance(self.world_views, bool) or not isinstance(self.world_views, (int, np.integer)) \
+                or self.world_views < 0:
+            raise ValueError(f"ExperimentConfig.world_views must be an integer >= 0, got "
+                             f"{self.world_views!r}")
+        if self.lighting_randomization is not None \
+                and not hasattr(self.lighting_randomization, "sample"):
+            raise ValueError("ExperimentConfig.lighting_randomization must be None or a "
+                             "LightingRandomization (with sample(rng)), got "
+                             f"{type(self.lighting_randomization).__name__}")
         if not isinstance(self.active, (bool, np.bool_)):
             raise ValueError(f"ExperimentConfig.active must be a bool, got {self.active!r}")
         if not isinstance(self.scene, SceneConfig):

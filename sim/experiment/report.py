@@ -18,6 +18,7 @@ from ..trajectories import CATEGORIES
 from .figures import (fig3, fig4, fig_cameras, fig_ekf, fig_error_vs_range, fig_pixel_error,
                       fig_propagation)
 from .keys import METHODS, MODES, RUN_MODES, RunKey
+from .worlds import worlds_section
 from .verdicts import (MIN_BIN, constant_pixel_noise_verdict, coverage_verdict,
                        fewer_locations_verdict, pixel_verdict, pose_propagation_verdict,
                        propagation_verdict, range_trend, trend_verdict)
@@ -266,6 +267,7 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
                 f"first-order {_fmt(fp, True)}, unscented {_fmt(up, True)}, Monte Carlo "
                 f"{_fmt(mp, True)} | {pose_propagation_verdict(fp, mp)} |")
     lines += camera_section(summary)
+    lines += worlds_section(summary)
     lines += noise_model_section(summary)
     lines += ekf_section(summary)
     lines += ["", "## Per run (all steps)", "",

@@ -83,6 +83,9 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                              seed_seq=active_seeds[mode], workers=workers)
             ests[key] = e
             runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(cfg.sigma_u2)}
+    if cfg.world_views:
+        from .worlds import world_study
+        summary["worlds"] = world_study(cfg, progress=progress)
     if propagation:
         # The scene camera's snapshot runs only: the camera study's extra cameras have no
         # propagation, and a per-detection covariance is first order only.

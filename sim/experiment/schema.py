@@ -141,6 +141,8 @@ class Config(TypedDict, total=False):
     n_trials: int
     n_steps_total: int
     workers: int
+    lighting_randomization: dict[str, Any] | None
+    world_views: int
 
 
 class _SummaryRequired(TypedDict):
@@ -156,6 +158,7 @@ class Summary(_SummaryRequired, total=False):
     cameras: dict[str, CameraStudy]
     propagation: dict[str, dict[str, Coverage]]
     wall_time_s: float
+    worlds: dict[str, dict[str, Any]]
 
 
 def validate(value, schema=Summary, where: str = "summary") -> None:
