@@ -40,6 +40,7 @@ from .pointing import point_head
 _STREAM = {("synthetic", "single"): 0, ("synthetic", "two"): 1,
            ("rendered", "single"): 2, ("rendered", "two"): 3}
 _ODOMETRY_STREAM = 4
+_LIGHTING_STREAM = 5  # spawned after the others: their streams stay as they were
 
 
 @dataclass
@@ -118,7 +119,7 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
     """
     rig = cfg.scene.make_rig()
     landmarks = cfg.scene.landmark_positions()
-    streams = seed_seq.spawn(len(_STREAM) + 1)
+    streams = seed_seq.spawn(len(_STREAM) + 2)
     poses = np.asarray(trial.poses, dtype=float)
     n = len(poses)
     odometry = measured_odometry(poses, OdometrySensor(cfg.odometry_sigma_v,
@@ -134,6 +135,12 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
     if "rendered" in cfg.modes:
         sensors["rendered"] = RenderedStereoSensor(scene)
     out = {}
+    before = None
+    if "rendered" in cfg.modes and cfg.lighting_randomization is not None:
+        # This trial's hall lighting (domain randomisation, as the env draws it at reset).
+        before = scene.lighting
+        scene.set_lighting(cfg.lighting_randomization.sample(
+            np.random.default_rng(streams[_LIGHTING_STREAM])))
     try:
         for method in METHODS:
             pan, target = point_head(method, rig, poses, landmarks, cfg)
@@ -148,6 +155,8 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
                     np.full(n, CATEGORIES.index(trial.category)), np.full(n, trial_index),
                     odometry, cov[..., [0, 2], :][..., [0, 2]])
     finally:
+        if before is not None:
+            scene.set_lighting(before)
         if own_scene:
             scene.close()
     return out
