@@ -225,7 +225,7 @@ class Palette:
     def fit(cls, images: Sequence[np.ndarray], masks_by_name: Sequence[Mapping[str, np.ndarray]],
             *, hue_quantile: float = 0.02, margin_deg: float = 4.0, bits: int = 6,
             background: Sequence[np.ndarray] | None = None,
-            max_background_ratio: float = 1.0) -> "Palette":
+            max_background_ratio: float = 1.0, prior: "Palette | None" = None) -> "Palette":
         """Fit HSV classes to labelled images (e.g. a few real-camera frames).
 
         Args:
@@ -240,7 +240,15 @@ class Palette:
                 class is cleared back to background where the labelled background pixels
                 in it outnumber that class's labelled pixels ``max_background_ratio`` to one
                 (:func:`_carve_background`): a colour table, as teams calibrate on site.
+                With ``background`` the core table is learnt too: a class's cells
+                within one quantisation step (in R, G and B) of a cell its labelled pixels
+                fell in (an HSV box spans every lighting it was fitted under; the core says
+                what the landmark looked like).
             max_background_ratio: see ``background``.
+            prior: optional palette (e.g. ``Palette.from_rgb`` of the nominal colours)
+                whose classes of the same names each fitted class is widened to contain:
+                the fit adds what the frames show (a hall's colour cast), the carving
+                removes what the distractors claim.
         """
         if len(images) != len(masks_by_name) or not images:
             raise ValueError("images and masks_by_name must be non-empty and of equal length")
@@ -268,9 +276,14 @@ class Palette:
             ang = np.radians(h)
             centre = math.degrees(math.atan2(np.sin(ang).mean(), np.cos(ang).mean())) % 360.0
             tol = float(np.quantile(_hue_distance(h, centre), 1.0 - hue_quantile)) + margin_deg
-            classes.append(ColourClass(name, centre, min(tol, 180.0),
-                                       float(np.quantile(s, hue_quantile)) * 0.9,
-                                       float(np.quantile(v, hue_quantile)) * 0.8))
+            c = ColourClass(name, centre, min(tol, 180.0),
+                            float(np.quantile(s, hue_quantile)) * 0.9,
+                            float(np.quantile(v, hue_quantile)) * 0.8)
+            if prior is not None and name in prior.names:
+                c = _widened(c, prior.classes[prior.names.index(name)])
+            classes.append(c)
+        if prior is not None and not isinstance(prior, Palette):
+            raise ValueError(f"prior must be a Palette, got {type(prior).__name__}")
         palette = cls.from_classes(classes, bits=bits)
         if background is None:
             return palette
@@ -328,17 +341,55 @@ class Palette:
         return idx
 
 
+def _dilate3(a):
+    """Binary dilation of a 3-D uint8 array by its 3x3x3 neighbourhood."""
+    out = a.copy()
+    for axis in range(3):
+        o = np.moveaxis(out, axis, 0)
+        g = o.copy()
+        g[1:] |= o[:-1]
+        g[:-1] |= o[1:]
+        out = np.moveaxis(g, 0, axis)
+    return out
+
+
+def _widened(a: ColourClass, b: ColourClass) -> ColourClass:
+    """The smallest :class:`ColourClass` (one hue interval) containing ``a`` and ``b``."""
+    lo_a, lo_b = a.hue_deg - a.hue_tol_deg, b.hue_deg - b.hue_tol_deg
+    # Both intervals as [lo, lo + width] on the circle, measured from a's start.
+    start_b = (lo_b - lo_a) % 360.0
+    end = max(2 * a.hue_tol_deg, start_b + 2 * b.hue_tol_deg)
+    start = 0.0
+    if start_b + 2 * b.hue_tol_deg > 360.0 or start_b > 180.0:  # b starts before a
+        start = start_b - 360.0
+        end = max(2 * a.hue_tol_deg, start + 2 * b.hue_tol_deg)
+    tol = min(180.0, (end - start) / 2)
+    return ColourClass(a.name, (lo_a + start + tol) % 360.0, tol,
+                       min(a.min_saturation, b.min_saturation), min(a.min_value, b.min_value))
+
+
 def _carve_background(palette, class_pixels, background_pixels, ratio):
-    """``palette`` with every class cell cleared where labelled background pixels outnumber
-    that class's labelled pixels ``ratio`` to one (counts over all calibration frames: the
-    per-cell majority vote of a colour table). Core cells follow their class cells."""
+    """``palette`` with every class cell cleared where the labelled background is more
+    likely than the class: ``n_bg(cell) / N_bg > ratio * n_k(cell) / N_k``, with ``N_k`` the
+    class's labelled pixels and ``N_bg`` the background pixels inside the class's cells (its
+    confusers: a goal of its hue, not the carpet), so that a large distractor does not
+    outvote a small landmark by its area alone. Core cells follow their class cells."""
     n = palette.lut.size
-    bg = np.bincount(palette._cells(background_pixels).ravel(), minlength=n)
+    bg = np.bincount(palette._cells(background_pixels).ravel(), minlength=n).astype(float)
     lut, core = palette.lut.copy(), palette.core.copy()
     for k, name in enumerate(palette.names):
+        mine = lut == k + 1
         own = np.bincount(palette._cells(class_pixels[name]).ravel(), minlength=n)
-        clear = (lut == k + 1) & (bg > ratio * own)
+        n_bg = bg[mine].sum()
+        if n_bg == 0:
+            continue
+        clear = mine & (bg / n_bg > ratio * own / max(own.sum(), 1))
         lut[clear] = 0
+        # Core: near what the landmark's own pixels looked like.
+        b = palette.bits
+        seen = (own > 0).reshape((1 << b,) * 3).astype(np.uint8)
+        near = _dilate3(seen).ravel().astype(bool)
+        core[mine] = near[mine]
         core[clear] = False
     lut.flags.writeable = False
     core.flags.writeable = False
@@ -490,7 +541,8 @@ class OcclusionPolicy:
     * Each chosen blob's *missing share* is estimated (:func:`missing_fraction`): the
       occluded part of the disc that the blob's major axis (an occluder cuts a chord but
       leaves the full width across it) and, with the landmark's shape, its disparity
-      predict.
+      predict (less ``rim_px``: a small blob loses its blended rim to the colour table,
+      which is not occlusion).
     * A landmark whose blob misses more than ``max_missing`` in either image is **not
       reported** (a less than half visible landmark is dropped).
     * Every other detection's ``cov`` grows by the centroid shift such a cut can cause
@@ -506,9 +558,10 @@ class OcclusionPolicy:
     max_missing: float = 0.5
     deadzone: float = 0.12
     sigma_per_bound: float = 0.5
+    rim_px: float = 0.7
 
     def __post_init__(self):
-        for name in ("max_missing", "deadzone", "sigma_per_bound"):
+        for name in ("max_missing", "deadzone", "sigma_per_bound", "rim_px"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"OcclusionPolicy.{name} must be a finite number >= 0, got {v!r}")
@@ -542,8 +595,9 @@ def occlusion_cov(missing: Sequence[float], radii_px: Sequence[float],
 
 def _occlusion(a, b, rig, shape, d, policy):
     """``(missing (2,), radii (2,))`` of the chosen left/right blobs."""
-    exp = shape.radius * d / rig.baseline if (shape is not None and rig is not None
-                                              and hasattr(rig, "baseline")) else None
+    exp = None
+    if shape is not None and rig is not None and hasattr(rig, "baseline"):
+        exp = max(0.0, shape.radius * d / rig.baseline - policy.rim_px)
     miss = (missing_fraction(a, exp), missing_fraction(b, exp))
     radii = tuple(max(2.0 * math.sqrt(max(_eig2(*x.moments)[1], 0.0)), exp or 0.0)
                   for x in (a, b))

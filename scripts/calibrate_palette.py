@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--world", default="robocup", help="plain or robocup")
     ap.add_argument("--camera", default=SceneConfig().camera.name, choices=sorted(PRESETS),
                     help="camera preset the frames are taken with")
-    ap.add_argument("--frames", type=int, default=40, help="stereo frames to label")
+    ap.add_argument("--frames", type=int, default=80, help="stereo frames to label")
     ap.add_argument("--seed", type=int, default=0, help="seed of views, lighting and noise")
     ap.add_argument("--fixed-lighting", action="store_true",
                     help="fit under the scene's lighting only (no randomisation)")

@@ -11,8 +11,10 @@ in which a person marks the landmarks. Here MuJoCo's segmentation is that person
    with what is behind) are their class; everything else, the goals, ball and team markers
    included, is background, except a two-pixel ring around each sphere (ambiguous).
 3. :func:`calibrate_palette` fits :meth:`localization.vision.Palette.fit` with those labels:
-   HSV classes from the landmark pixels, then each look-up-table cell where background
-   pixels outnumber the class's is cleared (``background=``).
+   HSV classes from the landmark pixels, widened to contain the nominal colours' classes
+   (``prior=scene.palette``), then each look-up-table cell where the background is more
+   likely than the class is cleared and the core table is learnt from the landmark pixels
+   (``background=``).
 
 A palette fitted over the environment's default lighting randomisation survives it without
 re-fitting; ``scripts/calibrate_palette.py`` writes one (``Palette.save``), and
@@ -51,19 +53,13 @@ class CalibrationView(tuple):
     lighting = property(lambda self: self[4])
 
 
-def _n_robots(scene) -> int:
-    return int(getattr(scene.config, "n_robots", 0) or 0) if _is_cluttered(scene) else 0
-
-
-def _is_cluttered(scene) -> bool:
-    return getattr(scene.config, "world", "plain") != "plain"
-
-
 def random_clutter(scene, rng: np.random.Generator, *, keep_clear=None, clearance: float = 0.25):
     """Random poses of the world's other robots ``(n, 3)`` and the ball ``(2,)`` on the field
     (``(None, None)`` in the plain world). ``keep_clear``: an ``(x, y)`` (the camera robot)
     that nothing is placed within ``clearance`` m of."""
-    if not _is_cluttered(scene):
+    n = int(getattr(scene, "n_robots", 0))
+    has_ball = getattr(scene, "ball_home", None) is not None
+    if n == 0 and not has_ball:
         return None, None
     cfg = scene.config
     hl, hw = cfg.field_length / 2, cfg.field_width / 2
@@ -74,9 +70,9 @@ def random_clutter(scene, rng: np.random.Generator, *, keep_clear=None, clearanc
             if keep_clear is None or math.hypot(*(xy - np.asarray(keep_clear)[:2])) >= clearance:
                 return xy
         return xy
-    robots = np.array([[*spot(), rng.uniform(-math.pi, math.pi)] for _ in range(_n_robots(scene))],
+    robots = np.array([[*spot(), rng.uniform(-math.pi, math.pi)] for _ in range(n)],
                       dtype=float).reshape(-1, 3)
-    return robots, spot()
+    return robots, (spot() if has_ball else None)
 
 
 def calibration_views(scene, n_frames: int, rng: np.random.Generator, *,
@@ -183,6 +179,10 @@ def calibrate_palette(scene, n_frames: int, rng: np.random.Generator, *,
         raise ValueError(f"no labelled pixels of {missing} in {len(views)} frames: use more "
                          "frames")
     fit_kw.setdefault("background", background)
+    fit_kw.setdefault("prior", scene.palette)  # the nominal colours' boxes, widened by the data
+    # A rim pixel blends landmark and background: refuse a cell only where the background
+    # is twice as likely (measured: ratio 1 notches far blobs into failing the shape gate).
+    fit_kw.setdefault("max_background_ratio", 2.0)
     return Palette.fit(images, masks, **fit_kw)
 
 

@@ -65,12 +65,15 @@ def _aimed_pose(scene, rng, lm_xy, max_range):
     return np.array([xy[0], xy[1], math.remainder(theta, 2 * math.pi)]), pan
 
 
-def _between(cam_xy, lm_xy, rng, lateral_m):
-    """A point on the way from ``cam_xy`` to ``lm_xy`` (30-75 % of it), ``lateral_m`` (drawn
-    within +-) off the line."""
+def _between(cam_xy, lm_xy, rng, lateral_m, min_gap=0.12):
+    """A point on the way from ``cam_xy`` to ``lm_xy``, ``lateral_m`` (drawn within +-) off
+    the line: 5-45 % of the way (robots are lower than the landmarks, so only a near one
+    hides part of a sphere) and at least ``min_gap`` m from the camera robot."""
     d = lm_xy - cam_xy
-    n = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-9)
-    return cam_xy + rng.uniform(0.3, 0.75) * d + rng.uniform(-lateral_m, lateral_m) * n
+    dist = max(float(np.linalg.norm(d)), 1e-9)
+    n = np.array([-d[1], d[0]]) / dist
+    along = max(rng.uniform(0.05, 0.45) * dist, min(min_gap, 0.8 * dist))
+    return cam_xy + along * d / dist + rng.uniform(-lateral_m, lateral_m) * n
 
 
 def make_clutter_views(scene, n: int = 500, seed: int = 0, *, lighting_randomization=None,
@@ -158,30 +161,27 @@ def geom_kinds(scene) -> np.ndarray:
 
 
 def geom_ids(scene, view: ClutterView):
-    """``(left, right)`` int64 geom id images of ``view`` (-1: none)."""
-    kw = _clutter_kw(view.robots, view.ball)
-    pose = np.asarray(view.pose)
-    if hasattr(scene, "segment_geoms"):
-        return scene.segment_geoms(pose, view.pan, **kw)
-    if kw:
-        raise ValueError("this scene cannot segment geoms with robots and a ball")
-    return scene._render_pair(pose, view.pan, segmentation=True)
+    """``(left, right)`` int64 geom id images of ``view`` (-1: none), actors placed."""
+    return scene._render_pair(np.asarray(view.pose), view.pan, True,
+                              scene._actors(view.robots, view.ball))
 
 
 def visible_fractions(scene, view: ClutterView, labels=None) -> np.ndarray:
-    """``(n_landmarks,)`` visible fraction of each landmark, the smaller of its two images'
-    (``scene.visible_fraction``; from ``labels`` and the silhouette where the scene has none)."""
+    """``(n_landmarks,)`` visible fraction of each landmark, the smallest over its two images
+    of the share not hidden by anything (``scene.visible_fraction``) and of the share of its
+    whole silhouette inside the image (segmented pixels over the sphere's image area: the
+    border cuts too). 0 where not in view."""
     kw = _clutter_kw(view.robots, view.ball)
     pose = np.asarray(view.pose)
-    if hasattr(scene, "visible_fraction"):
-        vf = scene.visible_fraction(pose, view.pan, **kw)
-        return np.array([min(vf[n]) for n in scene.landmarks], dtype=float)
-    labels = scene.segment_stereo(pose, view.pan) if labels is None else labels
+    labels = scene.segment_stereo(pose, view.pan, **kw) if labels is None else labels
     n = len(scene.landmarks)
     counts = [np.bincount(lab.ravel() + 1, minlength=n + 1)[1:] for lab in labels]
     area = _silhouettes(scene, pose, view.pan)[2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.minimum(np.nan_to_num(np.minimum(*counts) / area, nan=0.0), 1.0)
+        vis = np.minimum(np.nan_to_num(np.minimum(*counts) / area, nan=0.0), 1.0)
+    vf = scene.visible_fraction(pose, view.pan, **kw)
+    occl = np.array([min(vf[nm]) for nm in scene.landmarks], dtype=float)
+    return np.minimum(vis, np.nan_to_num(occl, nan=0.0))
 
 
 def _kind_at(ids, kinds, u, v):
@@ -209,14 +209,21 @@ class ClutterCard:
     truth: dict = field(repr=False)
     dets: dict = field(repr=False)
 
-    def recall(self, min_visible=0.8, max_range=2.0) -> float:
+    def _expected(self, min_visible, max_range, border):
         t = self.truth
         m = (t["visible"] >= min_visible) & (t["range"] < max_range)
-        return float(np.mean(t["found"][m])) if m.any() else math.nan
+        return m if border else m & ~t["at_border"]
 
-    def n_expected(self, min_visible=0.8, max_range=2.0) -> int:
-        t = self.truth
-        return int(np.sum((t["visible"] >= min_visible) & (t["range"] < max_range)))
+    def recall(self, min_visible=0.8, max_range=2.0, *, border=False) -> float:
+        """Share found of the landmarks at least ``min_visible`` visible (occluders and the
+        image border both hide) within ``max_range`` m; ``border=False`` leaves out those
+        whose silhouette touches the image border, which the detector drops by design
+        (``localization.vision``: a border blob's centroid is biased)."""
+        m = self._expected(min_visible, max_range, border)
+        return float(np.mean(self.truth["found"][m])) if m.any() else math.nan
+
+    def n_expected(self, min_visible=0.8, max_range=2.0, *, border=False) -> int:
+        return int(np.sum(self._expected(min_visible, max_range, border)))
 
     def precision(self) -> float:
         s = self.dets["status"]
@@ -263,7 +270,10 @@ class ClutterCard:
     def summary(self) -> dict:
         """Everything the card reports, JSON-ready (NaN -> None)."""
         return _clean({"meta": dict(self.meta), "recall_80pct_visible_2m": self.recall(),
-                "n_expected": self.n_expected(), "recall_all_visible_50pct": self.recall(0.5,
+                "n_expected": self.n_expected(),
+                "recall_80pct_visible_2m_with_border": self.recall(border=True),
+                "n_expected_with_border": self.n_expected(border=True),
+                "recall_all_visible_50pct": self.recall(0.5,
                                                                                        math.inf),
                 "precision": self.precision(), "coverage_95": self.coverage(),
                 "detections": int(self.dets["status"].size),
@@ -283,7 +293,9 @@ class ClutterCard:
             "", f"`{m['version']}`, seed {m['seed']}, {m['views']} views, lighting "
             f"{m['lighting']}.", "",
             f"- recall (≥ 80 % visible, < 2 m): {f(s['recall_80pct_visible_2m'])} of "
-            f"{s['n_expected']}", f"- precision: {f(s['precision'])} of {s['detections']}",
+            f"{s['n_expected']} away from the image border (with those at the border: "
+            f"{f(s['recall_80pct_visible_2m_with_border'])} of {s['n_expected_with_border']})",
+            f"- precision: {f(s['precision'])} of {s['detections']}",
             f"- 95 % gate coverage of correct detections: {f(s['coverage_95'])}",
             f"- wrong landmark: {s['wrong_assignments']}",
             f"- < 50 % visible reported: {s['occluded_reported']}, of them beyond 3σ: "
@@ -301,7 +313,7 @@ def evaluate_clutter(detect: Callable, scene, views, *, progress=None, seed=None
     names = list(scene.landmarks)
     index = {nm: i for i, nm in enumerate(names)}
     kinds = geom_kinds(scene)
-    T = {k: [] for k in ("view", "name", "range", "visible", "found")}
+    T = {k: [] for k in ("view", "name", "range", "visible", "found", "at_border")}
     D = {k: [] for k in ("view", "name", "status", "on", "visible", "z", "nees2")}
     before = getattr(scene, "lighting", None)
     it = progress(views) if progress is not None else views
@@ -322,6 +334,8 @@ def evaluate_clutter(detect: Callable, scene, views, *, progress=None, seed=None
                    for g in ids]
             seen = [np.bincount(x.ravel() + 1, minlength=len(names) + 1)[1:] > 0 for x in lab]
             vis = visible_fractions(scene, view, lab)
+            edge = [np.isin(np.arange(len(names)), np.concatenate(
+                [x[0], x[-1], x[:, 0], x[:, -1]])) for x in lab]
             rng_m, r_px, _ = _silhouettes(scene, pose, view.pan)
             tol = np.maximum(3.0, r_px)
 
@@ -358,13 +372,14 @@ def evaluate_clutter(detect: Callable, scene, views, *, progress=None, seed=None
                 if not (seen[0][j] or seen[1][j]):
                     continue
                 for k, v in (("view", vi), ("name", nm), ("range", rng_m[j]),
-                             ("visible", vis[j]), ("found", nm in found)):
+                             ("visible", vis[j]), ("found", nm in found),
+                             ("at_border", bool(edge[0][j] or edge[1][j]))):
                     T[k].append(v)
     finally:
         if before is not None and any(v.lighting is not None for v in views):
             scene.set_lighting(before)
     truth = {k: np.asarray(v, dtype=dt) for (k, v), dt in zip(
-        T.items(), (int, str, float, float, bool))}
+        T.items(), (int, str, float, float, bool, bool))}
     dets = {k: np.asarray(v, dtype=dt) for (k, v), dt in zip(
         D.items(), (int, str, str, str, float, float, float))}
     meta = {"version": VERSION, "world": getattr(scene.config, "world", "plain"),

@@ -7,6 +7,7 @@ plain arguments of :func:`localization.vision.detect_landmarks`.
 from __future__ import annotations
 
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -14,7 +15,15 @@ from localization.vision import LandmarkShape, PixelNoiseModel
 
 from ._assets import assets_dir
 
-__all__ = ["landmark_shapes", "default_pixel_noise_model", "pixel_noise_path",
+#: Shape-gate options of :func:`localization.vision.find_blobs` per world, where they differ
+#: from the defaults. In the robocup world the calibrated colour table refuses rim pixels
+#: that blend a landmark with a goal, wall or carpet of similar colour, and the camera's
+#: 4:2:2 chroma notches the rim in column pairs: a sphere's blob overlaps the ellipse of its
+#: moments by 0.65-0.85 instead of > 0.85. Distractors are refused by the colour table, the
+#: elongation gate and the physical gates (sphere size and height against the disparity).
+WORLD_GATES = MappingProxyType({"robocup": MappingProxyType({"min_ellipse_iou": 0.6})})
+
+__all__ = ["WORLD_GATES", "landmark_shapes", "default_pixel_noise_model", "pixel_noise_path",
            "collect_pixel_errors", "scene_detector", "scene_palette"]
 
 
@@ -107,8 +116,11 @@ def scene_detector(scene):
     except ValueError:  # no model shipped for this camera: no per-detection covariance
         model = None
 
+    gate = dict(WORLD_GATES.get(getattr(scene.config, "world", "plain"), {}))
+
     def detect(left, right):
-        return detect_landmarks(left, right, palette, rig=rig, shapes=shapes, noise_model=model)
+        return detect_landmarks(left, right, palette, rig=rig, shapes=shapes, noise_model=model,
+                                **gate)
 
     detect.__name__ = "builtin"
     detect.noise_model = model
