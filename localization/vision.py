@@ -550,13 +550,15 @@ class OcclusionPolicy:
       centroid lies at most ``r`` from the centre, so the visible part's centroid moves by at
       most ``m r / (1 - m)``; that bound times ``sigma_per_bound`` is added as a standard
       deviation to ``u`` and ``v`` of that image. Estimated shares up to ``deadzone`` (what
-      pixelisation and the sphere's elliptic image give a whole disc) add nothing.
+      pixelisation and the sphere's elliptic image give a whole disc) add nothing; above
+      it the whole share counts (a threshold, not an offset: a cut of 20 % moves the
+      centroid of a 12 px disc by 2 px).
 
     So a partially occluded landmark is never reported with a confident, wrong centroid.
     """
 
     max_missing: float = 0.5
-    deadzone: float = 0.12
+    deadzone: float = 0.08
     sigma_per_bound: float = 0.5
     rim_px: float = 0.7
 
@@ -587,7 +589,7 @@ def occlusion_cov(missing: Sequence[float], radii_px: Sequence[float],
     (see :class:`OcclusionPolicy`). Zero for whole discs."""
     var = []
     for m, r in zip(missing, radii_px):
-        m_eff = max(0.0, m - policy.deadzone)
+        m_eff = m if m > policy.deadzone else 0.0
         bound = m_eff * r / max(1.0 - m_eff, 1e-6)
         var.append((policy.sigma_per_bound * bound) ** 2)
     return np.diag([var[0], var[0], var[1], var[1]])

@@ -42,7 +42,8 @@ from localization.geometry import angle_residual, world_to_robot
 
 VERSION = "views-v1"
 RANGE_BINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
-WORLDS = ("plain",)  # "robocup" arrives with the world issue (15)
+WORLDS = ("plain", "robocup")  # robocup: views-v1 poses among its clutter at home poses;
+# the cluttered-world protocol (random robots, ball, lighting) is sim.clutter_eval
 KINDS = ("normal", "border", "occluded", "blank", "noise")
 MOTIONS = ("static", "moving", "fast_pan")
 PAPER_SIGMA_U2 = 0.9
@@ -543,11 +544,10 @@ def builtin_detector(scene) -> Callable:
 def make_scene(camera="robot_qvga", world="plain"):
     """The scene a card is computed in; ``world`` must be one of :data:`WORLDS`."""
     if world not in WORLDS:
-        raise ValueError(f"world={world!r} is not available yet; the worlds are {list(WORLDS)} "
-                         "(the 'robocup' world arrives with issue 15)")
+        raise ValueError(f"world={world!r} is not one of the worlds {list(WORLDS)}")
     from .config import SceneConfig
     from .scene import SoccerScene
-    return SoccerScene(SceneConfig(camera=camera))
+    return SoccerScene(SceneConfig(camera=camera, world=world))
 
 
 def evaluate(detect, *, camera="robot_qvga", world="plain", views=500, seed=0,
@@ -575,7 +575,7 @@ def evaluate(detect, *, camera="robot_qvga", world="plain", views=500, seed=0,
     if own:
         scene = make_scene(camera, world)
     elif world not in WORLDS:
-        raise ValueError(f"world={world!r} is not available yet; the worlds are {list(WORLDS)}")
+        raise ValueError(f"world={world!r} is not one of the worlds {list(WORLDS)}")
     try:
         if isinstance(detect, str) and detect == "builtin":
             detect = builtin_detector(scene)

@@ -183,8 +183,8 @@ def test_views_deterministic_and_versioned():
 
 
 def test_bad_input(scene, views):
-    with pytest.raises(ValueError, match="robocup"):
-        evaluate("builtin", world="robocup", views=5)
+    with pytest.raises(ValueError, match="worlds"):
+        evaluate("builtin", world="mars", views=5)
     with pytest.raises(ValueError, match="Mapping"):
         evaluate(lambda left, right: [1, 2], scene=scene, views=views[:2])
     with pytest.raises(ValueError, match="ul, vl, ur, vr"):
