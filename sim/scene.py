@@ -61,6 +61,7 @@ WORLD_FILES = {"plain": "scene.xml", "robocup": "robocup_scene.xml"}
 BALL = "ball"  # the ball's mocap body (robocup.xml)
 ROBOT_PREFIX = "bot_"  # the other robots' mocap bodies: bot_0, bot_1, ...
 _PENALTY_DEPTH, _PENALTY_HALF_WIDTH = 0.25, 0.4  # robocup penalty areas (m)
+_SURROUND_HALF_THICKNESS = 0.0005
 _HIDDEN_GROUP = 5  # a geom group MjvOption does not draw by default
 _TOPDOWN_SIZE = (240, 320)  # default (H, W) of render_topdown
 
@@ -90,6 +91,15 @@ def _frozen(values) -> np.ndarray:
     a = np.array(values, dtype=float)
     a.setflags(write=False)  # Landmark is frozen: so is its position
     return a
+
+
+def _as_finite(values, shape):
+    """``values`` as a float array of ``shape``, or None if it is not finite numbers of it."""
+    try:
+        a = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return a if a.shape == shape and np.all(np.isfinite(a)) else None
 
 
 def _yaw(quat) -> float:
@@ -142,12 +152,18 @@ def _layout_robocup(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
             g = spec.geom(f"penalty_{suffix}_side_{side}")
             g.pos[:2] = [sign * (x_in + x_out) / 2, side_sign * (half_w - lw)]
             g.size[:2] = [(x_in - x_out) / 2, lw]
+    # The surround as a thin box, not a plane: MuJoCo draws a plane as a grid of quads,
+    # which costs ~10 % of a render on the software renderer (its top face stays at z=0).
+    surround = spec.geom("surround")
+    surround.type = mujoco.mjtGeom.mjGEOM_BOX
+    surround.size[2], surround.pos[2] = _SURROUND_HALF_THICKNESS, -_SURROUND_HALF_THICKNESS
     # The walls stand on the surround's edge (see _layout_field), long enough to close it.
-    sx, sy = spec.geom("surround").size[:2]
+    sx, sy = surround.size[:2]
     for name, pos, half_len in (("neg_x", (-sx, 0), sy), ("pos_x", (sx, 0), sy),
                                 ("neg_y", (0, -sy), sx), ("pos_y", (0, sy), sx)):
         spec.body(f"wall_{name}").pos[:2] = pos
-        spec.geom(f"wall_{name}").size[1] = half_len + 0.04
+        for part in ("", "_skirting"):
+            spec.geom(f"wall_{name}{part}").size[1] = half_len + 0.04
     robots = sorted((b for b in spec.bodies if b.name.startswith(ROBOT_PREFIX)),
                     key=lambda b: int(b.name[len(ROBOT_PREFIX):]))
     for body in robots[cfg.robot_count:]:
@@ -279,7 +295,12 @@ class SoccerScene:
         self._geom_to_landmark = np.full(m.ngeom, -1, dtype=np.int64)
         for i, lm in enumerate(config.landmarks):
             self._geom_to_landmark[m.geom(f"{_LANDMARK_PREFIX}{lm.name}_sphere").id] = i
-        self._landmark_geoms = np.flatnonzero(self._geom_to_landmark >= 0)
+        # Each landmark's own geoms (sphere, pole): what visible_fraction draws alone.
+        self._landmark_parts = [
+            np.array([g for g in (f"{_LANDMARK_PREFIX}{lm.name}_sphere",
+                                  f"{_LANDMARK_PREFIX}{lm.name}_pole")
+                      if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) >= 0
+                      for g in [m.geom(g).id]]) for lm in config.landmarks]
         self._top_camera = fixed_camera(m, TOP_CAMERA)
         # The other robots and the ball: mocap ids and home poses from the MJCF.
         self.n_robots = config.robot_count
@@ -304,10 +325,12 @@ class SoccerScene:
 
     # --- pickling: drop GL resources and MjData, rebuild from the config ---------
     def __getstate__(self):
-        return {"config": self.config}
+        return {"config": self.config, "lighting": self.lighting}
 
     def __setstate__(self, state):
         self.__init__(state["config"])
+        if state.get("lighting", self.lighting) != self.lighting:
+            self.set_lighting(state["lighting"])
 
     # --- lifetime -------------------------------------------------------------
     def close(self) -> None:
@@ -345,11 +368,8 @@ class SoccerScene:
 
     # --- validation and state -------------------------------------------------
     def _check(self, pose, pan):
-        try:
-            p = np.asarray(pose, dtype=float)
-        except (TypeError, ValueError):
-            p = np.empty(0)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
+        p = _as_finite(pose, (3,))
+        if p is None:
             raise ValueError(f"pose must be 3 finite numbers [x, y, theta], got {pose!r}")
         try:
             phi = float(pan)
@@ -365,29 +385,16 @@ class SoccerScene:
     def _actors(self, robots, ball):
         """Validated ``(robots (n, 3), ball (2,) or None)``; None gives the home poses."""
         n = self.n_robots
-        if robots is None:
-            r = self.robot_home
-        else:
-            try:
-                r = np.asarray(robots, dtype=float)
-            except (TypeError, ValueError):
-                r = np.empty(0)
-            if r.shape != (n, 3) or not np.all(np.isfinite(r)):
-                raise ValueError(f"robots must be a finite ({n}, 3) array of poses [x, y, "
-                                 f"theta] (this scene has {n} other robots), got "
-                                 f"{np.shape(robots) if r.size else robots!r}")
-        if ball is None:
-            b = self.ball_home
-        elif self._ball_mocap is None:
+        r = self.robot_home if robots is None else _as_finite(robots, (n, 3))
+        if r is None:
+            raise ValueError(f"robots must be a finite ({n}, 3) array of poses [x, y, theta] "
+                             f"(this scene has {n} other robots), got {robots!r}")
+        if ball is not None and self._ball_mocap is None:
             raise ValueError(f"ball: the {self.config.world!r} world has no ball "
                              "(use SceneConfig(world='robocup'))")
-        else:
-            try:
-                b = np.asarray(ball, dtype=float)
-            except (TypeError, ValueError):
-                b = np.empty(0)
-            if b.shape != (2,) or not np.all(np.isfinite(b)):
-                raise ValueError(f"ball must be 2 finite numbers [x, y], got {ball!r}")
+        b = self.ball_home if ball is None else _as_finite(ball, (2,))
+        if b is None and ball is not None:
+            raise ValueError(f"ball must be 2 finite numbers [x, y], got {ball!r}")
         return r, b
 
     def _place_actors(self, actors, datas=None) -> None:
@@ -563,8 +570,14 @@ class SoccerScene:
             ``(labels_left, labels_right)``: ``int64 (H, W)``, the index of the landmark
             (order of ``config.landmarks``) whose sphere covers the pixel, else -1.
         """
-        ids = self._render_pair(pose, pan, True, self._actors(robots, ball))
-        return self._labels(ids)
+        return self._labels(self.geom_ids(pose, pan, robots=robots, ball=ball))
+
+    def geom_ids(self, pose, pan=0.0, *, robots=None, ball=None):
+        """MuJoCo's segmentation: ``(left, right)`` ``int64 (H, W)``, the id of the geom
+        seen at each pixel (-1: none; ``model.geom(i).name`` names it, e.g. ``ball``,
+        ``bot_0_marker``, ``goal_neg_x_back``, ``wall_pos_x_poster_yellow``), with the
+        actors as in :meth:`render_stereo`: the labels for distractors."""
+        return self._render_pair(pose, pan, True, self._actors(robots, ball))
 
     def _labels(self, ids):
         return tuple(np.where(g >= 0, self._geom_to_landmark[np.maximum(g, 0)], -1) for g in ids)
@@ -579,7 +592,9 @@ class SoccerScene:
 
         For each camera, the landmark's pixels in the segmentation (:meth:`segment_stereo`)
         over the pixels its sphere covers when nothing else is drawn (a segmentation render
-        with every other geom, other landmarks included, moved to a hidden geom group).
+        with every other geom, other landmarks included, moved to a hidden geom group; its
+        own pole, which hides a sliver of the sphere from below, stays: a free landmark
+        is 1).
         The image border is not occlusion: a sphere half outside the image but otherwise
         free is 1.
 
@@ -588,26 +603,27 @@ class SoccerScene:
             sphere covers no pixel of that image.
         """
         pose, pan = self._check(pose, pan)
-        seen = self._labels(self._render_pair(pose, pan, True, self._actors(robots, ball)))
+        seen = self.segment_stereo(pose, pan, robots=robots, ball=ball)
         out = {}
         for i, name in enumerate(self.landmarks):
-            alone = self._alone_pixels(pose, pan, self._landmark_geoms[i])
+            alone = self._alone_pixels(pose, pan, self._landmark_parts[i])
             fr = [float(np.count_nonzero(lab == i)) / a if a else math.nan
                   for lab, a in zip(seen, alone)]
             out[name] = (fr[0], fr[1])
         return out
 
-    def _alone_pixels(self, pose, pan, geom):
-        """``(left, right)`` pixel counts of geom ``geom`` rendered with no other geom."""
+    def _alone_pixels(self, pose, pan, parts):
+        """``(left, right)`` pixel counts of ``parts[0]`` (a sphere) rendered with no other
+        geom but ``parts``."""
         g = self.model.geom_group
         saved = g.copy()
         g[:] = _HIDDEN_GROUP
-        g[geom] = saved[geom]
+        g[parts] = saved[parts]
         try:
             ids = self._stereo_renderer().render_geom_ids(self._data)  # state set by caller
         finally:
             g[:] = saved
-        return tuple(int(np.count_nonzero(side == geom)) for side in ids)
+        return tuple(int(np.count_nonzero(side == parts[0])) for side in ids)
 
     def true_pixels(self, pose, pan=0.0):
         """Exact projections of the landmarks' feature points.
