@@ -3,7 +3,8 @@
 two-landmark localization, in synthetic (exact projections + Gaussian pixel noise) and
 rendered (MuJoCo images through a camera model -> OpenCV vision) modes, plus EKF tracking
 (<mode>/ekf: odometry + stereo pixels + heading, initialised from the global fix), and with
---camera a study of each camera's pixel error. Writes DIR/summary.json, the figures and
+--camera a study of each camera's pixel error; --world robocup renders the cluttered world
+(moving robots, per-trial lighting) and adds the plain-vs-robocup vision table. Writes DIR/summary.json, the figures and
 DIR/report.md.
 """
 from __future__ import annotations
@@ -48,8 +49,10 @@ def main(argv=None):
                          f"rendered[NAME]/...); presets: {', '.join(PRESETS)}; default: the "
                          f"scene's ({SceneConfig().camera.name})")
     ap.add_argument("--world", default="plain",
-                    help="world the rendered modes render (plain or robocup); robocup also "
-                         "randomises the hall lighting per trial (unless --fixed-lighting) and "
+                    help="world the rendered modes render (plain or robocup); in robocup the "
+                         "other robots and the ball move through each trial (seeded random "
+                         "walk), the hall lighting is drawn per trial (unless --fixed-lighting) "
+                         "and the run "
                          "adds the world study (plain vs robocup vision, --world-views views each)")
     ap.add_argument("--world-views", type=int, default=None,
                     help="views per world of the world study (default: 500 with --world "

@@ -306,10 +306,11 @@ class RenderedStereoSensor:
         return SensorReading(self._detect(left, right), left, right)
 
     def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None, *,
-                return_cov: bool = False):
+                return_cov: bool = False, robots=None, ball=None):
         """Batched observation (a render per step): ``(true (n, L, 4), measured (n, L, 4))``,
         measured NaN where not detected; ``motions (n, 4)`` or None. ``return_cov``: also
-        each detection's ``Detection.cov`` ``(n, L, 4, 4)`` (NaN where none)."""
+        each detection's ``Detection.cov`` ``(n, L, 4, 4)`` (NaN where none). ``robots (n, k,
+        3)``, ``ball (n, 2)``: the world's actors at each step (None: at home)."""
         poses, pans = _poses_pans(poses, pans)
         scene = self.scene.get()
         names = scene.landmark_names
@@ -319,7 +320,9 @@ class RenderedStereoSensor:
         cov = np.full((n, len(names), 4, 4), np.nan)
         for k in range(n):
             dets = self.measure(poses[k], float(pans[k]), rng,
-                                None if motions is None else motions[k]).detections
+                                None if motions is None else motions[k],
+                                robots=None if robots is None else robots[k],
+                                ball=None if ball is None else ball[k]).detections
             tp = scene.true_pixels(poses[k], float(pans[k]))
             for i, name in enumerate(names):
                 true[k, i] = tp[name]

@@ -180,3 +180,16 @@ def test_occluded_views_are_scored_against_the_segmentation(robocup):
     assert card.occluded_confident_wrong() == 0 and card.wrong_assignments() == 0
     assert card.summary()["criteria"]["no_distractor_reported"]
     assert default_pixel_noise_model("robot_qvga") is not None
+
+
+def test_trial_actors_move_seeded_and_only_in_the_robocup_world():
+    from sim.experiment.observation import actor_tracks
+
+    cfg = SceneConfig(world="robocup")
+    r1, b1 = actor_tracks(cfg, 6, 0.1, np.random.default_rng(4))
+    r2, b2 = actor_tracks(cfg, 6, 0.1, np.random.default_rng(4))
+    assert r1.shape == (6, cfg.robot_count, 3) and b1.shape == (6, 2)
+    assert np.array_equal(r1, r2) and np.array_equal(b1, b2)
+    step = np.linalg.norm(np.diff(r1[:, :, :2], axis=0), axis=-1)
+    assert np.all(step > 0) and np.all(step <= 0.25 * 0.1 + 1e-9)  # moving, at most top speed
+    assert actor_tracks(SceneConfig(), 6, 0.1, np.random.default_rng(4)) == (None, None)

@@ -41,6 +41,28 @@ _STREAM = {("synthetic", "single"): 0, ("synthetic", "two"): 1,
            ("rendered", "single"): 2, ("rendered", "two"): 3}
 _ODOMETRY_STREAM = 4
 _LIGHTING_STREAM = 5  # spawned after the others: their streams stay as they were
+_ACTOR_STREAM = 6
+
+
+def actor_tracks(scene_cfg, n_steps: int, dt: float, rng: np.random.Generator):
+    """``(robots (n, k, 3), ball (n, 2))`` of the world's other robots and ball over a
+    trial's ``n_steps`` steps (:class:`sim.actors.RandomWalkActors`, as the env moves them),
+    or ``(None, None)`` in a world without actors."""
+    from ..actors import RandomWalkActors
+
+    n_robots = scene_cfg.robot_count
+    has_ball = scene_cfg.world != "plain"
+    if n_robots == 0 and not has_ball:
+        return None, None
+    actors = RandomWalkActors(scene_cfg.field_length, scene_cfg.field_width, n_robots, has_ball)
+    state = actors.reset(rng)
+    robots, ball = [], []
+    for _ in range(n_steps):
+        robots.append(state.robots)
+        ball.append(state.ball)
+        state = actors.step(state, dt, rng)
+    return np.array(robots).reshape(n_steps, n_robots, 3), \
+        (np.array(ball) if has_ball else None)
 
 
 @dataclass
@@ -119,7 +141,7 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
     """
     rig = cfg.scene.make_rig()
     landmarks = cfg.scene.landmark_positions()
-    streams = seed_seq.spawn(len(_STREAM) + 2)
+    streams = seed_seq.spawn(len(_STREAM) + 3)
     poses = np.asarray(trial.poses, dtype=float)
     n = len(poses)
     odometry = measured_odometry(poses, OdometrySensor(cfg.odometry_sigma_v,
@@ -135,6 +157,11 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
     if "rendered" in cfg.modes:
         sensors["rendered"] = RenderedStereoSensor(scene)
     out = {}
+    clutter = {}
+    if "rendered" in cfg.modes:  # the robocup world's robots and ball move through the trial
+        robots, ball = actor_tracks(cfg.scene, n, cfg.odometry_dt,
+                                    np.random.default_rng(streams[_ACTOR_STREAM]))
+        clutter = {k: v for k, v in (("robots", robots), ("ball", ball)) if v is not None}
     before = None
     if "rendered" in cfg.modes and cfg.lighting_randomization is not None:
         # This trial's hall lighting (domain randomisation, as the env draws it at reset).
@@ -148,8 +175,9 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
             for mode in cfg.modes:
                 rng = np.random.default_rng(streams[_STREAM[mode, method]])
                 heading = heading_sensor.measure(poses[:, 2], rng)
-                true, meas, cov = sensors[mode].observe(poses, pan, rng, motion,
-                                                        return_cov=True)
+                true, meas, cov = sensors[mode].observe(
+                    poses, pan, rng, motion, return_cov=True,
+                    **(clutter if mode == "rendered" else {}))
                 out[mode, method] = Observations(
                     poses, pan, heading, meas, true, target,
                     np.full(n, CATEGORIES.index(trial.category)), np.full(n, trial_index),
