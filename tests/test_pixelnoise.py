@@ -165,7 +165,10 @@ def test_predicted_noise_matches_monte_carlo_over_camera_noise(scene):
             pred.append(np.mean([np.diag(model.predict(d, systematic=False))[[0, 2]]
                                  for d in ds], axis=0))
             assert isinstance(ds[0], Detection)
-            assert np.array_equal(ds[0].cov, model.predict(ds[0]))
+            # cov = the model's prediction + the occlusion policy's diagonal term (>= 0,
+            # zero for a whole disc; localization.vision.OcclusionPolicy).
+            extra = ds[0].cov - model.predict(ds[0])
+            assert np.array_equal(extra, np.diag(np.diag(extra))) and np.all(np.diag(extra) >= 0)
             views += 1
     # u_l and u_r pooled (independent noise): ~240 degrees of freedom, ~9 % sampling error.
     ratio = np.mean(mc) / np.mean(pred)
