@@ -574,10 +574,14 @@ class OcclusionPolicy:
 
 def missing_fraction(blob: Blob, expected_radius_px: float | None = None) -> float:
     """Estimated share of a landmark's disc that is hidden, from one blob: ``1 - area /
-    (pi r^2)`` with ``r`` the larger of the blob's semi-major axis ``2 sqrt(lambda_max)``
-    and ``expected_radius_px`` (e.g. ``R d / b`` from the disparity), clipped to [0, 1]."""
-    lam = _eig2(*blob.moments)[1]
-    r = max(2.0 * math.sqrt(max(lam, 0.0)), expected_radius_px or 0.0)
+    (pi r^2)`` with ``r`` = ``expected_radius_px`` (e.g. ``R d / b`` from the disparity) when
+    given, else the blob's semi-major axis ``2 sqrt(lambda_max)``; clipped to [0, 1]."""
+    if expected_radius_px:
+        # Known from the disparity: the blob's own axes are no yardstick when motion blur
+        # stretches it (a blurred whole disc would read as a cut one).
+        r = expected_radius_px
+    else:
+        r = 2.0 * math.sqrt(max(_eig2(*blob.moments)[1], 0.0))
     if r <= 0:
         return 0.0
     return float(min(1.0, max(0.0, 1.0 - blob.area / (math.pi * r * r))))

@@ -551,3 +551,28 @@ def test_occlusion_policy_drops_less_than_half_visible_and_inflates_cov_otherwis
     assert lax["red"].cov[1, 1] > part.cov[1, 1]
     with pytest.raises(ValueError, match="OcclusionPolicy"):
         detect_landmarks(left, right, palette, occlusion=0.5)
+
+
+def test_motion_blur_is_not_mistaken_for_occlusion():
+    """A whole landmark smeared by a fast turn (yaw + pan ~4.4 rad/s) is longer than it is
+    wide; the occlusion policy must judge the missing share against the disc its disparity
+    predicts, not against the blob's stretched major axis, so its cov is the noise model's
+    (a x20-170 inflation here before), and its error lies well within it."""
+    from localization.vision import OcclusionPolicy
+    from sim.scene import SoccerScene
+    from sim.vision_presets import default_pixel_noise_model, landmark_shapes, scene_palette
+
+    pose, pan = [-0.141, 0.296, -2.159], -0.851
+    with SoccerScene() as scene:  # the default camera: its exposure blurs the motion
+        left, right = scene.render_stereo(pose, pan, motion=(-0.069, 0.0, -1.921, -2.509),
+                                          rng=np.random.default_rng(0))
+        truth = scene.true_pixels(pose, pan)["red"]
+    kw = dict(rig=scene.rig, shapes=landmark_shapes(scene.config),
+              noise_model=default_pixel_noise_model(scene.config.camera))
+    pal = scene_palette(scene)
+    det = detect_landmarks(left, right, pal, **kw)["red"]
+    plain = detect_landmarks(left, right, pal, **kw,
+                             occlusion=OcclusionPolicy(max_missing=0.999, deadzone=0.999))["red"]
+    np.testing.assert_allclose(det.cov, plain.cov)
+    err = np.array(det[:4]) - truth
+    assert np.all(np.abs(err) <= 3 * np.sqrt(np.diag(det.cov)))
