@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -129,20 +130,35 @@ def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float 
     return Estimates(method, mean, cov, valid, err, cov[:, :ax, :ax], r.max(axis=1), used, obs)
 
 
+class _Pixels(NamedTuple):
+    """A detection as the tracker reads it: ``(u_l, u_r)`` and their ``(2, 2)`` covariance
+    (None: not reported)."""
+
+    ul: float
+    ur: float
+    cov: np.ndarray | None = None
+
+
 def _pipeline(rig, table, *, sigma_u2, sigma_theta2, sigma_v, sigma_omega, propagation,
-              update) -> LocalizationPipeline:
+              update, pixel_noise="constant", pixel_corr=0.0) -> LocalizationPipeline:
     return LocalizationPipeline(
         rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, propagation=propagation,
         tracker=EKFTracker(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
                            sigma_v=sigma_v, sigma_omega=sigma_omega, update=update,
-                           propagation=propagation))
+                           propagation=propagation, pixel_noise=pixel_noise,
+                           pixel_corr=pixel_corr))
 
 
 def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_theta2: float,
           sigma_v: float, sigma_omega: float, dt: float,
-          propagation: str = "gauss_hermite", update: str = "gauss_hermite") -> Estimates:
+          propagation: str = "gauss_hermite", update: str = "gauss_hermite",
+          pixel_noise: str = "constant", pixel_corr: float = 0.0) -> Estimates:
     """Run the localization pipeline with an EKF through every trial of ``obs`` (method
     ``ekf``; a fresh track per trial).
+
+    ``pixel_noise``: ``"constant"`` (``sigma_u2 I``) or ``"detection"`` (each detection's
+    ``obs.pixel_cov``, ``sigma_u2 I`` where it has none), times the correlation factor of
+    ``pixel_corr`` (:class:`localization.ekf.EKFTracker`).
 
     Each step: :meth:`LocalizationPipeline.step` with the seen landmarks' ``(u_l, u_r)``,
     ``obs.heading``, ``obs.pan`` and ``obs.odometry`` (initialisation from the global fix,
@@ -154,7 +170,7 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
     table = dict(zip(names, np.asarray(landmarks, dtype=float)))
     pipeline = _pipeline(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
                          sigma_v=sigma_v, sigma_omega=sigma_omega, propagation=propagation,
-                         update=update)
+                         update=update, pixel_noise=pixel_noise, pixel_corr=pixel_corr)
     n = len(obs.poses)
     mean = np.full((n, 3), np.nan)
     cov = np.full((n, 3, 3), np.nan)
@@ -163,8 +179,10 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
     for k in range(n):
         if k == 0 or obs.trial[k] != obs.trial[k - 1]:
             pipeline.reset()
-        px = obs.pixels[k]
-        dets = {names[i]: (px[i, 0], px[i, 2]) for i in np.flatnonzero(seen[k])}
+        px, pc = obs.pixels[k], obs.pixel_cov[k]
+        dets = {names[i]: _Pixels(px[i, 0], px[i, 2],
+                                  pc[i] if np.all(np.isfinite(pc[i])) else None)
+                for i in np.flatnonzero(seen[k])}
         u = obs.odometry[k]
         pipeline.step(dets, float(obs.heading[k]), float(obs.pan[k]),
                       u if np.all(np.isfinite(u)) else None, dt)

@@ -35,6 +35,10 @@ def _pos_rmse(stats):
     return math.hypot(*stats["rmse"][:2]) if stats["estimates"] else None
 
 
+def _sigma_label(sigma_u2) -> str:
+    return "per detection" if sigma_u2 is None else f"{sigma_u2:.4g} px²"
+
+
 def ekf_section(summary: dict) -> list[str]:
     """Markdown lines: per mode and category, the EKF tracks (nearest-landmark pointing and,
     where run, ``best_pan`` pointing) against the single fixes."""
@@ -327,7 +331,7 @@ def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
             f = f"fig_ekf_{mode}.png"
             fig_ekf(ests[ekf], ests[single], out / f,
                     f"EKF track vs single-landmark fixes ({mode}, σ_u² = "
-                    f"{summary['runs'][str(ekf)]['sigma_u2']:.4g} px²)")
+                    f"{_sigma_label(summary['runs'][str(ekf)]['sigma_u2'])})")
             figs[f"EKF tracking vs single-landmark fixes, {mode}"] = f
     fig_error_vs_range(summary, out / "fig_error_vs_range.png")
     figs["Error and predicted uncertainty against range"] = "fig_error_vs_range.png"

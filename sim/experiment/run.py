@@ -9,8 +9,8 @@ from .config import ExperimentConfig
 from .estimation import Estimates, estimate, track, track_active
 from .keys import METHODS, RunKey
 from .observation import Observations, observe_all
-from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_stats,
-                         pixel_errors, propagation_coverage, summarise)
+from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_correlation,
+                         pixel_error_stats, pixel_errors, propagation_coverage, summarise)
 
 
 def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = True,
@@ -36,17 +36,22 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     runs: dict[str, dict] = {}
     ests: dict[RunKey, Estimates] = {}
 
-    def add(key: RunKey, sigma_u2: float | None, o=None):
+    def add(key: RunKey, sigma_u2: float | None, o=None, pixel_corr: float = 0.0):
         o = obs[key.observed_mode, key.observed_method] if o is None else o
+        extra = {}
         if key.method == "ekf":
-            e = track(o, rig, lm, names, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2,
-                      sigma_v=cfg.odometry_sigma_v, sigma_omega=cfg.odometry_sigma_omega,
-                      dt=cfg.odometry_dt)
+            # sigma_u2 None: each detection's own covariance (cfg.sigma_u2 where it has none).
+            e = track(o, rig, lm, names, sigma_u2=cfg.sigma_u2 if sigma_u2 is None else sigma_u2,
+                      sigma_theta2=cfg.sigma_theta2, sigma_v=cfg.odometry_sigma_v,
+                      sigma_omega=cfg.odometry_sigma_omega, dt=cfg.odometry_dt,
+                      pixel_noise="constant" if sigma_u2 is not None else "detection",
+                      pixel_corr=pixel_corr)
+            extra = {"pixel_corr": float(pixel_corr)}
         else:
             e = estimate(o, key.method, rig, lm, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2)
         ests[key] = e
         runs[str(key)] = {**summarise(e, cfg.range_edges),
-                          "sigma_u2": None if sigma_u2 is None else float(sigma_u2)}
+                          "sigma_u2": None if sigma_u2 is None else float(sigma_u2), **extra}
 
     summary = {"config": {**cfg.to_json(), "n_trials": len(cfg.trials()),
                           "n_steps_total": int(len(obs[cfg.modes[0], "single"].poses)),
@@ -66,7 +71,12 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
         if s2 is not None:
             summary["calibrated_sigma_u2"] = s2
             if cfg.tracking and s2 > 0:
-                add(RunKey("rendered_calibrated", "ekf"), s2)
+                # The calibrated and modelled tracks also account for the time correlation
+                # of the rendered pixel errors (measured on the same detections as s2).
+                rho = pixel_error_correlation(obs["rendered", "single"]) or 0.0
+                add(RunKey("rendered_calibrated", "ekf"), s2, pixel_corr=rho)
+                if str(RunKey("rendered_modelled", "single")) in runs:
+                    add(RunKey("rendered_modelled", "ekf"), None, pixel_corr=rho)
         for cam in cfg.extra_cameras:
             sub = replace(cfg, modes=("rendered",), scene=replace(cfg.scene, camera=cam),
                           extra_cameras=())

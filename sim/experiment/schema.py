@@ -74,9 +74,11 @@ class _RunRequired(TypedDict):
 
 
 class Run(_RunRequired, total=False):
-    """One run (``<mode>/<method>``); rendered runs carry their pixel error."""
+    """One run (``<mode>/<method>``); rendered runs carry their pixel error, EKF runs the
+    lag-1 pixel-error correlation their pixel noise is inflated for."""
 
     pixel_error: PixelError
+    pixel_corr: float
 
 
 class _CoverageRequired(TypedDict):

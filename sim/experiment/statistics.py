@@ -169,6 +169,34 @@ def calibrated_sigma_u2(pixel_stats: dict) -> float:
     return float(max(pixel_stats["sigma_u2"], d2 / 2))
 
 
+def pixel_error_correlation(obs: Observations) -> float | None:
+    """Lag-1 autocorrelation of a landmark's ``(u_l, u_r)`` error between consecutive steps.
+
+    The error of each detection against the exact projection, whitened by its own
+    ``obs.pixel_cov`` where it has one (else taken as it is), paired with the same
+    landmark's error one step earlier in the same trial; ``rho = sum(e_k . e_{k-1}) /
+    sqrt(sum |e_k|^2 sum |e_{k-1}|^2)`` over all pairs, clipped to ``[0, 0.95]``. None
+    without pairs. Rendered errors come from nearly the same view in consecutive steps and
+    are strongly correlated (~0.65 with the default camera); the EKF inflates its pixel
+    noise by ``(1 + rho) / (1 - rho)`` for it (:func:`localization.ekf.correlation_factor`).
+    """
+    err = obs.pixels[..., [0, 2]] - obs.true_pixels[..., [0, 2]]             # (n, L, 2)
+    cov = obs.pixel_cov
+    has = np.isfinite(cov).all(axis=(-1, -2)) & np.isfinite(err).all(axis=-1)
+    if has.any():
+        white = np.linalg.solve(np.linalg.cholesky(cov[has]), err[has][..., None])[..., 0]
+        err = err.copy()
+        err[has] = white
+    same = (obs.trial[1:] == obs.trial[:-1])[:, None]
+    a, b = err[1:], err[:-1]
+    ok = np.isfinite(a).all(axis=-1) & np.isfinite(b).all(axis=-1) & same
+    if not ok.any():
+        return None
+    a, b = a[ok], b[ok]
+    rho = float(np.sum(a * b) / math.sqrt(np.sum(a * a) * np.sum(b * b)))
+    return min(max(rho, 0.0), 0.95)
+
+
 PROPAGATIONS = ("first_order", "unscented", "monte_carlo")
 
 
