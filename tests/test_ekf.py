@@ -11,7 +11,8 @@ from localization import (Fix, PoseEstimate, StereoRig, average_nees_band, best_
                           chi2_gate, nees, pose_residual, single_landmark_pose,
                           two_landmark_pose)
 from localization.active import best_pan, nearest_landmark_pan, visible_landmarks
-from localization.ekf import (UPDATES, EKFTracker, covariance_update,
+from localization.ekf import (UPDATES, EKFTracker, correlation_factor, covariance_update,
+                              detection_R,
                               gauss_hermite_stereo_update, heading_h, iterated_stereo_update,
                               motion_model, odometry_from_poses, odometry_Q, predict, stereo_h,
                               stereo_h_batch, unscented_stereo_update, update)
@@ -518,7 +519,8 @@ def test_global_fix_is_the_most_precise_estimate_and_initialises_the_track():
     np.testing.assert_allclose(pair.mean, truth, atol=1e-9)  # exact pixels: exact pose
     report = tr.step((0.0, 0.0), DT, dets, pan=pan)
     assert report.initialized and tr.initialized
-    np.testing.assert_allclose(tr.P, pair.cov)
+    assert tr.init_inflation == 3.0  # the default: one fix's tails are heavier than its cov
+    np.testing.assert_allclose(tr.P, 3.0 * pair.cov)
     assert tr.global_fix({}, 0.0).method == "none"
     assert not tr.global_fix({"blue": (100.0, 100.0)}, 0.0).valid  # zero disparity: invalid
     assert np.isnan(tr.global_fix({}, 0.0).mean).all()
@@ -536,3 +538,59 @@ def test_best_fix_prefers_pairs_on_ties_and_skips_invalid_candidates():
     assert best_fix([broken, Fix.none(), single]) is single
     with pytest.raises(ValueError, match="detections"):
         EKFTracker(RIG, LANDMARKS).global_fix({"green": (100.0, 90.0)}, 0.0)
+
+
+def test_correlation_factor_is_the_variance_of_the_mean_of_an_ar1_sequence():
+    # Monte Carlo truth: the mean of n AR(1) errors (lag-1 correlation rho, unit variance)
+    # has variance factor / n for n >> 1 / (1 - rho).
+    rng = np.random.default_rng(0)
+    rho, n, m = 0.65, 400, 4000
+    e = np.empty((m, n))
+    e[:, 0] = rng.standard_normal(m)
+    w = rng.standard_normal((m, n)) * math.sqrt(1 - rho ** 2)
+    for k in range(1, n):
+        e[:, k] = rho * e[:, k - 1] + w[:, k]
+    ratio = e.mean(axis=1).var() * n
+    # finite n lowers the exact value by ~2 rho / ((1 - rho)^2 n); 4000 draws: ~2.5 % s.e.
+    assert ratio == pytest.approx(correlation_factor(rho), rel=0.1)
+    assert correlation_factor(0.0) == 1.0
+    for bad in (-0.1, 1.0, math.nan):
+        with pytest.raises(ValueError, match="rho"):
+            correlation_factor(bad)
+
+
+class _Det:
+    def __init__(self, ul, ur, cov=None):
+        self.ul, self.ur, self.cov = ul, ur, cov
+
+
+def test_tracker_uses_each_detections_covariance_when_told_to():
+    truth = np.array([0.2, -0.1, 0.1])
+    z = RIG.project_world(truth, LM[2], 0.0)[[0, 2]] + [0.3, -0.2]
+    cov4 = np.diag([0.2, 9.0, 0.5, 9.0])
+    cov4[0, 2] = cov4[2, 0] = 0.1
+    block = np.array([[0.2, 0.1], [0.1, 0.5]])
+    np.testing.assert_array_equal(detection_R(_Det(*z, cov4), 0.9), block)
+    np.testing.assert_array_equal(detection_R(_Det(*z), 0.9), 0.9 * np.eye(2))
+    with pytest.raises(ValueError, match="cov"):
+        detection_R(_Det(*z, np.eye(3)), 0.9)
+    P0 = np.diag([0.03, 0.03, 0.05]) ** 2
+    x0 = truth + [0.01, -0.02, 0.02]
+
+    def posterior(R):
+        return gauss_hermite_stereo_update(x0, P0, z, RIG, LM[2], 0.0, R,
+                                           gate=chi2_gate(2, 0.999))[:2]
+
+    rho = 0.5
+    for noise, det, R in (("detection", _Det(*z, cov4), block),
+                          ("detection", _Det(*z), SIGMA_U2 * np.eye(2)),  # no cov: sigma_u2
+                          ("constant", _Det(*z, cov4), SIGMA_U2 * np.eye(2))):
+        tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, pixel_noise=noise, pixel_corr=rho)
+        tr.initialize(mean=x0, cov=P0)
+        tr.step((0.0, 0.0), 0.0, {"blue": det})
+        x_ref, P_ref = posterior(correlation_factor(rho) * R)
+        # the zero-length predict adds floor * 0 = nothing; the heading is not given
+        np.testing.assert_allclose(tr.x, x_ref, atol=1e-12)
+        np.testing.assert_allclose(tr.P, P_ref, atol=1e-15)
+    with pytest.raises(ValueError, match="pixel_noise"):
+        EKFTracker(RIG, LANDMARKS, pixel_noise="vision")

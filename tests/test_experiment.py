@@ -343,3 +343,35 @@ def test_run_keys_round_trip_and_reject_strings_they_do_not_name():
     for bad in ("synthetic", "synthetic/", "rendered/three", "x/single", "synthetic/single/x"):
         with pytest.raises(ValueError, match="run name"):
             K(bad)
+
+
+def test_pixel_error_correlation_recovers_the_lag1_correlation_of_ar1_errors():
+    from sim.experiment.observation import Observations
+    from sim.experiment.statistics import pixel_error_correlation
+
+    rng = np.random.default_rng(3)
+    rho, n_trials, n, L = 0.6, 40, 50, 2
+    N = n_trials * n
+    err = np.empty((N, L, 4))
+    for t in range(n_trials):  # an independent AR(1) error sequence per trial and landmark
+        rows = slice(t * n, (t + 1) * n)
+        e = np.empty((n, L, 4))
+        e[0] = rng.standard_normal((L, 4))
+        for k in range(1, n):
+            e[k] = rho * e[k - 1] + math.sqrt(1 - rho ** 2) * rng.standard_normal((L, 4))
+        err[rows] = e
+    cov = np.array([[0.04, 0.01], [0.01, 0.09]])  # each detection's (u_l, u_r) covariance
+    chol = np.linalg.cholesky(cov)
+    true = rng.uniform(100, 200, (N, L, 4))
+    pixels = true.copy()
+    pixels[..., [0, 2]] += np.einsum("ij,nlj->nli", chol, err[..., [0, 2]])
+    pixels[::7, 1] = np.nan  # gaps: unseen steps break the pairs, not the estimate
+    obs = Observations(np.zeros((N, 3)), np.zeros(N), np.zeros(N), pixels, true,
+                       np.full((N, 2), -1), np.zeros(N, int), np.repeat(np.arange(n_trials), n),
+                       np.zeros((N, 3)), np.broadcast_to(cov, (N, L, 2, 2)).copy())
+    assert pixel_error_correlation(obs) == pytest.approx(rho, abs=0.03)
+    # white errors: ~0; no pairs: None
+    obs.pixels[..., [0, 2]] = true[..., [0, 2]] + rng.standard_normal((N, L, 2)) * 0.2
+    assert pixel_error_correlation(obs) == pytest.approx(0.0, abs=0.03)
+    obs.pixels[1::2] = np.nan  # every other step unseen: no consecutive pair
+    assert pixel_error_correlation(obs) is None
