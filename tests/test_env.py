@@ -462,15 +462,15 @@ def test_tracking_info_starts_nan_and_initialises_from_the_global_fix():
     assert info["estimate_method"] == "none" and not info["track_initialized"]
     assert np.isnan(info["track_mean"]).all() and np.isnan(info["track_cov"]).all()
     assert math.isnan(info["track_position_error"])
-    # turn the head towards the +x landmarks until one is seen: the track starts there,
-    # equal to that step's global fix
+    # turn the head towards the +x landmarks until one is seen: the track starts there, at
+    # that step's global fix with 3x its covariance (EKFTracker's init_inflation)
     for _ in range(20):
         _, _, _, _, info = env.step(np.array([0.0, 0.0, -1.0], np.float32))
         if info["estimate_method"] != "none":
             break
     assert info["track_initialized"] and info["track_n_reinit"] == 0
     np.testing.assert_array_equal(info["track_mean"], info["estimate_mean"])
-    np.testing.assert_array_equal(info["track_cov"], info["estimate_cov"])
+    np.testing.assert_allclose(info["track_cov"], 3.0 * info["estimate_cov"], rtol=1e-12)
     # next step: predicted with odometry and updated with the detections (counted)
     _, _, _, _, info = env.step(np.array([0.5, 0.0, 0.0], np.float32))
     assert info["track_n_accepted"] + info["track_n_rejected"] == len(info["detections"]) > 0
