@@ -15,8 +15,10 @@ Models
   floor ``floor_rate * dt`` that keeps ``Q`` positive definite when the robot stands still).
 * Landmark measurement (:func:`stereo_h`): the landmark's stereo pixels ``z = [u_l, u_r]``
   *directly*, ``h(x) = StereoRig.project_world(x, landmark, pan)`` with the analytic
-  Jacobian, ``R = sigma_u^2 I_2``. Filtering in image coordinates avoids the range bias of
-  triangulated points (Sibley, Matthies & Sukhatme 2005).
+  Jacobian, ``R = sigma_u^2 I_2`` or each detection's own ``(u_l, u_r)`` covariance
+  (:func:`detection_R`), times :func:`correlation_factor` where the pixel errors are
+  correlated in time. Filtering in image coordinates avoids the range bias of triangulated
+  points (Sibley, Matthies & Sukhatme 2005).
 * Heading sensor (:func:`heading_h`): ``z = theta_meas``, ``R = sigma_theta^2``; its residual
   is wrapped with :func:`localization.geometry.angle_residual`.
 

@@ -260,6 +260,13 @@ def test_rendered_small_run(rendered_small):
         assert ests[RunKey(mode, "ekf_active")].obs is not ests[RunKey(mode, "single")].obs
     assert "rendered_calibrated/ekf_active" not in runs
     assert runs["rendered_calibrated/ekf"]["sigma_u2"] == summary["calibrated_sigma_u2"]
+    # the calibrated and per-detection tracks inflate R for the measured time correlation
+    rho = runs["rendered_calibrated/ekf"]["pixel_corr"]
+    assert 0.0 <= rho < 1.0 and runs["synthetic/ekf"]["pixel_corr"] == 0.0
+    if "rendered_modelled/single" in runs:
+        assert runs["rendered_modelled/ekf"]["sigma_u2"] is None
+        assert runs["rendered_modelled/ekf"]["pixel_corr"] == rho
+        _check_run(runs["rendered_modelled/ekf"], 3)
     # the rendered EKF run fuses the single run's detections, not new ones
     assert ests[K("rendered/ekf")].obs is ests[K("rendered/single")].obs
     for m in ("single", "two"):
