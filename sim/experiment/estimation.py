@@ -131,12 +131,22 @@ def estimate(obs: Observations, method: str, rig, landmarks, *, sigma_u2: float 
 
 
 class _Pixels(NamedTuple):
-    """A detection as the tracker reads it: ``(u_l, u_r)`` and their ``(2, 2)`` covariance
-    (None: not reported)."""
+    """A detection as the pipeline reads it: ``(u_l, u_r)`` and a ``(4, 4)`` covariance over
+    ``(u_l, v_l, u_r, v_r)`` like ``Detection.cov`` (None: not reported)."""
 
     ul: float
     ur: float
     cov: np.ndarray | None = None
+
+
+def _detection_cov(c2) -> np.ndarray | None:
+    """``Detection.cov`` layout from an observation's ``(2, 2)`` ``(u_l, u_r)`` block (None
+    where not finite); the ``v`` variances, which no estimator uses, copy the ``u`` ones."""
+    if not np.all(np.isfinite(c2)):
+        return None
+    cov = np.diag([c2[0, 0], c2[0, 0], c2[1, 1], c2[1, 1]])
+    cov[np.ix_([0, 2], [0, 2])] = c2
+    return cov
 
 
 def _pipeline(rig, table, *, sigma_u2, sigma_theta2, sigma_v, sigma_omega, propagation,
@@ -180,8 +190,9 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
         if k == 0 or obs.trial[k] != obs.trial[k - 1]:
             pipeline.reset()
         px, pc = obs.pixels[k], obs.pixel_cov[k]
-        dets = {names[i]: _Pixels(px[i, 0], px[i, 2],
-                                  pc[i] if np.all(np.isfinite(pc[i])) else None)
+        # A constant-noise run hands over no covariance, so its global fixes assume sigma_u2 too.
+        dets = {names[i]: _Pixels(px[i, 0], px[i, 2], _detection_cov(pc[i])
+                                  if pixel_noise == "detection" else None)
                 for i in np.flatnonzero(seen[k])}
         u = obs.odometry[k]
         pipeline.step(dets, float(obs.heading[k]), float(obs.pan[k]),
