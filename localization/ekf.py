@@ -51,7 +51,7 @@ from .rig import StereoRig
 from ._validate import finite_state as _finite_state, mat as _mat, vec as _vec
 from .constants import (ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V, SIGMA_THETA2_FIG3,
                         SIGMA_U2_PAPER)
-from .globalfix import PROPAGATIONS, Fix, detection_pixels, global_fix
+from .globalfix import PROPAGATIONS, Fix, detection_pixel_cov, detection_pixels, global_fix
 # The motion model lives in its own module; re-exported here because the filter is built on it.
 from .motion import motion_model, odometry_from_poses, odometry_Q  # noqa: F401
 
@@ -78,19 +78,14 @@ def correlation_factor(rho: float) -> float:
 
 
 def detection_R(det, sigma_u2: float) -> np.ndarray:
-    """The ``(u_l, u_r)`` noise ``R (2, 2)`` of one detection: its own covariance where it
-    has one (``det.cov``: the ``(4, 4)`` covariance of ``(u_l, v_l, u_r, v_r)``, of which the
-    ``[0, 2]`` block is taken, or a ``(2, 2)`` one), else ``sigma_u2 I``."""
-    cov = getattr(det, "cov", None)
-    if cov is None:
-        return sigma_u2 * np.eye(2)
-    cov = np.asarray(cov, dtype=float)
-    if cov.shape == (4, 4):
-        cov = cov[np.ix_([0, 2], [0, 2])]
-    if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
-        raise ValueError(f"a detection's cov must be a finite (4, 4) or (2, 2) pixel "
-                         f"covariance, got shape {cov.shape}")
-    return 0.5 * (cov + cov.T)
+    """The ``(u_l, u_r)`` noise ``R (2, 2)`` of one detection: the ``[0, 2]`` block of its own
+    covariance where it has one (``det.cov``, ``(4, 4)`` over ``(u_l, v_l, u_r, v_r)``), else
+    ``sigma_u2 I`` (:func:`localization.globalfix.detection_pixel_cov`, the global fixes'
+    rule: the track and the fixes assume the same pixel noise)."""
+    R, _ = detection_pixel_cov(det, sigma_u2)
+    if not np.all(np.isfinite(R)):
+        raise ValueError("a detection's cov must be finite")
+    return 0.5 * (R + R.T)
 
 
 # --- prediction ------------------------------------------------------------------------
