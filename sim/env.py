@@ -68,7 +68,11 @@ class EnvConfig:
         border_margin_px: synthetic sensor only: the visibility rule's margin
             (:func:`localization.visibility.visible`).
         tracking: also run the EKF tracker (:class:`localization.ekf.EKFTracker`) and
-            report its track in ``info["track_*"]``.
+            report its track in ``info["track_*"]``. Its landmark updates assume the constant
+            ``sigma_u2`` (the paper's 0.9 px^2 is conservative for rendered images); the
+            per-detection covariance needs the time-correlation factor of the rendered pixel
+            errors, which depends on the motion (the reproduction measures it per run:
+            ``rendered_modelled/ekf``).
         odometry_sigma_v: tracking only: standard deviation (m/s) of the odometry's error on
             each of the robot-frame velocities ``v_x``, ``v_y`` (the tracker's ``sigma_v``).
         odometry_sigma_omega: tracking only: the same for the turn rate (rad/s).
