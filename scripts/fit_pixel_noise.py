@@ -1,6 +1,8 @@
 #!/usr/bin/env python
 """Fit the per-detection pixel-noise model of camera presets on rendered views and write the
-JSON files that ship with the package (``assets/pixel_noise/<preset>.json``).
+JSON files that ship with the package (``assets/pixel_noise/<preset>.json``; with ``--world
+robocup`` ``assets/pixel_noise/robocup/<preset>.json``, on views with the other robots and the
+ball placed at random and the hall lights drawn per view, ``collect_pixel_errors``).
 
 Each random view is rendered ``--seeds`` times with independent camera noise: the spread of
 its detections fits the noise part, their mean error the systematic part and the disparity
@@ -10,6 +12,7 @@ and is measured once per view, so many views with few seeds each beat few views 
 under-predicted the disparity error 1.8x at 1.5-2 m).
 
     python scripts/fit_pixel_noise.py --preset robot_qvga --preset low_light
+    python scripts/fit_pixel_noise.py --world robocup --preset robot_qvga
 """
 from __future__ import annotations
 
@@ -25,10 +28,7 @@ from localization.pixelnoise import PixelNoiseModel  # noqa: E402
 from sim.camera import PRESETS  # noqa: E402
 from sim.config import SceneConfig  # noqa: E402
 from sim.scene import SoccerScene  # noqa: E402
-from sim.vision_presets import collect_pixel_errors  # noqa: E402
-
-OUT = Path(__file__).resolve().parent.parent / "assets" / "pixel_noise"
-
+from sim.vision_presets import collect_pixel_errors, pixel_noise_path  # noqa: E402
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -37,22 +37,29 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=1500, help="random views per preset")
     ap.add_argument("--seeds", type=int, default=2, help="noise draws per view")
     ap.add_argument("--seed", type=int, default=0, help="seed of the views and the noise")
-    ap.add_argument("--out-dir", type=Path, default=OUT, help="where the JSON files go")
+    ap.add_argument("--world", default="plain", help="plain or robocup")
+    ap.add_argument("--out-dir", type=Path, default=None,
+                    help="where the JSON files go (default: the shipped folder of the world)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.views < 4 or args.seeds < 2:
         ap.error("need --views >= 4 and --seeds >= 2")
     from tqdm import tqdm
 
-    args.out_dir.mkdir(parents=True, exist_ok=True)
     for preset in args.preset or ["robot_qvga", "low_light"]:
-        with SoccerScene(SceneConfig(camera=preset)) as scene, \
+        try:
+            cfg = SceneConfig(camera=preset, world=args.world)
+        except ValueError as err:
+            ap.error(str(err))
+        path = (args.out_dir / f"{preset}.json" if args.out_dir is not None
+                else pixel_noise_path(preset, args.world))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with SoccerScene(cfg) as scene, \
                 tqdm(total=args.views, desc=preset, file=sys.stderr, disable=args.quiet) as bar:
             dets, truth, ids = collect_pixel_errors(
                 scene, args.views, args.seeds, np.random.default_rng(args.seed),
                 progress=lambda i: bar.update())
         model = PixelNoiseModel.fit(dets, truth, view_ids=ids, camera=preset)
-        path = args.out_dir / f"{preset}.json"
         model.save(path)
         err2 = np.mean((np.array([d[:4] for d in dets]) - truth) ** 2, axis=0)
         print(f"{preset}: {len(dets)} detections of {len(np.unique(ids))} views -> {path}; "

@@ -34,30 +34,44 @@ def landmark_shapes(config) -> dict[str, LandmarkShape]:
             for lm in config.landmarks}
 
 
-def pixel_noise_path(preset: str) -> Path:
-    """The shipped model file of a camera preset (``assets/pixel_noise/<preset>.json``)."""
-    return assets_dir() / "pixel_noise" / f"{preset}.json"
+def pixel_noise_path(preset: str, world: str = "plain") -> Path:
+    """The shipped model file of a camera preset: ``assets/pixel_noise/<preset>.json`` in
+    the plain world, ``assets/pixel_noise/<world>/<preset>.json`` in another (each world's
+    carpet, background and lights change the errors: the plain model covered 60 % of
+    robocup detections in its 95 % gate)."""
+    if not isinstance(world, str) or not world or "/" in world or world.startswith("."):
+        raise ValueError(f"world must be a world name ('plain', 'robocup'), got {world!r}")
+    folder = assets_dir() / "pixel_noise"
+    return (folder if world == "plain" else folder / world) / f"{preset}.json"
 
 
-def default_pixel_noise_model(preset) -> PixelNoiseModel:
+def default_pixel_noise_model(preset, world: str = "plain") -> PixelNoiseModel:
     """The pixel-noise model fitted for a camera preset (a name in ``sim.camera.PRESETS`` or
-    a :class:`~sim.camera.CameraModel` of that name), for ``detect_landmarks(noise_model=)``."""
+    a :class:`~sim.camera.CameraModel` of that name) in ``world`` (:func:`pixel_noise_path`),
+    for ``detect_landmarks(noise_model=)``."""
     name = getattr(preset, "name", preset)
     if not isinstance(name, str):
         raise ValueError(f"preset must be a camera preset name or CameraModel, got {preset!r}")
-    path = pixel_noise_path(name)
+    path = pixel_noise_path(name, world)
     if not path.is_file():
         have = sorted(p.stem for p in path.parent.glob("*.json"))
-        raise ValueError(f"no pixel noise model shipped for camera {name!r} (have {have}); "
-                         "fit one with scripts/fit_pixel_noise.py")
+        raise ValueError(f"no pixel noise model shipped for camera {name!r} in world {world!r} "
+                         f"(have {have}); fit one with scripts/fit_pixel_noise.py --preset "
+                         f"{name} --world {world}")
     return PixelNoiseModel.load(path)
 
 
 def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Generator, *,
                          progress=None):
     """Render ``n_views`` random views (:func:`sim.views.random_pose`) ``n_seeds`` times each
-    with independent camera noise, detect with every gate on, and pair each detection with
-    the exact projection of its landmark.
+    with independent camera noise, detect with the scene's palette and gates
+    (:func:`scene_palette`, :data:`WORLD_GATES`), and pair each detection with the exact
+    projection of its landmark.
+
+    In a world other than ``plain`` each view also places the other robots and the ball at
+    random (:func:`sim.calibration.random_clutter`) and draws the hall lights from the
+    default :class:`sim.lighting.LightingRandomization` (restored afterwards), as the
+    scorecard's views do; the plain world draws neither (its fit is unchanged).
 
     Returns:
         ``(detections, true_pixels (n, 4), view_ids (n,))`` for :meth:`PixelNoiseModel.fit`
@@ -65,26 +79,40 @@ def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Gener
     """
     from localization.vision import detect_landmarks
 
+    from .calibration import _clutter_kw, random_clutter
+    from .lighting import LightingRandomization
     from .views import random_pose
 
+    world = getattr(scene.config, "world", "plain")
     shapes = landmark_shapes(scene.config)
+    palette, gate = scene_palette(scene), dict(WORLD_GATES.get(world, {}))
+    lights = None if world == "plain" else LightingRandomization()
+    before = getattr(scene, "lighting", None)
     probe = PixelNoiseModel(noise=[[0, 1, 0]] * 4, systematic=[[0, 0]] * 4)  # measures noise
     dets, truth, ids = [], [], []
     names = list(scene.landmarks)
-    for i in range(n_views):
-        pose, pan = random_pose(scene, rng)
-        tp = scene.true_pixels(pose, pan)
-        for _ in range(n_seeds):
-            left, right = scene.render_stereo(pose, pan, rng=rng)
-            found = detect_landmarks(left, right, scene.palette, rig=scene.rig, shapes=shapes,
-                                     noise_model=probe)
-            for name, det in found.items():
-                if np.all(np.abs(np.array(det[:4]) - tp[name]) < 3):  # a true detection
-                    dets.append(det._replace(cov=None))
-                    truth.append(tp[name])
-                    ids.append(i * len(names) + names.index(name))
-        if progress is not None:
-            progress(i)
+    try:
+        for i in range(n_views):
+            pose, pan = random_pose(scene, rng)
+            kw = {}
+            if lights is not None:
+                kw = _clutter_kw(*random_clutter(scene, rng, keep_clear=pose[:2]))
+                scene.set_lighting(lights.sample(rng))
+            tp = scene.true_pixels(pose, pan)
+            for _ in range(n_seeds):
+                left, right = scene.render_stereo(pose, pan, rng=rng, **kw)
+                found = detect_landmarks(left, right, palette, rig=scene.rig, shapes=shapes,
+                                         noise_model=probe, **gate)
+                for name, det in found.items():
+                    if np.all(np.abs(np.array(det[:4]) - tp[name]) < 3):  # a true detection
+                        dets.append(det._replace(cov=None))
+                        truth.append(tp[name])
+                        ids.append(i * len(names) + names.index(name))
+            if progress is not None:
+                progress(i)
+    finally:
+        if lights is not None and before is not None:
+            scene.set_lighting(before)
     return dets, np.array(truth).reshape(-1, 4), np.array(ids, dtype=int)
 
 
@@ -105,18 +133,19 @@ def scene_detector(scene):
     """``detect(left, right) -> {name: Detection}``: :func:`localization.vision.detect_landmarks`
     with everything the scene knows bound: its palette (:func:`scene_palette`), its rig (undistorted pixels, the
     physical gates), the landmark shapes, and the pixel-noise model shipped for its camera
-    preset (``Detection.cov``; None for a camera without one, e.g. a custom model). The one
+    preset in its world (``Detection.cov``; None where none is shipped, e.g. a custom camera). The one
     detector the rendered sensor, the experiment and the scorecard's built-in entry use."""
     from localization.vision import detect_landmarks
 
     palette, rig = scene_palette(scene), scene.rig
     shapes = landmark_shapes(scene.config)
+    world = getattr(scene.config, "world", "plain")
     try:
-        model = default_pixel_noise_model(scene.config.camera)
-    except ValueError:  # no model shipped for this camera: no per-detection covariance
+        model = default_pixel_noise_model(scene.config.camera, world)
+    except ValueError:  # no model shipped for this camera and world: no covariance
         model = None
 
-    gate = dict(WORLD_GATES.get(getattr(scene.config, "world", "plain"), {}))
+    gate = dict(WORLD_GATES.get(world, {}))
 
     def detect(left, right):
         return detect_landmarks(left, right, palette, rig=rig, shapes=shapes, noise_model=model,

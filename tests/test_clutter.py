@@ -11,8 +11,8 @@ from sim.calibration import calibrate_palette, calibration_views, shipped_palett
 from sim.clutter_eval import ClutterView, evaluate_clutter, make_clutter_views
 from sim.config import SceneConfig
 from sim.lighting import Lighting, LightingRandomization
-from sim.vision_presets import WORLD_GATES, default_pixel_noise_model, landmark_shapes, \
-    scene_detector
+from sim.vision_presets import WORLD_GATES, collect_pixel_errors, default_pixel_noise_model, \
+    landmark_shapes, pixel_noise_path, scene_detector
 
 
 @pytest.fixture(scope="module")
@@ -180,6 +180,39 @@ def test_occluded_views_are_scored_against_the_segmentation(robocup):
     assert card.occluded_confident_wrong() == 0 and card.wrong_assignments() == 0
     assert card.summary()["criteria"]["no_distractor_reported"]
     assert default_pixel_noise_model("robot_qvga") is not None
+
+
+def test_robocup_detector_reports_the_robocup_pixel_noise_model(robocup):
+    """The robocup scene's detector carries the model fitted in the robocup world (its own
+    file), not the plain world's: a detection's cov is the robocup model's prediction and
+    differs from the plain model's for the same detection. A world without a fitted file
+    for a camera is a clear error that names the fit command."""
+    plain = default_pixel_noise_model("robot_qvga")
+    world = default_pixel_noise_model("robot_qvga", "robocup")
+    assert pixel_noise_path("robot_qvga", "robocup").parent.name == "robocup"
+    detect = scene_detector(robocup)
+    assert detect.noise_model == world and world != plain
+    lm = np.asarray(robocup.landmarks["red"].position[:2])
+    pose = _look(lm + np.array([1.0, 0.1]), lm)
+    det = detect(*robocup.render_stereo(pose, 0.0, rng=np.random.default_rng(2)))["red"]
+    assert np.allclose(det.cov, world.predict(det))
+    assert not np.allclose(det.cov[np.ix_([0, 2], [0, 2])],
+                           plain.predict(det)[np.ix_([0, 2], [0, 2])], rtol=0.05)
+    with pytest.raises(ValueError, match="fit_pixel_noise.py --preset webcam_jpeg --world robocup"):
+        default_pixel_noise_model("webcam_jpeg", "robocup")
+    with pytest.raises(ValueError, match="world must be"):
+        default_pixel_noise_model("robot_qvga", "../robocup")
+
+
+def test_pixel_error_views_in_robocup_draw_clutter_and_lights_and_restore_them(robocup):
+    """collect_pixel_errors in the robocup world: seeded, every pair within 3 px of the
+    truth, and the scene's lighting restored after the per-view draws."""
+    before = robocup.lighting
+    a = collect_pixel_errors(robocup, 3, 2, np.random.default_rng(5))
+    assert robocup.lighting == before
+    b = collect_pixel_errors(robocup, 3, 2, np.random.default_rng(5))
+    assert len(a[0]) >= 2 and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+    assert np.all(np.abs(np.array([d[:4] for d in a[0]]) - a[1]) < 3)
 
 
 def test_trial_actors_move_seeded_and_only_in_the_robocup_world():
