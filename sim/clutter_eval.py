@@ -162,8 +162,8 @@ def geom_kinds(scene) -> np.ndarray:
 
 def geom_ids(scene, view: ClutterView):
     """``(left, right)`` int64 geom id images of ``view`` (-1: none), actors placed."""
-    return scene._render_pair(np.asarray(view.pose), view.pan, True,
-                              scene._actors(view.robots, view.ball))
+    return scene.geom_ids(np.asarray(view.pose), view.pan,
+                          **_clutter_kw(view.robots, view.ball))
 
 
 def visible_fractions(scene, view: ClutterView, labels=None) -> np.ndarray:
@@ -330,8 +330,7 @@ def evaluate_clutter(detect: Callable, scene, views, *, progress=None, seed=None
                 raise ValueError(f"detect must return a Mapping, got {type(out).__name__}")
             tp = scene.true_pixels(pose, view.pan)
             ids = geom_ids(scene, view)
-            lab = [np.where(g >= 0, np.asarray(scene._geom_to_landmark)[np.maximum(g, 0)], -1)
-                   for g in ids]
+            lab = scene._labels(ids)  # the scene's geom -> landmark rule
             seen = [np.bincount(x.ravel() + 1, minlength=len(names) + 1)[1:] > 0 for x in lab]
             vis = visible_fractions(scene, view, lab)
             edge = [np.isin(np.arange(len(names)), np.concatenate(
