@@ -16,8 +16,8 @@ Models
 * Landmark measurement (:func:`stereo_h`): the landmark's stereo pixels ``z = [u_l, u_r]``
   *directly*, ``h(x) = StereoRig.project_world(x, landmark, pan)`` with the analytic
   Jacobian, ``R = sigma_u^2 I_2`` or each detection's own ``(u_l, u_r)`` covariance
-  (:func:`detection_R`), times :func:`correlation_factor` where the pixel errors are
-  correlated in time. Filtering in image coordinates avoids the range bias of triangulated
+  (:func:`detection_R`), inflated by :func:`correlated_R` where the pixel errors are
+  correlated in time (the AR(1) factor of the update's own memory, ``1 - gain``). Filtering in image coordinates avoids the range bias of triangulated
   points (Sibley, Matthies & Sukhatme 2005).
 * Heading sensor (:func:`heading_h`): ``z = theta_meas``, ``R = sigma_theta^2``; its residual
   is wrapped with :func:`localization.geometry.angle_residual`.
@@ -57,9 +57,18 @@ from .motion import motion_model, odometry_from_poses, odometry_Q  # noqa: F401
 
 
 #: Stereo-pixel update rules of :class:`EKFTracker`.
-UPDATES = ("gauss_hermite", "unscented", "iterated")
+UPDATES = ("gauss_hermite", "unscented", "iterated", "iplf")
 #: Where :class:`EKFTracker` takes a landmark update's pixel noise ``R`` from.
 PIXEL_NOISE = ("constant", "detection")
+#: How :class:`EKFTracker` inflates correlated pixel noise: by the memory of each update
+#: (:func:`correlated_R`) or by the infinite-memory limit (:func:`correlation_factor`).
+PIXEL_MEMORY = ("gain", "infinite")
+
+
+def _check_rho(rho) -> float:
+    if not (isinstance(rho, (int, float, np.floating)) and 0 <= rho < 1):
+        raise ValueError(f"rho must be a lag-1 correlation in [0, 1), got {rho!r}")
+    return float(rho)
 
 
 def correlation_factor(rho: float) -> float:
@@ -69,12 +78,78 @@ def correlation_factor(rho: float) -> float:
     A filter that fuses ``n`` errors of an AR(1) sequence as if they were independent takes
     their mean to have variance ``sigma^2 / n``; its true variance is ``sigma^2 / n *
     (1 + rho) / (1 - rho)`` for large ``n`` (the effective sample size ``n (1 - rho) /
-    (1 + rho)``). Inflating ``R`` by this factor makes the white-noise filter's information
-    match what the correlated sequence actually carries.
+    (1 + rho)``). This is the limit of infinite memory (:func:`memory_correlation_factor` at
+    ``lam = 1``); a filter with process noise forgets, see :func:`correlated_R`.
     """
-    if not (isinstance(rho, (int, float, np.floating)) and 0 <= rho < 1):
-        raise ValueError(f"rho must be a lag-1 correlation in [0, 1), got {rho!r}")
-    return (1.0 + float(rho)) / (1.0 - float(rho))
+    return memory_correlation_factor(rho, 1.0)
+
+
+def memory_correlation_factor(rho: float, lam) -> np.ndarray | float:
+    """Variance factor ``(1 + rho lam) / (1 - rho lam)`` of an exponentially weighted mean
+    (weights ``(1 - lam) lam^k``, ``k = 0, 1, ...``) of an AR(1) sequence with lag-1
+    correlation ``rho``, against the same mean of white noise of equal variance.
+
+    Derivation: ``sum_ij lam^(i+j) rho^|i-j| = (1 + 2 sum_{d>=1} (rho lam)^d) / (1 - lam^2)
+    = (1 + rho lam) / ((1 - rho lam)(1 - lam^2))``, and white noise gives ``1 / (1 - lam^2)``.
+    A Kalman filter in steady state is such a mean with ``lam = 1 - K`` (``K`` its gain).
+    ``lam`` in ``[0, 1]`` (array or scalar); ``lam = 1``: :func:`correlation_factor`.
+    """
+    rho = _check_rho(rho)
+    lam = np.asarray(lam, dtype=float)
+    if not np.all((lam >= 0) & (lam <= 1)):
+        raise ValueError(f"lam must lie in [0, 1], got {lam!r}")
+    out = (1.0 + rho * lam) / (1.0 - rho * lam)
+    return float(out) if out.ndim == 0 else out
+
+
+def memory_lambda(rho: float, s) -> np.ndarray | float:
+    """The prior's weight ``lam = c / (s + c)`` of an update whose noise ``R`` is inflated by
+    its own :func:`memory_correlation_factor` ``c(lam)`` (the self-consistent fixed point).
+
+    ``s = H P H^T / R`` (the prior's pixel variance in units of the noise's, one whitened
+    direction, ``>= 0``; array or scalar). Substituting ``c = lam s / (1 - lam)`` gives
+    ``rho (1 - s) lam^2 + (1 + s - rho) lam - 1 = 0``, whose root in ``[0, 1]`` is
+    ``lam = 2 / (b + sqrt(b^2 + 4 rho (1 - s)))``, ``b = 1 + s - rho`` (the discriminant is
+    positive for ``0 <= rho < 1``; ``s = 0``: ``lam = 1``; ``s -> inf``: ``lam -> 0``).
+    For a scalar random-walk state and AR(1) noise the steady-state filter with this
+    inflation reports exactly its true error variance (``tests/test_ekf.py``).
+    """
+    rho = _check_rho(rho)
+    s = np.asarray(s, dtype=float)
+    if not np.all(s >= 0):
+        raise ValueError(f"s must be >= 0, got {s!r}")
+    b = 1.0 + s - rho
+    lam = 2.0 / (b + np.sqrt(b * b + 4.0 * rho * (1.0 - s)))
+    lam = np.clip(lam, 0.0, 1.0)
+    return float(lam) if lam.ndim == 0 else lam
+
+
+def correlated_R(R, HPHt, rho: float) -> np.ndarray:
+    """Measurement noise ``R (m, m)`` inflated for AR(1) errors (lag-1 correlation ``rho``)
+    by the memory of the update that fuses it.
+
+    In the directions that whiten ``R`` (``R = C C^T``), the prior's pixel covariance
+    ``C^-1 H P H^T C^-T = V diag(s) V^T``; each direction ``i`` keeps the prior weight
+    ``lam_i`` (:func:`memory_lambda`) and is inflated by ``c_i =``
+    :func:`memory_correlation_factor` ``(rho, lam_i)``: ``R' = C V diag(c) V^T C^T``. A
+    tight prior (long memory) gets nearly ``(1 + rho) / (1 - rho)``, a loose one (just
+    initialised, or after a fast move) nearly 1. Approximation: the prior counts as an
+    exponentially weighted mean of this same error sequence; where its information comes from
+    other sensors (heading, other landmarks) the factor is somewhat too large.
+    ``HPHt (m, m)``: the prior's covariance of the predicted measurement.
+    """
+    rho = _check_rho(rho)
+    R = np.asarray(R, dtype=float)
+    HPHt = np.asarray(HPHt, dtype=float)
+    if rho == 0.0:
+        return R.copy()
+    C = np.linalg.cholesky(0.5 * (R + R.T))
+    A = np.linalg.solve(C, np.linalg.solve(C, 0.5 * (HPHt + HPHt.T)).T)  # C^-1 HPHt C^-T
+    s, V = np.linalg.eigh(0.5 * (A + A.T))
+    c = memory_correlation_factor(rho, memory_lambda(rho, np.maximum(s, 0.0)))
+    CV = C @ V
+    out = (CV * c) @ CV.T
+    return 0.5 * (out + out.T)
 
 
 def detection_R(det, sigma_u2: float) -> np.ndarray:
@@ -366,6 +441,58 @@ def gauss_hermite_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R,
     return out
 
 
+def iplf_stereo_update(x, P, z, rig: StereoRig, landmark_world, pan, R, *, gate=None,
+                       iterations=3, n_nodes=3):
+    """Stereo-pixel update by iterated posterior linearisation (IPLF; Garcia-Fernandez,
+    Svensson, Morelande & Sarkka 2015) with the Gauss-Hermite rule.
+
+    Iteration ``i`` linearises ``h`` statistically around the current posterior
+    ``N(x_i, P_i)``: from the rule's points (as :func:`gauss_hermite_stereo_update`),
+    ``z_i = E h``, ``A = Psi^T P_i^-1`` (``Psi = cov(x, h)``) and the linearisation error
+    ``Omega = cov(h) - A P_i A^T``; then a Kalman update of the *prior* ``(x, P)`` with
+    ``z ~ z_i + A (x - x_i) + N(0, Omega + R)``. The first iterate (``x_0 = x``) is the
+    Gauss-Hermite update, and its NIS gates the measurement; later ones regress where the
+    posterior puts its mass, which matters where the prior is wide against the curvature
+    of ``h`` (a far landmark's small disparity). A point behind the camera stops the
+    iterations (the last iterate stays). Args and returns as
+    :func:`gauss_hermite_stereo_update`; ``iterations >= 1``.
+    """
+    if not (isinstance(iterations, (int, np.integer)) and iterations >= 1):
+        raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+    x_new, P_new, nis = gauss_hermite_stereo_update(x, P, z, rig, landmark_world, pan, R,
+                                                    gate=gate, n_nodes=n_nodes)
+    if not (math.isfinite(nis) and (gate is None or nis <= gate)):
+        return x_new, P_new, nis
+    x0, P0 = _finite_state(x, P)
+    z = _vec(z, 2, "z")
+    R = _mat(R, 2, "R")
+    lm = _vec(landmark_world, 3, "landmark_world")
+    t, w = gauss_hermite_rule(int(n_nodes), 3)
+    for _ in range(iterations - 1):
+        try:
+            L = np.linalg.cholesky(P_new)
+        except np.linalg.LinAlgError:
+            break
+        chi = x_new + t @ L.T
+        zs = rig.project_world(chi, lm, pan)[:, [0, 2]]
+        if not np.all(np.isfinite(zs)):
+            break
+        z_i = w @ zs
+        dz = zs - z_i
+        dx = pose_residual(chi, x_new)
+        A = np.linalg.solve(P_new, (w[:, None] * dx).T @ dz).T           # (2, 3)
+        Omega = (w[:, None] * dz).T @ dz - A @ P_new @ A.T
+        P_next, K, S = covariance_update(P0, A, 0.5 * (Omega + Omega.T) + R)
+        y = z - z_i - A @ pose_residual(x0, x_new)
+        x_next = x0 + K @ y
+        x_next[2] = wrap_angle(x_next[2])
+        step = pose_residual(x_next, x_new)
+        x_new, P_new = x_next, P_next
+        if np.max(np.abs(step)) < 1e-9:
+            break
+    return x_new, P_new, nis
+
+
 # --- the stateful tracker --------------------------------------------------------------
 def _landmark_table(landmarks) -> dict[str, np.ndarray]:
     """``name -> (3,)`` world position from a mapping of positions or of objects with
@@ -438,9 +565,16 @@ class EKFTracker:
     Pixel noise of a landmark update (``pixel_noise``): ``"constant"`` (default)
     ``R = sigma_u2 I``; ``"detection"``: each detection's own ``(u_l, u_r)`` covariance
     (:func:`detection_R`, ``sigma_u2 I`` for a detection without ``cov``). Either is
-    multiplied by :func:`correlation_factor` of ``pixel_corr`` (default 0): rendered pixel
-    errors of a landmark are correlated from one step to the next (nearly the same view,
-    nearly the same error), and a white-noise filter would count them as independent.
+    inflated for the lag-1 correlation ``pixel_corr`` (default 0) of the pixel errors:
+    rendered pixel errors of a landmark are correlated from one step to the next (nearly the
+    same view, nearly the same error), and a white-noise filter would count them as
+    independent. ``pixel_memory="gain"`` (default): :func:`correlated_R`, the AR(1) variance
+    factor of an exponentially weighted mean whose weight ``1 - gain`` is the update's own
+    (from the prior ``H P H^T`` at the track); ``"infinite"``: the constant
+    :func:`correlation_factor` ``(1 + rho) / (1 - rho)``, the limit of a filter that never
+    forgets. With process noise the filter forgets, and the constant factor made the rendered
+    tracks (rho = 0.65, seed 0) too conservative: 97.7 % of steps in the 95 % NEES gate,
+    mean NEES 2.0 (rendered_modelled/ekf).
     """
 
     def __init__(self, rig: StereoRig, landmarks, *, sigma_u2=SIGMA_U2_PAPER,
@@ -449,7 +583,7 @@ class EKFTracker:
                  floor_rate=1e-6, gate_prob=0.999, reinit_after=5, reinit_prob=0.999,
                  iterations=10, update="gauss_hermite", propagation="gauss_hermite",
                  init_inflation=3.0, pixel_noise="constant",
-                 pixel_corr=0.0):
+                 pixel_corr=0.0, pixel_memory="gain"):
         if not isinstance(rig, StereoRig):
             raise ValueError(f"rig must be a StereoRig, got {type(rig).__name__}")
         for name, val in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2)):
@@ -488,7 +622,11 @@ class EKFTracker:
         if pixel_noise not in PIXEL_NOISE:
             raise ValueError(f"pixel_noise must be one of {PIXEL_NOISE}, got {pixel_noise!r}")
         self.pixel_noise = pixel_noise
-        self.pixel_factor = correlation_factor(pixel_corr)
+        self.pixel_corr = float(pixel_corr)
+        self.pixel_factor = correlation_factor(pixel_corr)  # validates pixel_corr
+        if pixel_memory not in PIXEL_MEMORY:
+            raise ValueError(f"pixel_memory must be one of {PIXEL_MEMORY}, got {pixel_memory!r}")
+        self.pixel_memory = pixel_memory
         self.reset()
 
     def reset(self) -> None:
@@ -548,26 +686,40 @@ class EKFTracker:
         self.x, self.P = predict(self.x, self.P, u, dt, Q)
 
     def pixel_R(self, det) -> np.ndarray:
-        """The ``R (2, 2)`` a landmark update of detection ``det`` uses (see the class
-        docstring: ``pixel_noise`` and ``pixel_corr``)."""
-        R = (detection_R(det, self.sigma_u2) if self.pixel_noise == "detection"
-             else self.sigma_u2 * np.eye(2))
-        return self.pixel_factor * R
+        """The white-noise ``R (2, 2)`` of detection ``det`` (``pixel_noise``, see the class
+        docstring); :meth:`update_landmark` inflates it for ``pixel_corr``."""
+        return (detection_R(det, self.sigma_u2) if self.pixel_noise == "detection"
+                else self.sigma_u2 * np.eye(2))
+
+    def correlated_R(self, name, R, pan=0.0) -> np.ndarray:
+        """``R`` inflated for the pixel errors' time correlation (``pixel_corr``,
+        ``pixel_memory``) at the current prior, for landmark ``name`` seen at ``pan``."""
+        if self.pixel_corr == 0.0:
+            return R
+        if self.pixel_memory == "gain":
+            _, H = stereo_h(self.x, self.rig, self.landmarks[name], pan)
+            if np.all(np.isfinite(H)):
+                return correlated_R(R, H @ self.P @ H.T, self.pixel_corr)
+        return self.pixel_factor * R  # infinite memory (or no projection: the upper bound)
 
     def update_landmark(self, name, ul, ur, pan=0.0, R=None) -> bool:
         """Fuse landmark ``name``'s stereo pixels; False (and counted) if gated out.
 
-        ``R (2, 2)``: their noise (None: ``pixel_R`` of a detection without ``cov``). A
-        non-finite pixel pair is ignored (returns False, not counted)."""
+        ``R (2, 2)``: their white noise (None: ``pixel_R`` of a detection without ``cov``),
+        inflated by :meth:`correlated_R`. A non-finite pixel pair is ignored (returns False,
+        not counted)."""
         self._require_init()
         if name not in self.landmarks:
             raise ValueError(f"unknown landmark {name!r}; known: {sorted(self.landmarks)}")
         R = self.pixel_R(None) if R is None else _mat(R, 2, "R")
+        R = self.correlated_R(name, R, pan)
         args = (self.x, self.P, [ul, ur], self.rig, self.landmarks[name], pan, R)
         if self.update == "gauss_hermite":
             self.x, self.P, nis = gauss_hermite_stereo_update(*args, gate=self.gate_stereo)
         elif self.update == "unscented":
             self.x, self.P, nis = unscented_stereo_update(*args, gate=self.gate_stereo)
+        elif self.update == "iplf":
+            self.x, self.P, nis = iplf_stereo_update(*args, gate=self.gate_stereo)
         else:
             self.x, self.P, nis = iterated_stereo_update(*args, gate=self.gate_stereo,
                                                          iterations=self.iterations)

@@ -11,8 +11,9 @@ from localization import (Fix, PoseEstimate, StereoRig, average_nees_band, best_
                           chi2_gate, nees, pose_residual, single_landmark_pose,
                           two_landmark_pose)
 from localization.active import best_pan, nearest_landmark_pan, visible_landmarks
-from localization.ekf import (UPDATES, EKFTracker, correlation_factor, covariance_update,
-                              detection_R,
+from localization.ekf import (UPDATES, EKFTracker, correlated_R, correlation_factor,
+                              covariance_update, detection_R, memory_correlation_factor,
+                              memory_lambda,
                               gauss_hermite_stereo_update, heading_h, iterated_stereo_update,
                               motion_model, odometry_from_poses, odometry_Q, predict, stereo_h,
                               stereo_h_batch, unscented_stereo_update, update)
@@ -559,6 +560,78 @@ def test_correlation_factor_is_the_variance_of_the_mean_of_an_ar1_sequence():
             correlation_factor(bad)
 
 
+def _ar1(rng, rho, m, n):
+    """``m`` stationary AR(1) sequences of length ``n`` (unit variance, lag-1 corr ``rho``)."""
+    e = np.empty((m, n))
+    e[:, 0] = rng.standard_normal(m)
+    w = rng.standard_normal((m, n)) * math.sqrt(1 - rho ** 2)
+    for k in range(1, n):
+        e[:, k] = rho * e[:, k - 1] + w[:, k]
+    return e
+
+
+@pytest.mark.parametrize("lam", [0.3, 0.7, 0.9])
+def test_memory_factor_is_the_variance_of_an_exponentially_weighted_ar1_mean(lam):
+    # Monte Carlo truth: weights (1 - lam) lam^k over AR(1) errors against the same weights
+    # over white noise (variance (1 - lam) / (1 + lam)); lam^n negligible.
+    rng = np.random.default_rng(1)
+    rho, n, m = 0.65, 120, 20000
+    w = (1 - lam) * lam ** np.arange(n)
+    ratio = (_ar1(rng, rho, m, n) @ w).var() / np.sum(w ** 2)
+    # 20000 draws: ~1 % s.e. of a variance
+    assert ratio == pytest.approx(memory_correlation_factor(rho, lam), rel=0.04)
+    assert memory_correlation_factor(rho, 1.0) == pytest.approx(correlation_factor(rho))
+    assert memory_correlation_factor(rho, 0.0) == 1.0
+    with pytest.raises(ValueError, match="lam"):
+        memory_correlation_factor(rho, 1.5)
+
+
+def test_gain_aware_inflation_makes_a_steady_state_filter_consistent():
+    # Scalar random-walk state (process variance q) seen through AR(1) noise (variance r):
+    # the steady-state Kalman filter with R inflated by correlated_R reports its true error
+    # variance; the white-noise R is overconfident, the infinite-memory factor too cautious.
+    rng = np.random.default_rng(2)
+    rho, q, r, m, n = 0.65, 0.5, 1.0, 4000, 300
+    e = _ar1(rng, rho, m, n) * math.sqrt(r)
+    x = np.cumsum(rng.standard_normal((m, n)) * math.sqrt(q), axis=1)
+    z = x + e
+
+    def run(inflate):
+        xh, P = np.zeros(m), 1e3
+        for k in range(n):
+            Pm = P + q
+            Rk = float(inflate(np.array([[r]]), np.array([[Pm]]))[0, 0])
+            K = Pm / (Pm + Rk)
+            xh = xh + K * (z[:, k] - xh)
+            P = (1 - K) * Pm
+        return np.mean((xh - x[:, -1]) ** 2) / P   # true / reported variance
+
+    # 4000 draws: ~2.2 % s.e.
+    assert run(lambda R, S: correlated_R(R, S, rho)) == pytest.approx(1.0, abs=0.08)
+    assert run(lambda R, S: R) > 1.4
+    assert run(lambda R, S: correlation_factor(rho) * R) < 0.85
+    # the fixed point: lam = c / (s + c) with c the factor of lam itself
+    s = np.array([0.0, 0.05, 1.0, 3.0, 50.0])
+    lam = memory_lambda(rho, s)
+    c = memory_correlation_factor(rho, lam)
+    np.testing.assert_allclose(lam, c / (s + c), atol=1e-12)
+    assert lam[0] == 1.0 and np.all(np.diff(lam) < 0)
+
+
+def test_correlated_R_inflates_each_whitened_direction_by_its_own_memory():
+    rho = 0.6
+    R = np.array([[0.5, 0.1], [0.1, 0.3]])
+    C = np.linalg.cholesky(R)
+    V = np.array([[math.cos(0.4), -math.sin(0.4)], [math.sin(0.4), math.cos(0.4)]])
+    s = np.array([0.1, 8.0])                      # a tight and a loose prior direction
+    HPHt = C @ V @ np.diag(s) @ V.T @ C.T
+    c = memory_correlation_factor(rho, memory_lambda(rho, s))
+    np.testing.assert_allclose(correlated_R(R, HPHt, rho), C @ V @ np.diag(c) @ V.T @ C.T,
+                               atol=1e-12)
+    assert 1 < c[1] < c[0] < correlation_factor(rho)
+    np.testing.assert_array_equal(correlated_R(R, HPHt, 0.0), R)
+
+
 class _Det:
     def __init__(self, ul, ur, cov=None):
         self.ul, self.ur, self.cov = ul, ur, cov
@@ -582,15 +655,22 @@ def test_tracker_uses_each_detections_covariance_when_told_to():
                                            gate=chi2_gate(2, 0.999))[:2]
 
     rho = 0.5
-    for noise, det, R in (("detection", _Det(*z, cov4), block),
-                          ("detection", _Det(*z), SIGMA_U2 * np.eye(2)),  # no cov: sigma_u2
-                          ("constant", _Det(*z, cov4), SIGMA_U2 * np.eye(2))):
-        tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, pixel_noise=noise, pixel_corr=rho)
+    _, H = stereo_h(x0, RIG, LM[2], 0.0)
+    for noise, det, R, memory in (
+            ("detection", _Det(*z, cov4), block, "gain"),
+            ("detection", _Det(*z), SIGMA_U2 * np.eye(2), "gain"),  # no cov: sigma_u2
+            ("constant", _Det(*z, cov4), SIGMA_U2 * np.eye(2), "gain"),
+            ("detection", _Det(*z, cov4), block, "infinite")):
+        tr = EKFTracker(RIG, LANDMARKS, sigma_u2=SIGMA_U2, pixel_noise=noise, pixel_corr=rho,
+                        pixel_memory=memory)
         tr.initialize(mean=x0, cov=P0)
         tr.step((0.0, 0.0), 0.0, {"blue": det})
-        x_ref, P_ref = posterior(correlation_factor(rho) * R)
+        x_ref, P_ref = posterior(correlated_R(R, H @ P0 @ H.T, rho) if memory == "gain"
+                                 else correlation_factor(rho) * R)
         # the zero-length predict adds floor * 0 = nothing; the heading is not given
         np.testing.assert_allclose(tr.x, x_ref, atol=1e-12)
         np.testing.assert_allclose(tr.P, P_ref, atol=1e-15)
     with pytest.raises(ValueError, match="pixel_noise"):
         EKFTracker(RIG, LANDMARKS, pixel_noise="vision")
+    with pytest.raises(ValueError, match="pixel_memory"):
+        EKFTracker(RIG, LANDMARKS, pixel_memory="none")
