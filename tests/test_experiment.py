@@ -382,3 +382,30 @@ def test_pixel_error_correlation_recovers_the_lag1_correlation_of_ar1_errors():
     assert pixel_error_correlation(obs) == pytest.approx(0.0, abs=0.03)
     obs.pixels[1::2] = np.nan  # every other step unseen: no consecutive pair
     assert pixel_error_correlation(obs) is None
+
+
+def test_seed_study_is_each_seeds_own_ekf_run_and_pools_their_steps():
+    from dataclasses import replace
+
+    from sim.experiment import synthetic_seed_study
+
+    cfg = ExperimentConfig(modes=("synthetic",), trials_scale=0.1, n_steps=15, active=False)
+    study = synthetic_seed_study(cfg, [3, 4], progress=False)
+    assert study["seeds"] == [3, 4]
+    for seed in (3, 4):  # the same numbers as the experiment's own synthetic/ekf run
+        runs = run_experiment(replace(cfg, seed=seed), progress=False, propagation=False)[0]["runs"]
+        ekf = runs["synthetic/ekf"]
+        for group in ("all", *CATEGORIES):
+            want = ekf["all"] if group == "all" else ekf["categories"][group]
+            got = study["per_seed"][seed][group]
+            assert got == {k: want[k] for k in got}
+    for group in ("all", *CATEGORIES):
+        per = [study["per_seed"][s][group] for s in (3, 4)]
+        n = sum(p["estimates"] for p in per)
+        assert study["pooled"][group]["estimates"] == n
+        if n:
+            ok = [p for p in per if p["estimates"]]
+            assert study["pooled"][group]["nees_within_95"] == pytest.approx(
+                sum(p["nees_within_95"] * p["estimates"] for p in ok) / n)
+    with pytest.raises(ValueError, match="seed"):
+        synthetic_seed_study(cfg, [], progress=False)
