@@ -14,7 +14,8 @@ from localization.active import best_pan, nearest_landmark_pan, visible_landmark
 from localization.ekf import (UPDATES, EKFTracker, correlated_R, correlation_factor,
                               covariance_update, detection_R, memory_correlation_factor,
                               memory_lambda,
-                              gauss_hermite_stereo_update, heading_h, iterated_stereo_update,
+                              gauss_hermite_stereo_update, heading_h, iplf_stereo_update,
+                              iterated_stereo_update,
                               motion_model, odometry_from_poses, odometry_Q, predict, stereo_h,
                               stereo_h_batch, unscented_stereo_update, update)
 
@@ -207,8 +208,11 @@ def test_sigma_point_updates_reduce_to_the_ekf_for_a_tight_prior():
     lm = LM[2]
     R = SIGMA_U2 * np.eye(2)
     z = RIG.project_world(x0 + [5e-4, -5e-4, 1e-3], lm, 0.0)[[0, 2]] + [0.3, -0.2]
-    ref = iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=1)
-    for rule in (gauss_hermite_stereo_update, unscented_stereo_update):
+    plain = iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=1)
+    # the IPLF relinearises about its posterior, as the IEKF does about its estimate
+    iekf = iterated_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=10)
+    for rule, ref in ((gauss_hermite_stereo_update, plain), (unscented_stereo_update, plain),
+                      (iplf_stereo_update, iekf)):
         x, P1, nis = rule(x0, P, z, RIG, lm, 0.0, R)
         np.testing.assert_allclose(x, ref[0], atol=1e-6)  # 0.1 % of the prior sigma
         np.testing.assert_allclose(P1, ref[1], rtol=1e-4, atol=1e-14)
@@ -219,6 +223,47 @@ def test_sigma_point_updates_reduce_to_the_ekf_for_a_tight_prior():
         assert math.isnan(rule(x0, P, [np.nan, 1.0], RIG, lm, 0.0, R)[2])
     with pytest.raises(ValueError, match="n_nodes"):
         gauss_hermite_stereo_update(x0, P, z, RIG, lm, 0.0, R, n_nodes=1)
+    with pytest.raises(ValueError, match="iterations"):
+        iplf_stereo_update(x0, P, z, RIG, lm, 0.0, R, iterations=0)
+
+
+def test_iplf_starts_from_the_gauss_hermite_update_and_relinearises_at_the_posterior():
+    # A wide prior 1.5 m from a landmark: one IPLF iteration is the Gauss-Hermite update;
+    # at convergence the statistical linearisation about the posterior N(x, P) reproduces
+    # that posterior (a fixed point), which the first iterate is not.
+    truth = np.array([-0.2, 0.1, 0.1])
+    lm = LM[2]
+    R = SIGMA_U2 * np.eye(2)
+    z = RIG.project_world(truth, lm, 0.0)[[0, 2]] + [0.4, -0.3]
+    x0, P0 = truth + [-0.2, 0.05, 0.03], np.diag([0.25, 0.1, 0.06]) ** 2
+    gh = gauss_hermite_stereo_update(x0, P0, z, RIG, lm, 0.0, R)
+    one = iplf_stereo_update(x0, P0, z, RIG, lm, 0.0, R, iterations=1)
+    for a, b in zip(gh, one):
+        np.testing.assert_array_equal(a, b)
+    x, P, nis = iplf_stereo_update(x0, P0, z, RIG, lm, 0.0, R, iterations=30)
+    assert nis == gh[2]  # gated on the prior's innovation
+
+    def shift(x1, P1):  # how far one more iteration moves an iterate, in its own sigmas
+        x2, _, _ = _iplf_step(x0, P0, z, lm, R, x1, P1)
+        return np.linalg.norm(np.linalg.solve(np.linalg.cholesky(P1), pose_residual(x2, x1)))
+
+    assert shift(x, P) < 1e-6 < 1e-2 < shift(gh[0], gh[1])
+
+
+def _iplf_step(x0, P0, z, lm, R, xi, Pi):
+    """One IPLF iteration written out independently: Gauss-Hermite statistical linear
+    regression of h about N(xi, Pi), then the Kalman update of the prior (x0, P0)."""
+    from localization.propagation import gauss_hermite_rule
+    t, w = gauss_hermite_rule(3, 3)
+    chi = xi + t @ np.linalg.cholesky(Pi).T
+    zs = RIG.project_world(chi, lm, 0.0)[:, [0, 2]]
+    zm = w @ zs
+    Pxz = (w[:, None] * (chi - xi)).T @ (zs - zm)
+    A = np.linalg.solve(Pi, Pxz).T
+    Om = (w[:, None] * (zs - zm)).T @ (zs - zm) - A @ Pi @ A.T
+    S = A @ P0 @ A.T + Om + R
+    K = P0 @ A.T @ np.linalg.inv(S)
+    return x0 + K @ (z - zm - A @ (x0 - xi)), P0 - K @ S @ K.T, S
 
 
 def test_batched_stereo_model_equals_the_single_one():
@@ -236,7 +281,7 @@ def test_batched_stereo_model_equals_the_single_one():
 
 
 def test_tracker_update_rules():
-    assert set(UPDATES) == {"gauss_hermite", "unscented", "iterated"}
+    assert set(UPDATES) == {"gauss_hermite", "unscented", "iterated", "iplf"}
     assert EKFTracker(RIG, LANDMARKS).update == "gauss_hermite"
     for bad in (dict(update="kalman"), dict(propagation="taylor"), dict(init_inflation=0.5)):
         with pytest.raises(ValueError, match=next(iter(bad))):
