@@ -71,8 +71,11 @@ def ekf_section(summary: dict) -> list[str]:
              "Position RMSE = sqrt(RMSE_x² + RMSE_y²); NEES of the full pose (3 dof: median "
              f"{chi2_median(3):.2f}, mean 3, 95 % gate {chi2_gate(3):.2f}; two-sided 95 % band "
              f"of the average NEES of {int(cfg.get('n_trials', 25))} runs {lo:.2f}-{hi:.2f}). "
-             "rendered_calibrated/ekf assumes the calibrated σ_u²; rendered/ekf "
-             f"σ_u² = {cfg['sigma_u2']} px². NEES values of one trial are correlated in time, "
+             "rendered_calibrated/ekf assumes the calibrated σ_u², rendered_modelled/ekf each "
+             "detection's own covariance, both inflated for the lag-1 correlation ρ of the "
+             "rendered pixel errors by the AR(1) factor (1 + ρλ)/(1 - ρλ) of each update's "
+             "own memory λ = 1 - gain (`localization.ekf.correlated_R`); rendered/ekf "
+             f"σ_u² = {cfg['sigma_u2']} px², no inflation. NEES values of one trial are correlated in time, "
              "so a category's gate coverage from a few trials varies a lot between seeds.", "",
              "| Run | category | position RMSE (m) | single position RMSE (m) | / single "
              "| median / mean NEES | NEES in 95 % gate | estimates: track / single / steps |",
