@@ -23,8 +23,10 @@ Models
   is wrapped with :func:`localization.geometry.angle_residual`.
 
 Landmark updates (:data:`UPDATES`): Gauss-Hermite sigma points of the prior (the default,
-:func:`gauss_hermite_stereo_update`), unscented (:func:`unscented_stereo_update`) or iterated
-(IEKF, :func:`iterated_stereo_update`). Why the default: the pixel model's dominant
+:func:`gauss_hermite_stereo_update`), unscented (:func:`unscented_stereo_update`), iterated
+(IEKF, :func:`iterated_stereo_update`) or iterated posterior linearisation (IPLF,
+:func:`iplf_stereo_update`; over synthetic seeds 0-9 no more consistent than the default:
+94.5 % of steps in the NEES gate against 94.9 %, at 1.3x the CPU). Why the default: the pixel model's dominant
 nonlinearity is a *mixed* term, range x heading (the landmark's bearing moves with ``theta``
 and with the cross-range offset divided by the uncertain range); the linearised, iterated
 and unscented updates miss it and are overconfident after a wide prior (a far first fix),
