@@ -59,6 +59,10 @@ def main(argv=None):
                          "robocup, else 0 = none)")
     ap.add_argument("--fixed-lighting", action="store_true",
                     help="keep the scene's lighting (no per-trial lighting randomisation)")
+    ap.add_argument("--seed-study", type=int, default=10, metavar="N",
+                    help="root seeds SEED..SEED+N-1 of the synthetic EKF seed study (per-"
+                         "category NEES gate coverage per seed and pooled; ~15 s CPU per seed; "
+                         "needs the synthetic mode); 0: none")
     ap.add_argument("--mc-samples", type=int, default=1000,
                     help="Monte Carlo samples per estimate for the propagation figure")
     ap.add_argument("--no-propagation", action="store_true",
@@ -84,6 +88,7 @@ def main(argv=None):
                                sigma_theta2=deg2_to_rad2(args.sigma_theta2_deg2),
                                scene=SceneConfig(camera=cams[0], **scene_kw),
                                lighting_randomization=lighting, world_views=views,
+                               seed_study=args.seed_study,
                                extra_cameras=tuple(cams[1:]),
                                seed=args.seed, trials_scale=args.trials_scale,
                                n_steps=args.steps, modes=modes)

@@ -303,7 +303,8 @@ def test_script_help_and_small_run(tmp_path):
                        timeout=60)
     assert h.returncode == 0 and "--trials-scale" in h.stdout and "--workers" in h.stdout
     r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
-                        "synthetic", "--trials-scale", "0.1", "--mc-samples", "100"],
+                        "synthetic", "--trials-scale", "0.1", "--mc-samples", "100",
+                        "--seed-study", "2"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -317,6 +318,11 @@ def test_script_help_and_small_run(tmp_path):
     assert "well bounded" in report and "synthetic/single" in report
     assert "## EKF tracking" in report and "| synthetic/ekf | linear |" in report
     assert "| synthetic/ekf_active | linear |" in report
+    # The seed study: seed 0's row is the synthetic/ekf run itself.
+    study = summary["seed_study"]
+    assert study["seeds"] == [0, 1] and "### synthetic/ekf over root seeds" in report
+    assert study["per_seed"]["0"]["linear"]["nees_within_95"] == \
+        summary["runs"]["synthetic/ekf"]["categories"]["linear"]["nees_within_95"]
     bad = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
                           "nope"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "modes" in bad.stderr

@@ -222,7 +222,8 @@ def test_script_same_numbers_as_reproduce_paper(local_ray, tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert [float(r["sigma_theta2_deg2"]) for r in rows] == [12.25, 30.0]
     load_script("reproduce_paper").main(["--out", str(tmp_path / "r"), "--no-propagation",
-                                         "--quiet", "--sigma-theta2-deg2", "30"] + common)
+                                         "--quiet", "--sigma-theta2-deg2", "30", "--seed-study", "0"]
+                                        + common)
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     (cell,) = (tmp_path / "s" / "cells").glob("sigma_theta2_deg2=30.0-*.json")
     assert json.loads(cell.read_text())["metrics"] == sweep.headline_metrics(summary)

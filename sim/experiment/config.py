@@ -49,6 +49,9 @@ class ExperimentConfig:
         lighting_randomization: None (the scene's lighting throughout) or a
             ``sim.lighting.LightingRandomization``: each rendered trial and each world-study
             view draws its own hall lighting from it.
+        seed_study: root seeds of the synthetic EKF seed study (:mod:`.seeds`: the
+            per-category NEES gate coverage for seeds ``seed .. seed + seed_study - 1``, to
+            tell a one-seed fluctuation from a bias); 0: none. Needs the synthetic mode.
         world_views: views per world of the world study (:mod:`.worlds`: the vision's recall,
             precision and coverage in the plain world and in ``scene.world``); 0: none.
     """
@@ -71,6 +74,7 @@ class ExperimentConfig:
     extra_cameras: tuple = ()
     lighting_randomization: object = None
     world_views: int = 0
+    seed_study: int = 0
 
     def __post_init__(self):
         for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega",
@@ -95,6 +99,10 @@ class ExperimentConfig:
                 or self.world_views < 0:
             raise ValueError(f"ExperimentConfig.world_views must be an integer >= 0, got "
                              f"{self.world_views!r}")
+        if isinstance(self.seed_study, bool) or not isinstance(self.seed_study, (int, np.integer)) \
+                or self.seed_study < 0:
+            raise ValueError(f"ExperimentConfig.seed_study must be an integer >= 0, got "
+                             f"{self.seed_study!r}")
         if self.lighting_randomization is not None \
                 and not hasattr(self.lighting_randomization, "sample"):
             raise ValueError("ExperimentConfig.lighting_randomization must be None or a "

@@ -108,6 +108,27 @@ def ekf_section(summary: dict) -> list[str]:
     return lines
 
 
+def seed_study_section(summary: dict) -> list[str]:
+    """Markdown lines: the synthetic EKF's per-category NEES gate coverage for each root seed
+    of the seed study and pooled (``summary["seed_study"]``, :mod:`.seeds`)."""
+    study = summary.get("seed_study")
+    if not study:
+        return []
+    groups = ("all",) + tuple(CATEGORIES)
+    cell = lambda g: f"{_fmt(g['nees_within_95'], True)} / {_fmt(g['mean_nees'])}"  # noqa: E731
+    lines = ["", "### synthetic/ekf over root seeds", "",
+             f"The same synthetic ekf run for root seeds {study['seeds'][0]}-"
+             f"{study['seeds'][-1]} (each 25 trials; % of steps with the full-pose NEES in its "
+             "95 % gate / mean NEES): one seed's shortfall in a category of few trials is a "
+             "fluctuation where the pooled figure holds, a bias where it does not.", "",
+             "| seed | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+    for seed, g in study["per_seed"].items():
+        lines.append(f"| {seed} | " + " | ".join(cell(g[k]) for k in groups) + " |")
+    lines.append("| **pooled** | " + " | ".join(f"**{cell(study['pooled'][k])}**"
+                                                 for k in groups) + " |")
+    return lines
+
+
 def camera_section(summary: dict) -> list[str]:
     """Markdown lines: per camera, the pixel error of the full pipeline (render, camera model,
     vision) against the true projections, the recall, and the verdict on sigma_u2 = 0.9."""
@@ -277,6 +298,7 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
     lines += worlds_section(summary)
     lines += noise_model_section(summary)
     lines += ekf_section(summary)
+    lines += seed_study_section(summary)
     lines += ["", "## Per run (all steps)", "",
               "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
               "RMSE | median abs error |", "|---|---|---|---|---|---|---|---|"]

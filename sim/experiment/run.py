@@ -23,7 +23,9 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs) and,
     with ``cfg.active``, ``<mode>/ekf_active`` for the synthetic and rendered modes
     (:func:`track_active`, seed stream ``SeedSequence([seed, 2])``, one child per mode),
-    ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``, and with the rendered mode
+    ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``, ``seed_study`` (with
+    ``cfg.seed_study``: :func:`sim.experiment.seeds.synthetic_seed_study`, seeds as strings),
+    and with the rendered mode
     ``cameras``: per camera, the scene's and each of ``cfg.extra_cameras``, its pixel error,
     detection recall and calibrated sigma_u2; the extra cameras' rendered runs are
     ``rendered[<camera>]/<method>`` and ``rendered_calibrated[<camera>]/<method>``) and
@@ -93,6 +95,12 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                              seed_seq=active_seeds[mode], workers=workers)
             ests[key] = e
             runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(cfg.sigma_u2)}
+    if cfg.seed_study and cfg.tracking and "synthetic" in cfg.modes:
+        from .seeds import synthetic_seed_study
+        study = synthetic_seed_study(cfg, range(cfg.seed, cfg.seed + cfg.seed_study),
+                                     progress=progress)
+        study["per_seed"] = {str(k): v for k, v in study["per_seed"].items()}  # JSON keys
+        summary["seed_study"] = study
     if cfg.world_views:
         from .worlds import world_study
         summary["worlds"] = world_study(cfg, progress=progress)

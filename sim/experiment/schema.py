@@ -145,6 +145,7 @@ class Config(TypedDict, total=False):
     workers: int
     lighting_randomization: dict[str, Any] | None
     world_views: int
+    seed_study: int
 
 
 class _SummaryRequired(TypedDict):
@@ -161,6 +162,7 @@ class Summary(_SummaryRequired, total=False):
     propagation: dict[str, dict[str, Coverage]]
     wall_time_s: float
     worlds: dict[str, dict[str, Any]]
+    seed_study: dict[str, Any]
 
 
 def validate(value, schema=Summary, where: str = "summary") -> None:
