@@ -415,3 +415,26 @@ def test_seed_study_is_each_seeds_own_ekf_run_and_pools_their_steps():
                 sum(p["nees_within_95"] * p["estimates"] for p in ok) / n)
     with pytest.raises(ValueError, match="seed"):
         synthetic_seed_study(cfg, [], progress=False)
+
+
+def test_steps_to_gate_counts_steps_until_the_nees_is_first_inside():
+    from types import SimpleNamespace
+
+    from sim.experiment.estimation import Estimates
+    from sim.experiment.statistics import steps_to_gate
+
+    # Three trials of 5 steps, identity covariance (NEES = |e|^2, 3-dof gate 7.81):
+    # trial 0 enters at its 3rd estimate (index 2, after an invalid first step), trial 1 at
+    # once, trial 2 never (counts its 5 estimates).
+    nees = [[np.nan, 20, 9, 1, 1], [1, 30, 30, 30, 30], [50, 50, 50, 50, 50]]
+    q = np.array(nees, float).ravel()
+    valid = np.isfinite(q)
+    err = np.zeros((15, 3))
+    err[valid, 0] = np.sqrt(q[valid])
+    cov = np.broadcast_to(np.eye(3), (15, 3, 3)).copy()
+    obs = SimpleNamespace(trial=np.repeat([0, 1, 2], 5))
+    est = Estimates("ekf", err, cov, valid, err, cov, np.zeros(15), np.zeros((15, 2)), obs)
+    assert steps_to_gate(est) == {"worst": 5, "worst_trial": 2, "median": 2.0}
+    none = Estimates("ekf", err, cov, np.zeros(15, bool), err, cov, np.zeros(15),
+                     np.zeros((15, 2)), obs)
+    assert steps_to_gate(none)["worst"] is None

@@ -105,6 +105,13 @@ def ekf_section(summary: dict) -> list[str]:
     if ratios:
         lines += ["", "Position RMSE, `best_pan` pointing / nearest-landmark pointing: "
                   + "; ".join(ratios) + "."]
+    starts = [f"{name} {r['steps_to_gate']['worst']} (trial {r['steps_to_gate']['worst_trial']}"
+              f", median {_fmt(r['steps_to_gate']['median'])})" for name, r in runs.items()
+              if r.get("steps_to_gate", {}).get("worst") is not None]
+    if starts:
+        lines += ["", "Steps from a trial's first estimate until its full-pose NEES is first "
+                  "inside the 95 % gate, worst trial (median over trials): "
+                  + "; ".join(starts) + "."]
     return lines
 
 

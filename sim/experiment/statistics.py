@@ -64,6 +64,31 @@ def error_stats(err, err_cov, valid) -> dict:
     return out
 
 
+def steps_to_gate(est: Estimates) -> dict:
+    """How long each trial's track takes to become consistent: the steps from its first
+    estimate until the first whose full-pose NEES is inside the 95 % gate (0: at once; a
+    trial that never gets there counts its estimates).
+
+    Returns ``{"worst": int, "worst_trial": int, "median": float}`` over the trials with an
+    estimate (``worst`` None without any).
+    """
+    k = est.err.shape[1]
+    q = np.full(len(est.valid), np.inf)
+    v = est.valid
+    q[v] = mahalanobis2(est.err[v], est.err_cov[v])
+    counts = {}
+    for t in np.unique(est.obs.trial).tolist():
+        qt = q[(est.obs.trial == t) & v]
+        if len(qt):
+            inside = np.flatnonzero(qt <= chi2_gate(k))
+            counts[t] = int(inside[0]) if len(inside) else len(qt)
+    if not counts:
+        return {"worst": None, "worst_trial": None, "median": None}
+    worst = max(counts, key=counts.get)
+    return {"worst": counts[worst], "worst_trial": int(worst),
+            "median": float(np.median(list(counts.values())))}
+
+
 def range_labels(edges) -> list[str]:
     return [f"{a:.1f}-{b:.1f}" if math.isfinite(b) else f"{a:.1f}-inf"
             for a, b in zip(edges[:-1], edges[1:])]
