@@ -32,6 +32,19 @@ measured on rendered views (``scripts/fit_pixel_noise.py``):
   (format 2, still read; used for ``v``) cannot follow that: it under-predicted the disparity
   error by ~1.8x at 1.5-2 m (``d ~ 5``).
 
+* **off-axis** (format 4) -- a systematic error that grows with the angle off the optical
+  axis, the same in both images: the centroid's perspective and lens-distortion corrections
+  (``sphere_centre``, ``cv2.undistortPoints`` of the blob's centroid) leave a residual along
+  the radius from the principal point, ``b * (u - o_u) / f`` in ``u`` and ``b * (v - o_v) / f``
+  in ``v`` with ``b`` fixed for a view. Its variance ``k_u x^2`` (``x = (u - o_u) / f``; ``k_v
+  y^2`` for v) adds to each image's variance and, being shared, ``k_u x_l x_r`` to their
+  covariance, so the disparity's variance is unchanged. Measured on robot_qvga along the
+  experiment's trajectories (``sim.vision_presets.collect_trajectory_errors``): the mean
+  ``(u_l + u_r) / 2`` error second moment is 0.005 px^2 at the image centre and 0.014 px^2
+  at ``|u - o_u| > 100`` px, where format 3 predicted 0.009 and 0.010 px^2 (the two-landmark
+  method's landmarks sit there: its lateral coverage fell to 63 % within 1 sigma). Needs the
+  camera's ``(f, o_u, o_v)``: ``intrinsics``.
+
 :meth:`PixelNoiseModel.predict` gives the sum as a ``(4, 4)`` covariance over
 ``(u_l, v_l, u_r, v_r)`` (the cross terms between u and v are not modelled: zeros);
 ``predict(det, systematic=False)`` gives the frame-to-frame part alone.
@@ -56,8 +69,9 @@ __all__ = ["PixelNoiseModel"]
 
 _COORDS = ("ul", "vl", "ur", "vr")
 _SIDE = (0, 0, 1, 1)  # which image each coordinate comes from
-_FORMAT = "pixel_noise_model/3"
-_FORMATS = ("pixel_noise_model/2", _FORMAT)  # 2: no disparity term (u_l, u_r by rho)
+_FORMAT = "pixel_noise_model/4"
+# 2: no disparity term (u_l, u_r by rho); 3: no off-axis term.
+_FORMATS = ("pixel_noise_model/2", "pixel_noise_model/3", _FORMAT)
 
 
 def _nonneg_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -145,6 +159,10 @@ class PixelNoiseModel:
         typical_noise: sigma (DN) used where a detection does not carry one.
         typical_core: core fraction used where a detection does not carry one.
         camera: name of what it was fitted on (informational).
+        offaxis: ``(2,)`` ``(k_u, k_v)`` (px^2) of the off-axis term (module docstring);
+            None (formats 2, 3): none.
+        intrinsics: ``(f, o_u, o_v)`` (px) of the camera the off-axis term was fitted on
+            (its coordinates of the principal point); needed with ``offaxis``.
     """
 
     noise: tuple
@@ -154,6 +172,8 @@ class PixelNoiseModel:
     typical_core: float = 1.0
     camera: str = ""
     disparity: tuple | None = None
+    offaxis: tuple | None = None
+    intrinsics: tuple | None = None
 
     def __post_init__(self):
         for name, cols in (("noise", 3), ("systematic", 2)):
@@ -173,6 +193,21 @@ class PixelNoiseModel:
                 raise ValueError(f"PixelNoiseModel.disparity must be 6 finite numbers (c_d, "
                                  f"f_d, e_d, p_d, q_d >= 0, psi), got {self.disparity!r}")
             object.__setattr__(self, "disparity", tuple(d.tolist()))
+        if self.offaxis is not None:
+            k = np.asarray(self.offaxis, dtype=float)
+            if k.shape != (2,) or not np.all(np.isfinite(k)) or (k < 0).any():
+                raise ValueError(f"PixelNoiseModel.offaxis must be 2 finite numbers >= 0 "
+                                 f"(k_u, k_v), got {self.offaxis!r}")
+            object.__setattr__(self, "offaxis", tuple(k.tolist()))
+            if self.intrinsics is None:
+                raise ValueError("PixelNoiseModel.offaxis needs the camera's intrinsics "
+                                 "(f, o_u, o_v)")
+        if self.intrinsics is not None:
+            c = np.asarray(self.intrinsics, dtype=float)
+            if c.shape != (3,) or not np.all(np.isfinite(c)) or c[0] <= 0:
+                raise ValueError(f"PixelNoiseModel.intrinsics must be (f > 0, o_u, o_v) in "
+                                 f"pixels, got {self.intrinsics!r}")
+            object.__setattr__(self, "intrinsics", tuple(c.tolist()))
         if not (math.isfinite(self.typical_noise) and self.typical_noise >= 0):
             raise ValueError(f"PixelNoiseModel.typical_noise must be >= 0, got "
                              f"{self.typical_noise!r}")
@@ -195,7 +230,23 @@ class PixelNoiseModel:
         if systematic:
             c = np.asarray(self.systematic)
             var = var + c[:, 0] + c[:, 1] / r[side] ** 2
+            if self.offaxis is not None:
+                var = var + self.offaxis_variances(det)
         return var
+
+    def _offaxis_angles(self, det) -> np.ndarray:
+        """``(4,)`` ``((u_l - o_u)/f, (v_l - o_v)/f, (u_r - o_u)/f, (v_r - o_v)/f)``."""
+        f, ou, ov = self.intrinsics
+        return (np.array([float(getattr(det, c)) for c in _COORDS])
+                - np.array([ou, ov, ou, ov])) / f
+
+    def offaxis_variances(self, det) -> np.ndarray:
+        """``(4,)`` the off-axis term's variances (px^2) of ``(u_l, v_l, u_r, v_r)``
+        (``k x^2``, module docstring); zeros without the term."""
+        if self.offaxis is None:
+            return np.zeros(4)
+        k = np.asarray(self.offaxis)[[0, 1, 0, 1]]
+        return k * self._offaxis_angles(det) ** 2
 
     def predict(self, det, *, systematic: bool = True) -> np.ndarray:
         """``(4, 4)`` covariance (px^2) over ``(u_l, v_l, u_r, v_r)`` for one detection;
@@ -215,6 +266,9 @@ class PixelNoiseModel:
                     cov[i, j] = min(max(0.5 * (vi + vj - vd), -bound), bound)
                 else:
                     cov[i, j] = self.rho[k] * bound
+                if self.offaxis is not None:  # one radial error b shared by both images
+                    a = self._offaxis_angles(det)
+                    cov[i, j] += self.offaxis[k] * a[i] * a[j]
                 cov[j, i] = cov[i, j]
         return cov
 
@@ -228,7 +282,7 @@ class PixelNoiseModel:
     # --- fitting ---------------------------------------------------------------------------
     @classmethod
     def fit(cls, detections: Sequence, true_pixels, *, view_ids=None,
-            camera: str = "") -> "PixelNoiseModel":
+            camera: str = "", intrinsics=None) -> "PixelNoiseModel":
         """Fit to detections and the exact projections of their landmarks.
 
         Args:
@@ -240,6 +294,9 @@ class PixelNoiseModel:
                 fits the noise part and their mean error the systematic part. Without it,
                 each detection is its own view: the whole error goes to the systematic part.
             camera: a name stored with the model.
+            intrinsics: ``(f, o_u, o_v)`` (px) of the camera: fits the off-axis term
+                (format 4; best with views whose landmarks lie across the whole image,
+                e.g. ``sim.vision_presets.collect_trajectory_errors``'s); None: none.
         """
         dets = list(detections)
         n = len(dets)
@@ -265,6 +322,7 @@ class PixelNoiseModel:
         m = counts[inverse]
         rep = m > 1
         noise, sysc = np.zeros((4, 3)), np.zeros((4, 2))
+        sys_y, sys_a = [], []  # per coordinate: per-view squared mean error, its columns
         for k, side in enumerate(_SIDE):
             rk, sk, wk = r[:, side], s2[:, side], weak[:, side]
             if rep.any():  # unbiased within-view variance, one term per detection
@@ -274,9 +332,24 @@ class PixelNoiseModel:
             # Per view: the squared mean error, less the noise that survives averaging.
             first = np.unique(inverse, return_index=True)[1]
             vn = (noise[k, 0] + noise[k, 1] * sk[first] + noise[k, 2] * wk[first]) / rk[first]
-            y = gmean[:, k] ** 2 - vn / counts
-            A = np.stack([np.ones(len(first)), 1.0 / rk[first] ** 2], axis=1)
-            sysc[k] = _nonneg_lstsq(A, y)
+            sys_y.append(gmean[:, k] ** 2 - vn / counts)
+            sys_a.append(np.stack([np.ones(len(first)), 1.0 / rk[first] ** 2], axis=1))
+        offaxis = None
+        if intrinsics is not None:
+            # The off-axis variance k x^2 with the other terms, one k per axis (both images
+            # see the landmark at nearly the same angle), then (c, e) again with k x^2 out.
+            f, ou, ov = (float(v) for v in intrinsics)
+            pix = np.array([[float(getattr(d, c)) for c in _COORDS] for d in dets])
+            ang = (pix - (ou, ov, ou, ov)) / f
+            x2 = np.stack([np.bincount(inverse, ang[:, k]) / counts for k in range(4)],
+                          axis=1) ** 2  # per view
+            kk = [_nonneg_lstsq(np.column_stack([sys_a[k], x2[:, k]]), sys_y[k])[2]
+                  for k in range(4)]
+            offaxis = (0.5 * (kk[0] + kk[2]), 0.5 * (kk[1] + kk[3]))
+            for k in range(4):
+                sys_y[k] = sys_y[k] - offaxis[k % 2] * x2[:, k]
+        for k in range(4):
+            sysc[k] = _nonneg_lstsq(sys_a[k], sys_y[k])
         rho = []
         for i, j in ((0, 2), (1, 3)):
             gi, gj = gmean[:, i], gmean[:, j]
@@ -289,9 +362,13 @@ class PixelNoiseModel:
         rd = r[first].mean(axis=1)
         dd = np.bincount(inverse, np.array([float(x.ul) - float(x.ur) for x in dets])) / counts
         y = (gmean[:, 0] - gmean[:, 2]) ** 2 - vn / counts
+        if offaxis is not None:  # the shared radial error's small part in the disparity
+            y = y - offaxis[0] * (dd / f) ** 2
         disparity = _fit_disparity(rd, dd, y)
         return cls(noise=noise, systematic=sysc, rho=tuple(rho), typical_noise=typical,
-                   typical_core=typical_core, camera=camera, disparity=tuple(disparity))
+                   typical_core=typical_core, camera=camera, disparity=tuple(disparity),
+                   offaxis=offaxis,
+                   intrinsics=None if intrinsics is None else tuple(map(float, intrinsics)))
 
     # --- files -----------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -299,7 +376,9 @@ class PixelNoiseModel:
                 "noise": [list(x) for x in self.noise],
                 "systematic": [list(x) for x in self.systematic], "rho": list(self.rho),
                 "typical_noise": self.typical_noise, "typical_core": self.typical_core,
-                "disparity": None if self.disparity is None else list(self.disparity)}
+                "disparity": None if self.disparity is None else list(self.disparity),
+                "offaxis": None if self.offaxis is None else list(self.offaxis),
+                "intrinsics": None if self.intrinsics is None else list(self.intrinsics)}
 
     @classmethod
     def from_dict(cls, d) -> "PixelNoiseModel":
@@ -309,7 +388,8 @@ class PixelNoiseModel:
             return cls(noise=d["noise"], systematic=d["systematic"], rho=d["rho"],
                        typical_noise=float(d["typical_noise"]),
                        typical_core=float(d["typical_core"]), camera=str(d.get("camera", "")),
-                       disparity=d.get("disparity"))
+                       disparity=d.get("disparity"), offaxis=d.get("offaxis"),
+                       intrinsics=d.get("intrinsics"))
         except KeyError as exc:
             raise ValueError(f"pixel noise model: missing field {exc}") from None
 

@@ -11,7 +11,15 @@ and is measured once per view, so many views with few seeds each beat few views 
 (150 views x 8 seeds fitted one constant u_l/u_r correlation from ~180 landmark views and
 under-predicted the disparity error 1.8x at 1.5-2 m).
 
-    python scripts/fit_pixel_noise.py --preset robot_qvga --preset low_light
+The random views put landmarks anywhere but never move; the experiment's trajectories put
+them at the image centre (single) or near the sides (two) with exposure motion. In the plain
+world ``--trajectory-every N`` adds every N-th step of the paper's trials, each trial moved
+by a random offset (``collect_trajectory_errors``; not the seed-0 run's views), rendered
+once each; they fit the systematic, disparity and off-axis terms (format 4) with the
+random views, whose repeats alone fit the noise part.
+
+    python scripts/fit_pixel_noise.py --preset robot_qvga --preset low_light \
+        --views 800 --trajectory-every 4
     python scripts/fit_pixel_noise.py --world robocup --preset robot_qvga
 """
 from __future__ import annotations
@@ -28,7 +36,8 @@ from localization.pixelnoise import PixelNoiseModel  # noqa: E402
 from sim.camera import PRESETS  # noqa: E402
 from sim.config import SceneConfig  # noqa: E402
 from sim.scene import SoccerScene  # noqa: E402
-from sim.vision_presets import collect_pixel_errors, pixel_noise_path  # noqa: E402
+from sim.vision_presets import (collect_pixel_errors, collect_trajectory_errors,  # noqa: E402
+                                pixel_noise_path)
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -38,6 +47,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=2, help="noise draws per view")
     ap.add_argument("--seed", type=int, default=0, help="seed of the views and the noise")
     ap.add_argument("--world", default="plain", help="plain or robocup")
+    ap.add_argument("--trajectory-every", type=int, default=4,
+                    help="also fit on every N-th step of the paper's trials, moved at random "
+                         "(plain world; 0: random views only)")
     ap.add_argument("--out-dir", type=Path, default=None,
                     help="where the JSON files go (default: the shipped folder of the world)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -59,7 +71,23 @@ def main(argv=None) -> int:
             dets, truth, ids = collect_pixel_errors(
                 scene, args.views, args.seeds, np.random.default_rng(args.seed),
                 progress=lambda i: bar.update())
-        model = PixelNoiseModel.fit(dets, truth, view_ids=ids, camera=preset)
+        if args.trajectory_every > 0 and args.world == "plain":
+            from sim.experiment.config import ExperimentConfig
+            probe = PixelNoiseModel(noise=[[0, 1, 0]] * 4, systematic=[[0, 0]] * 4)
+            ecfg = ExperimentConfig(scene=cfg)
+            with SoccerScene(cfg) as scene, tqdm(total=len(ecfg.trials()), file=sys.stderr,
+                                                 desc=f"{preset} trials",
+                                                 disable=args.quiet) as bar:
+                tdets, ttruth, _ = collect_trajectory_errors(
+                    ecfg, np.random.default_rng([args.seed, 1]), scene=scene,
+                    every=args.trajectory_every, noise_model=probe,
+                    progress=lambda i: bar.update())
+            dets = dets + [d._replace(cov=None) for d in tdets]
+            truth = np.concatenate([truth, ttruth])
+            ids = np.concatenate([ids, ids.max(initial=-1) + 1 + np.arange(len(tdets))])
+        rig = cfg.make_rig()
+        model = PixelNoiseModel.fit(dets, truth, view_ids=ids, camera=preset,
+                                    intrinsics=(rig.f, rig.ou, rig.ov))
         model.save(path)
         err2 = np.mean((np.array([d[:4] for d in dets]) - truth) ** 2, axis=0)
         print(f"{preset}: {len(dets)} detections of {len(np.unique(ids))} views -> {path}; "

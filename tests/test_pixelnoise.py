@@ -86,6 +86,61 @@ def test_disparity_term_follows_the_colour_period():
     assert max(abs(flat[b].mean() - 1) for b in bins) > 0.3
 
 
+def test_offaxis_term_recovers_a_shared_radial_error():
+    """Errors with a radial part ``b (u - o_u) / f`` shared by both images (``b ~ N(0, k)``
+    per view, the off-axis term's cause written out) on top of a model without it: the fit
+    with the intrinsics recovers ``k``, the prediction whitens the mean-u error at the image
+    side as at its centre, and the shared part leaves the disparity's variance alone."""
+    rng = np.random.default_rng(5)
+    f, ou, ov, k_true = 290.0, 160.0, 120.0, 0.06
+    base = PixelNoiseModel(noise=[[0.006, 0, 0.02]] * 4, systematic=[[0.006, 0.2]] * 4,
+                           typical_core=0.9, disparity=(0.01, 0.0, 0.0, 0.0, 0.0, 0.0))
+    dets, truth, ids = [], [], []
+    for i in range(3000):
+        r = rng.uniform(3.0, 10.0)
+        area = int(round(math.pi * r * r))
+        d = rng.uniform(4.0, 30.0)
+        u = ou + rng.uniform(-150, 150)
+        t = np.array([u + d / 2, ov + rng.uniform(-60, 60), u - d / 2, 0.0])
+        t[3] = t[1]
+        sd = math.sqrt(0.006 + 0.2 / r ** 2)
+        c_lr = sd * sd - 0.005  # disparity variance 0.01
+        e = np.zeros(4)
+        e[[0, 2]] = np.linalg.cholesky([[sd ** 2, c_lr], [c_lr, sd ** 2]]) @ rng.standard_normal(2)
+        e[[1, 3]] = sd * rng.standard_normal(2)
+        b = math.sqrt(k_true) * rng.standard_normal()
+        e += b * (t - (ou, ov, ou, ov)) / f  # the shared radial error
+        for _ in range(2):
+            n = np.sqrt(0.006 / r + 0.02 * 0.1 / r) * rng.standard_normal(4)
+            dets.append(Detection(*(t + e + n), area, area, None, None, 0.9, 0.9))
+            truth.append(t)
+            ids.append(i)
+    truth, ids = np.array(truth), np.array(ids)
+    fit = PixelNoiseModel.fit(dets, truth, view_ids=ids, intrinsics=(f, ou, ov))
+    assert fit.offaxis[0] == pytest.approx(k_true, rel=0.25)
+    assert PixelNoiseModel.from_dict(fit.to_dict()) == fit
+    plain = PixelNoiseModel.fit(dets, truth, view_ids=ids)  # format 3's terms only
+    assert plain.offaxis is None
+    err = np.array([d[:4] for d in dets]) - truth
+    side = np.abs((truth[:, 0] + truth[:, 2]) / 2 - ou) > 100
+    centre = np.abs((truth[:, 0] + truth[:, 2]) / 2 - ou) < 40
+
+    def whitened_mean_u(model, mask):
+        cov = np.array([model.predict(dets[i]) for i in np.flatnonzero(mask)])
+        var = (cov[:, 0, 0] + cov[:, 2, 2] + 2 * cov[:, 0, 2]) / 4
+        return float(np.mean(((err[mask, 0] + err[mask, 2]) / 2) ** 2 / var))
+
+    assert whitened_mean_u(fit, side) == pytest.approx(1.0, abs=0.15)
+    assert whitened_mean_u(fit, centre) == pytest.approx(1.0, abs=0.15)
+    assert whitened_mean_u(plain, side) > 1.25  # without the term the sides are too tight
+    d = dets[int(np.flatnonzero(side)[0])]
+    c, c0 = fit.predict(d), plain.predict(d)
+    vd = lambda m: m[0, 0] + m[2, 2] - 2 * m[0, 2]  # noqa: E731
+    at_centre = d._replace(ul=ou + d.disparity / 2, ur=ou - d.disparity / 2)
+    assert c[0, 0] > c0[0, 0]  # the side detection: wider than without the term
+    assert vd(c) == pytest.approx(vd(fit.predict(at_centre)), rel=0.05)
+
+
 def test_prediction_is_a_covariance():
     for area in (15, 60, 500):
         cov = TRUE.predict(Detection(0, 0, 0, 0, area, int(area * 0.8), math.nan, 4.0))
@@ -104,6 +159,11 @@ def test_save_load_and_bad_input(tmp_path):
     old = {**TRUE.to_dict(), "format": "pixel_noise_model/2"}
     del old["disparity"]
     two = PixelNoiseModel.from_dict(old)
+    three = PixelNoiseModel.from_dict({**TRUE.to_dict(), "format": "pixel_noise_model/3",
+                                       "offaxis": None, "intrinsics": None})
+    assert three == TRUE and three.offaxis is None
+    with pytest.raises(ValueError, match="intrinsics"):
+        PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, offaxis=(0.1, 0.0))
     assert two.disparity is None
     c = two.predict(Detection(0, 0, 0, 0, 50, 50, 5.0, 5.0))
     assert c[0, 2] == pytest.approx(0.5 * math.sqrt(c[0, 0] * c[2, 2]), rel=0.2)
