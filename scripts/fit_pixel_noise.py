@@ -19,7 +19,7 @@ once each; they fit the systematic, disparity and off-axis terms (format 4) with
 random views, whose repeats alone fit the noise part.
 
     python scripts/fit_pixel_noise.py --preset robot_qvga --preset low_light \
-        --views 800 --trajectory-every 4
+        --views 600 --trajectory-every 4   # the shipped plain-world files (format 4)
     python scripts/fit_pixel_noise.py --world robocup --preset robot_qvga
 """
 from __future__ import annotations
