@@ -71,6 +71,9 @@ _COARSE_STEP = 2
 # the four 2x2 squares of it that contain its centre (indices into the nine).
 _NB_OFFSETS = np.mgrid[-1:2, -1:2].reshape(2, 9)
 _SQUARES = np.array([[0, 1, 3, 4], [1, 2, 4, 5], [3, 4, 6, 7], [4, 5, 7, 8]])
+# Which 9-bit neighbourhood patterns (bit i: neighbour i is of the class) hold one of them.
+_HAS_SQUARE = (((np.arange(512)[:, None, None] >> _SQUARES) & 1).all(axis=2).any(axis=1))
+_HAS_SQUARE.flags.writeable = False
 # cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners
 # (sim.camera builds its distortion map with the same criteria).
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
@@ -685,9 +688,24 @@ def classify(image: np.ndarray, palette: Palette) -> np.ndarray:
     return palette.classify(image)
 
 
-def _coarse_rois(image, palette, only=None):
+def _coarse_classes(images, palette):
+    """Class images of every ``_COARSE_STEP``-th pixel of every ``_COARSE_STEP``-th row of
+    equally sized RGB images, classified in one table look-up: at this size (a few 10^4
+    pixels) the look-up's per-call overhead is a good part of its cost."""
+    H, W = images[0].shape[:2]
+    s = _COARSE_STEP
+    h, w = (H + s - 1) // s, (W + s - 1) // s
+    buf = np.empty((len(images) * h, w, 3), np.uint8)
+    for i, image in enumerate(images):  # nearest-neighbour: samples pixel (s y, s x)
+        cv2.resize(image, (w, h), dst=buf[i * h:(i + 1) * h], interpolation=cv2.INTER_NEAREST)
+    cls = palette.classify(buf)
+    return [cls[i * h:(i + 1) * h] for i in range(len(images))]
+
+
+def _coarse_rois(image, palette, only=None, coarse=None):
     """``{class index k: (x0, y0, x1, y1)}`` full-resolution ROIs (exclusive ends)
     around every coarse pixel of class k (of the classes in ``only``, if given).
+    ``coarse``: the image's coarse class image (:func:`_coarse_classes`), if known.
 
     Where a class's coarse pixels are scattered (sensor noise, demosaicing fringes along
     lines), only those that lie in a 2x2 full-resolution square of their class count:
@@ -695,31 +713,30 @@ def _coarse_rois(image, palette, only=None):
     and would otherwise stretch the ROI over the whole image."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
-    coarse = cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s),
-                        interpolation=cv2.INTER_NEAREST)
-    cls = palette.classify(coarse)
-    pts = cv2.findNonZero(cls)  # few pixels (landmarks are small): ~30x faster than np.nonzero
+    if coarse is None:
+        coarse = _coarse_classes([image], palette)[0]
+    pts = cv2.findNonZero(coarse)  # few pixels (landmarks are small): ~30x faster than np.nonzero
     if pts is None:
         return {}
-    xs, ys = pts.reshape(-1, 2).T  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
-    vals = cls[ys, xs]
+    pts = pts.reshape(-1, 2)  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
+    vals = coarse[pts[:, 1], pts[:, 0]]
     rois = {}
+    # Per class in a short loop: a frame holds one or two classes (a landmark, a fringe).
     for k1 in np.flatnonzero(np.bincount(vals)).tolist():  # the classes present
         if k1 == 0 or (only is not None and k1 - 1 not in only):
             continue
-        sel = vals == k1
-        yk, xk = ys[sel], xs[sel]
-        x0, x1, y0, y1 = int(xk.min()), int(xk.max()), int(yk.min()), int(yk.max())
-        if (x1 - x0 + 1) * (y1 - y0 + 1) > 4 * len(xk) + 16:  # far sparser than a disc
-            keep = _in_square(image, palette, k1, xk, yk)
+        pk = pts[vals == k1]
+        x0, y0, w, h = cv2.boundingRect(pk)
+        if w * h > 4 * len(pk) + 16:  # far sparser than a disc
+            keep = _in_square(image, palette, k1, pk[:, 0], pk[:, 1])
             if not keep.any():
                 continue
-            xk, yk = xk[keep], yk[keep]
-            x0, x1, y0, y1 = int(xk.min()), int(xk.max()), int(yk.min()), int(yk.max())
+            x0, y0, w, h = cv2.boundingRect(pk[keep])
+        x1, y1 = x0 + w - 1, y0 + h - 1
         # A blob pixel lies within s - 1 pixels of a sampled pixel of its blob
         # (for blobs of convex-ish shape); one more for safety.
-        rois[int(k1) - 1] = (max(0, x0 * s - s), max(0, y0 * s - s),
-                             min(W, x1 * s + 2 * s), min(H, y1 * s + 2 * s))
+        rois[k1 - 1] = (max(0, x0 * s - s), max(0, y0 * s - s),
+                        min(W, x1 * s + 2 * s), min(H, y1 * s + 2 * s))
     return rois
 
 
@@ -731,19 +748,21 @@ def _in_square(image, palette, k1, xs, ys):
     # Out-of-image neighbours read some other pixel ('clip', row wrap): that can only keep
     # a sample, never drop one whose square lies inside the image.
     flat = np.ascontiguousarray(image).reshape(-1, 3)
-    idx = (ys * (s * W) + xs * s)[:, None] + _NB_OFFSETS[0] * W + _NB_OFFSETS[1]
+    offsets = (_NB_OFFSETS[0] * W + _NB_OFFSETS[1]).astype(ys.dtype)
+    idx = (ys * (s * W) + xs * s)[:, None] + offsets
     same = palette.classify(flat.take(idx, axis=0, mode="clip")) == k1
-    return same[:, _SQUARES].all(axis=2).any(axis=1)
+    # The nine flags as one 9-bit number per sample (little-endian bit order), then a table.
+    pattern = np.packbits(same, axis=1, bitorder="little").view("<u2")[:, 0]
+    return _HAS_SQUARE[pattern]
 
 
-def _fill_holes(mask):
-    """Fill enclosed holes (specular highlights) of a uint8 0/1 mask."""
-    h, w = mask.shape
+def _fill_holes(is_class):
+    """uint8 0/1 mask of a bool mask with its enclosed holes (specular highlights) filled."""
+    h, w = is_class.shape
     pad = np.zeros((h + 2, w + 2), np.uint8)
-    pad[1:-1, 1:-1] = mask
-    flood = pad.copy()
-    cv2.floodFill(flood, None, (0, 0), 2)
-    return (flood[1:-1, 1:-1] != 2).astype(np.uint8)
+    pad[1:-1, 1:-1] = is_class
+    cv2.floodFill(pad, None, (0, 0), 2)  # the outside; what it does not reach is kept
+    return (pad[1:-1, 1:-1] != 2).view(np.uint8)
 
 
 def _eig2(cxx, cxy, cyy):
@@ -753,9 +772,9 @@ def _eig2(cxx, cxy, cyy):
     return mean - rad, mean + rad
 
 
-def _ellipse_iou(mask, cx, cy, cxx, cxy, cyy):
-    """IoU of a blob mask (in its bbox frame) with the ellipse of its moments
-    (the set ``(p - c)^T C^-1 (p - c) <= 4``, which has the same area as a
+def _ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy):
+    """IoU of a blob mask (in its bbox frame; ``area`` pixels) with the ellipse of its
+    moments (the set ``(p - c)^T C^-1 (p - c) <= 4``, which has the same area as a
     filled ellipse with covariance ``C``)."""
     h, w = mask.shape
     r = 2.0 * math.sqrt(_eig2(cxx, cxy, cyy)[1]) + 1.0
@@ -765,10 +784,9 @@ def _ellipse_iou(mask, cx, cy, cxx, cxy, cyy):
     dy = (np.arange(y0, y1) - cy)[:, None]
     det = cxx * cyy - cxy * cxy
     ell = (cyy * dx * dx - 2 * cxy * dx * dy + cxx * dy * dy) <= 4.0 * det
-    big = np.zeros(ell.shape, bool)
-    big[-y0:-y0 + h, -x0:-x0 + w] = mask
-    inter = np.count_nonzero(ell & big)
-    union = np.count_nonzero(ell | big)
+    # The mask lies inside the grid: |A u B| = |A| + |B| - |A n B|, A n B within its bbox.
+    inter = np.count_nonzero(ell[-y0:-y0 + h, -x0:-x0 + w] & mask)
+    union = np.count_nonzero(ell) + area - inter
     return float(inter / union) if union else 0.0
 
 
@@ -791,17 +809,18 @@ def _blobs_in_roi(image, palette, k, roi, gate):
     H, W = image.shape[:2]
     x0, y0, x1, y1 = roi
     for attempt in range(4):
-        mask = (palette.classify(image[y0:y1, x0:x1]) == k + 1).astype(np.uint8)
-        mask = _fill_holes(mask)
+        cells = palette._cells(image[y0:y1, x0:x1])  # kept for the core look-up below
+        mask = _fill_holes(palette.lut.take(cells) == k + 1)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if not _reaches_inner_edge(stats[1:], (x0, y0, x1, y1), W, H) or attempt == 3:
             break  # the labels below belong to this ROI
         x0, y0, x1, y1 = max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8)
+    core_px = None  # the ROI's core table, looked up once a blob needs it
     blobs = []
     for i in (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= gate.min_area) + 1).tolist():
-        bx, by, bw, bh, area = (int(a) for a in stats[i])
+        bx, by, bw, bh, area = stats[i].tolist()
         m = labels[by:by + bh, bx:bx + bw] == i
-        mo = cv2.moments(m.astype(np.uint8), binaryImage=True)
+        mo = cv2.moments(m.view(np.uint8), binaryImage=True)
         cx, cy = mo["m10"] / mo["m00"], mo["m01"] / mo["m00"]
         # Central second moments; +1/12 per axis is the variance of a unit pixel
         # (keeps one-pixel-thick lines from being singular).
@@ -809,15 +828,17 @@ def _blobs_in_roi(image, palette, k, roi, gate):
         cxx, cxy, cyy = mxx + 1 / 12, mxy, myy + 1 / 12
         lo, hi = _eig2(cxx, cxy, cyy)
         elong = math.sqrt(hi / lo)
-        e_iou = (_ellipse_iou(m, cx, cy, cxx, cxy, cyy)
+        e_iou = (_ellipse_iou(m, area, cx, cy, cxx, cxy, cyy)
                  if area >= gate.shape_min_area and elong <= gate.max_elongation else math.nan)
         gx, gy = x0 + bx, y0 + by
         at_border = gx == 0 or gy == 0 or gx + bw == W or gy + bh == H
         shape_ok = elong <= gate.max_elongation and not (e_iou < gate.min_ellipse_iou)
         core = math.nan  # only judged where it decides the verdict (it costs a look-up)
         if shape_ok and not at_border:
+            if core_px is None:
+                core_px = palette.core.take(cells)
             # Filled holes (highlights) count as not core: a few percent of a landmark's blob.
-            core = np.count_nonzero(palette.is_core(image[gy:gy + bh, gx:gx + bw][m])) / area
+            core = np.count_nonzero(core_px[by:by + bh, bx:bx + bw] & m) / area
             shape_ok = core >= gate.min_core_fraction
         blobs.append(Blob(float(gx + cx), float(gy + cy), area, (gx, gy, bw, bh), elong, e_iou,
                           at_border,
@@ -1012,8 +1033,9 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     # A landmark must be in both images: the right image is searched only for the colours
     # the left one has, and blobs are measured only for colours that both have (most frames
     # hold no landmark or one).
-    rois_l = _coarse_rois(left, palette)
-    rois_r = _coarse_rois(right, palette, only=rois_l.keys()) if rois_l else {}
+    coarse_l, coarse_r = _coarse_classes((left, right), palette)
+    rois_l = _coarse_rois(left, palette, coarse=coarse_l)
+    rois_r = _coarse_rois(right, palette, only=rois_l.keys(), coarse=coarse_r) if rois_l else {}
     both = rois_l.keys() & rois_r.keys()
     bl = _blobs_of(left, palette, {k: rois_l[k] for k in both}, g)
     br = _blobs_of(right, palette, {k: rois_r[k] for k in both}, g)
