@@ -69,7 +69,7 @@ __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "Phys
 _COARSE_STEP = 2
 # A coarse sample's 3x3 full-resolution neighbourhood (row, column offsets, flattened) and
 # the four 2x2 squares of it that contain its centre (indices into the nine).
-_NB_OFFSETS = np.mgrid[-1:2, -1:2].reshape(2, 9)
+_NEIGHBOURS = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
 _SQUARES = np.array([[0, 1, 3, 4], [1, 2, 4, 5], [3, 4, 6, 7], [4, 5, 7, 8]])
 # Which 9-bit neighbourhood patterns (bit i: neighbour i is of the class) hold one of them.
 _HAS_SQUARE = (((np.arange(512)[:, None, None] >> _SQUARES) & 1).all(axis=2).any(axis=1))
@@ -688,24 +688,9 @@ def classify(image: np.ndarray, palette: Palette) -> np.ndarray:
     return palette.classify(image)
 
 
-def _coarse_classes(images, palette):
-    """Class images of every ``_COARSE_STEP``-th pixel of every ``_COARSE_STEP``-th row of
-    equally sized RGB images, classified in one table look-up: at this size (a few 10^4
-    pixels) the look-up's per-call overhead is a good part of its cost."""
-    H, W = images[0].shape[:2]
-    s = _COARSE_STEP
-    h, w = (H + s - 1) // s, (W + s - 1) // s
-    buf = np.empty((len(images) * h, w, 3), np.uint8)
-    for i, image in enumerate(images):  # nearest-neighbour: samples pixel (s y, s x)
-        cv2.resize(image, (w, h), dst=buf[i * h:(i + 1) * h], interpolation=cv2.INTER_NEAREST)
-    cls = palette.classify(buf)
-    return [cls[i * h:(i + 1) * h] for i in range(len(images))]
-
-
-def _coarse_rois(image, palette, only=None, coarse=None):
+def _coarse_rois(image, palette, only=None):
     """``{class index k: (x0, y0, x1, y1)}`` full-resolution ROIs (exclusive ends)
     around every coarse pixel of class k (of the classes in ``only``, if given).
-    ``coarse``: the image's coarse class image (:func:`_coarse_classes`), if known.
 
     Where a class's coarse pixels are scattered (sensor noise, demosaicing fringes along
     lines), only those that lie in a 2x2 full-resolution square of their class count:
@@ -713,8 +698,8 @@ def _coarse_rois(image, palette, only=None, coarse=None):
     and would otherwise stretch the ROI over the whole image."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
-    if coarse is None:
-        coarse = _coarse_classes([image], palette)[0]
+    coarse = palette.classify(cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s),
+                                         interpolation=cv2.INTER_NEAREST))
     pts = cv2.findNonZero(coarse)  # few pixels (landmarks are small): ~30x faster than np.nonzero
     if pts is None:
         return {}
@@ -748,8 +733,8 @@ def _in_square(image, palette, k1, xs, ys):
     # Out-of-image neighbours read some other pixel ('clip', row wrap): that can only keep
     # a sample, never drop one whose square lies inside the image.
     flat = np.ascontiguousarray(image).reshape(-1, 3)
-    offsets = (_NB_OFFSETS[0] * W + _NB_OFFSETS[1]).astype(ys.dtype)
-    idx = (ys * (s * W) + xs * s)[:, None] + offsets
+    idx = (ys * (s * W) + xs * s)[:, None] + np.array([dy * W + dx for dy, dx in _NEIGHBOURS],
+                                                      dtype=ys.dtype)
     same = palette.classify(flat.take(idx, axis=0, mode="clip")) == k1
     # The nine flags as one 9-bit number per sample (little-endian bit order), then a table.
     pattern = np.packbits(same, axis=1, bitorder="little").view("<u2")[:, 0]
@@ -758,9 +743,7 @@ def _in_square(image, palette, k1, xs, ys):
 
 def _fill_holes(is_class):
     """uint8 0/1 mask of a bool mask with its enclosed holes (specular highlights) filled."""
-    h, w = is_class.shape
-    pad = np.zeros((h + 2, w + 2), np.uint8)
-    pad[1:-1, 1:-1] = is_class
+    pad = cv2.copyMakeBorder(is_class.view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     cv2.floodFill(pad, None, (0, 0), 2)  # the outside; what it does not reach is kept
     return (pad[1:-1, 1:-1] != 2).view(np.uint8)
 
@@ -1033,9 +1016,8 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     # A landmark must be in both images: the right image is searched only for the colours
     # the left one has, and blobs are measured only for colours that both have (most frames
     # hold no landmark or one).
-    coarse_l, coarse_r = _coarse_classes((left, right), palette)
-    rois_l = _coarse_rois(left, palette, coarse=coarse_l)
-    rois_r = _coarse_rois(right, palette, only=rois_l.keys(), coarse=coarse_r) if rois_l else {}
+    rois_l = _coarse_rois(left, palette)
+    rois_r = _coarse_rois(right, palette, only=rois_l.keys()) if rois_l else {}
     both = rois_l.keys() & rois_r.keys()
     bl = _blobs_of(left, palette, {k: rois_l[k] for k in both}, g)
     br = _blobs_of(right, palette, {k: rois_r[k] for k in both}, g)

@@ -178,6 +178,38 @@ def test_input_validation(palette):
         detect_landmarks(left.tolist(), right, palette)
 
 
+def test_blob_shape_measures_match_a_direct_count(palette):
+    """find_blobs' ellipse IoU and core fraction (computed inside the blob's bounding box,
+    from the ROI's own look-up) against a direct count over the whole image."""
+    img = field_image()
+    cv2.ellipse(img, (80, 60), (14, 10), 30, 0, 360, RGB8["red"], -1, cv2.LINE_AA)
+    draw_disc(img, 200.3, 80.6, 9.0, RGB8["blue"])
+    cv2.rectangle(img, (240, 150), (290, 170), RGB8["yellow"], -1)
+    # A red speck in the corner of the ellipse's bounding box, not part of its blob.
+    x, y, w, h = find_blobs(img, palette)["red"][0].bbox
+    img[y:y + 2, x:x + 2] = RGB8["red"]
+    assert find_blobs(img, palette)["red"][0].bbox == (x, y, w, h)
+    ys, xs = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    checked = 0
+    for name, blobs in find_blobs(img, palette, max_elongation=3.0).items():
+        for b in blobs:
+            if math.isnan(b.ellipse_iou):
+                continue
+            x, y, w, h = b.bbox
+            mask = np.zeros(img.shape[:2], bool)
+            mask[y:y + h, x:x + w] = b.mask
+            cxx, cxy, cyy = b.moments[0] + 1 / 12, b.moments[1], b.moments[2] + 1 / 12
+            dx, dy = xs - b.u, ys - b.v
+            ell = (cyy * dx * dx - 2 * cxy * dx * dy + cxx * dy * dy
+                   <= 4.0 * (cxx * cyy - cxy * cxy))
+            iou = np.count_nonzero(ell & mask) / np.count_nonzero(ell | mask)
+            assert b.ellipse_iou == pytest.approx(iou, abs=0.01), name
+            if b.ok or not math.isnan(b.core_fraction):
+                assert b.core_fraction == np.count_nonzero(palette.is_core(img[mask])) / b.area
+            checked += 1
+    assert checked == 3
+
+
 def test_sphere_centre_inverts_the_exact_sphere_image():
     f, ou, ov = 290.0, 159.5, 119.5
     for alpha, beta, psi in [(0.3, 0.06, 2.0), (0.45, 0.03, -0.7), (0.1, 0.1, 0.3)]:
