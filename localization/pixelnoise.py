@@ -45,6 +45,17 @@ measured on rendered views (``scripts/fit_pixel_noise.py``):
   method's landmarks sit there: its lateral coverage fell to 63 % within 1 sigma). Needs the
   camera's ``(f, o_u, o_v)``: ``intrinsics``.
 
+* **common mode** (format 5) -- the variance of the mean ``m = (u_l + u_r) / 2`` (the
+  bearing) fitted *directly* on the detections' total error, ``var_m = c_m + f_m / r +
+  e_m / r^2 + k_m x_m^2`` (``x_m = (m - o_u) / f``), and the ``(u_l, u_r)`` block rebuilt
+  from it and the disparity's variance ``var_d`` of the terms above (``var_l + var_r =
+  2 var_m + var_d / 2``, ``cov = var_m - var_d / 4``; the images' difference ``var_l -
+  var_r`` kept). Why: the bearing's variance inferred as ``(var_l + var_r + 2 cov) / 4`` is a
+  small difference of large fitted terms; on held-out trajectory views it came out 1.4x too
+  small at the image centre (format 4) or 1.8x too large (format 3), and an EKF that
+  fuses many frames follows that error. Fitted directly it whitens to 0.9-1.1 in every
+  range and off-axis bin. Needs ``intrinsics``.
+
 :meth:`PixelNoiseModel.predict` gives the sum as a ``(4, 4)`` covariance over
 ``(u_l, v_l, u_r, v_r)`` (the cross terms between u and v are not modelled: zeros);
 ``predict(det, systematic=False)`` gives the frame-to-frame part alone.
@@ -69,9 +80,9 @@ __all__ = ["PixelNoiseModel"]
 
 _COORDS = ("ul", "vl", "ur", "vr")
 _SIDE = (0, 0, 1, 1)  # which image each coordinate comes from
-_FORMAT = "pixel_noise_model/4"
+_FORMAT = "pixel_noise_model/5"
 # 2: no disparity term (u_l, u_r by rho); 3: no off-axis term.
-_FORMATS = ("pixel_noise_model/2", "pixel_noise_model/3", _FORMAT)
+_FORMATS = ("pixel_noise_model/2", "pixel_noise_model/3", "pixel_noise_model/4", _FORMAT)
 
 
 def _nonneg_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -124,15 +135,29 @@ def _fit_disparity(r, d, y, n_psi=48, n_iter=4):
     best = None
     for psi in np.linspace(0.0, 2 * math.pi, n_psi, endpoint=False):
         A = _disparity_columns(r, d, psi)
-        w = np.ones(len(y))
-        for _ in range(n_iter):
-            coef = _nonneg_lstsq(A * w[:, None], y * w)
-            v = np.maximum(A @ coef, 1e-6)
-            w = 1.0 / v
+        coef = _fit_variance(A, y, n_iter)
+        v = np.maximum(A @ coef, 1e-6)
         nll = float(np.sum(y / v + np.log(v)))  # Gaussian negative log-likelihood (x 2)
         if best is None or nll < best[0]:
             best = (nll, (*coef.tolist(), float(psi)))
     return best[1]
+
+
+def _fit_variance(A, y, n_iter=4):
+    """Coefficients (>= 0) of a variance ``A @ coef`` fitted to squared errors ``y`` by
+    iteratively reweighted least squares, rows scaled by ``1 / var`` (weights ``1 / var^2``:
+    the Gaussian likelihood's fit, see :func:`_fit_disparity`)."""
+    w = np.ones(len(y))
+    for _ in range(n_iter):
+        coef = _nonneg_lstsq(A * w[:, None], y * w)
+        w = 1.0 / np.maximum(A @ coef, 1e-6)
+    return coef
+
+
+def _common_columns(r, x):
+    """``(..., 4)`` ``[1, 1/r, 1/r^2, x^2]``: the terms of the common-mode ``var_m``."""
+    r, x = np.broadcast_arrays(np.asarray(r, dtype=float), np.asarray(x, dtype=float))
+    return np.stack([np.ones_like(r), 1.0 / r, 1.0 / r ** 2, x ** 2], axis=-1)
 
 
 def _disparity_columns(r, d, psi):
@@ -163,6 +188,9 @@ class PixelNoiseModel:
             None (formats 2, 3): none.
         intrinsics: ``(f, o_u, o_v)`` (px) of the camera the off-axis term was fitted on
             (its coordinates of the principal point); needed with ``offaxis``.
+        common: ``(4,)`` ``(c_m, f_m, e_m, k_m)`` of the common-mode variance ``var_m``
+            (module docstring); None (formats 2-4): the (u_l, u_r) block as the other terms
+            give it. Needs ``intrinsics``.
     """
 
     noise: tuple
@@ -174,6 +202,7 @@ class PixelNoiseModel:
     disparity: tuple | None = None
     offaxis: tuple | None = None
     intrinsics: tuple | None = None
+    common: tuple | None = None
 
     def __post_init__(self):
         for name, cols in (("noise", 3), ("systematic", 2)):
@@ -202,6 +231,16 @@ class PixelNoiseModel:
             if self.intrinsics is None:
                 raise ValueError("PixelNoiseModel.offaxis needs the camera's intrinsics "
                                  "(f, o_u, o_v)")
+        if self.common is not None:
+            cm = np.asarray(self.common, dtype=float)
+            if cm.shape != (4,) or not np.all(np.isfinite(cm)) or (cm < 0).any() \
+                    or not cm.any():
+                raise ValueError(f"PixelNoiseModel.common must be 4 finite numbers >= 0, not "
+                                 f"all 0 (c_m, f_m, e_m, k_m), got {self.common!r}")
+            object.__setattr__(self, "common", tuple(cm.tolist()))
+            if self.intrinsics is None:
+                raise ValueError("PixelNoiseModel.common needs the camera's intrinsics "
+                                 "(f, o_u, o_v)")
         if self.intrinsics is not None:
             c = np.asarray(self.intrinsics, dtype=float)
             if c.shape != (3,) or not np.all(np.isfinite(c)) or c[0] <= 0:
@@ -222,7 +261,8 @@ class PixelNoiseModel:
 
     # --- prediction ------------------------------------------------------------------------
     def variances(self, det, *, systematic: bool = True) -> np.ndarray:
-        """``(4,)`` variances (px^2) of ``(u_l, v_l, u_r, v_r)`` for one detection."""
+        """``(4,)`` variances (px^2) of ``(u_l, v_l, u_r, v_r)`` for one detection, of the
+        terms before the common-mode block (:meth:`predict` gives the final ones)."""
         r, s2, weak = _features(det, self.typical_noise, self.typical_core)
         a = np.asarray(self.noise)
         side = np.array(_SIDE)
@@ -270,7 +310,26 @@ class PixelNoiseModel:
                     a = self._offaxis_angles(det)
                     cov[i, j] += self.offaxis[k] * a[i] * a[j]
                 cov[j, i] = cov[i, j]
+            if self.common is not None:
+                cov[np.ix_((0, 2), (0, 2))] = self._common_block(det, r, cov)
         return cov
+
+    def common_variance(self, det) -> float:
+        """``var_m`` (px^2): the common-mode term's variance of ``(u_l + u_r) / 2``."""
+        r = _features(det, self.typical_noise, self.typical_core)[0]
+        f, ou, _ = self.intrinsics
+        x = (0.5 * (float(det.ul) + float(det.ur)) - ou) / f
+        return float(_common_columns(np.mean(r), x) @ np.asarray(self.common))
+
+    def _common_block(self, det, r, cov) -> np.ndarray:
+        """The ``(u_l, u_r)`` block with the mean's variance ``var_m`` and the disparity's
+        variance of ``cov`` (module docstring)."""
+        vm = self.common_variance(det)
+        vd = cov[0, 0] + cov[2, 2] - 2.0 * cov[0, 2]
+        half = 0.5 * (cov[0, 0] - cov[2, 2])
+        half = float(np.clip(half, -0.99 * math.sqrt(vm * vd), 0.99 * math.sqrt(vm * vd)))
+        s, c = vm + 0.25 * vd, vm - 0.25 * vd  # det = vm vd - half^2 > 0: positive definite
+        return np.array([[s + half, c], [c, s - half]])
 
     def disparity_variance(self, r, d) -> np.ndarray:
         """``var_sys_d`` (px^2, module docstring) at mean blob radius ``r`` and disparity
@@ -365,10 +424,20 @@ class PixelNoiseModel:
         if offaxis is not None:  # the shared radial error's small part in the disparity
             y = y - offaxis[0] * (dd / f) ** 2
         disparity = _fit_disparity(rd, dd, y)
+        common = None
+        if intrinsics is not None:
+            # The mean's total error of every detection (noise and systematic together: what
+            # predict gives), by the same Gaussian-likelihood reweighting as the disparity.
+            xm = 0.5 * (ang[:, 0] + ang[:, 2])
+            ym = (0.5 * (err[:, 0] + err[:, 2])) ** 2
+            common = tuple(_fit_variance(_common_columns(r.mean(axis=1), xm), ym).tolist())
+            if not any(common):
+                common = None
         return cls(noise=noise, systematic=sysc, rho=tuple(rho), typical_noise=typical,
                    typical_core=typical_core, camera=camera, disparity=tuple(disparity),
                    offaxis=offaxis,
-                   intrinsics=None if intrinsics is None else tuple(map(float, intrinsics)))
+                   intrinsics=None if intrinsics is None else tuple(map(float, intrinsics)),
+                   common=common)
 
     # --- files -----------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -378,7 +447,8 @@ class PixelNoiseModel:
                 "typical_noise": self.typical_noise, "typical_core": self.typical_core,
                 "disparity": None if self.disparity is None else list(self.disparity),
                 "offaxis": None if self.offaxis is None else list(self.offaxis),
-                "intrinsics": None if self.intrinsics is None else list(self.intrinsics)}
+                "intrinsics": None if self.intrinsics is None else list(self.intrinsics),
+                "common": None if self.common is None else list(self.common)}
 
     @classmethod
     def from_dict(cls, d) -> "PixelNoiseModel":
@@ -389,7 +459,7 @@ class PixelNoiseModel:
                        typical_noise=float(d["typical_noise"]),
                        typical_core=float(d["typical_core"]), camera=str(d.get("camera", "")),
                        disparity=d.get("disparity"), offaxis=d.get("offaxis"),
-                       intrinsics=d.get("intrinsics"))
+                       intrinsics=d.get("intrinsics"), common=d.get("common"))
         except KeyError as exc:
             raise ValueError(f"pixel noise model: missing field {exc}") from None
 

@@ -1,6 +1,7 @@
 """localization.pixelnoise: the per-detection pixel covariance. Fitting against synthetic errors
 of a known distribution, files, and the shipped preset model against Monte Carlo renders of the
 same view under independent camera noise."""
+import dataclasses
 import math
 import numpy as np
 import pytest
@@ -164,6 +165,14 @@ def test_save_load_and_bad_input(tmp_path):
     assert three == TRUE and three.offaxis is None
     with pytest.raises(ValueError, match="intrinsics"):
         PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, offaxis=(0.1, 0.0))
+    with pytest.raises(ValueError, match="intrinsics"):
+        PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, common=(0.1, 0, 0, 0))
+    for bad in ((0.1, -1, 0, 0), (0, 0, 0, 0), (1, 2)):
+        with pytest.raises(ValueError, match="common"):
+            PixelNoiseModel(noise=[[0, 0, 0]] * 4, systematic=[[0, 0]] * 4, common=bad,
+                            intrinsics=(290.0, 160.0, 120.0))
+    four = PixelNoiseModel.from_dict({**TRUE.to_dict(), "format": "pixel_noise_model/4"})
+    assert four == TRUE and four.common is None
     assert two.disparity is None
     c = two.predict(Detection(0, 0, 0, 0, 50, 50, 5.0, 5.0))
     assert c[0, 2] == pytest.approx(0.5 * math.sqrt(c[0, 0] * c[2, 2]), rel=0.2)
@@ -233,3 +242,54 @@ def test_predicted_noise_matches_monte_carlo_over_camera_noise(scene):
     # u_l and u_r pooled (independent noise): ~240 degrees of freedom, ~9 % sampling error.
     ratio = np.mean(mc) / np.mean(pred)
     assert ratio == pytest.approx(1.0, abs=0.2), (ratio, np.mean(mc, axis=0), np.mean(pred, axis=0))
+
+
+def test_common_mode_term_whitens_the_bearing_where_the_image_terms_cannot():
+    """Errors built from a common part ``m ~ N(0, var_m(r))`` and a difference part
+    ``delta ~ N(0, var_d(r))`` (``e_l = m + delta / 2``, ``e_r = m - delta / 2``) whose
+    disparity variance has a ``1 / r`` term: each image's variance ``var_m + var_d / 4`` is
+    then not of the per-image form ``c + e / r^2``, so the bearing's variance those terms
+    imply, ``(var_l + var_r + 2 cov) / 4``, is wrong for small and large blobs. The
+    common-mode term, fitted on the mean directly, whitens the mean's error to 1 for both and
+    leaves the disparity's variance as the disparity term gives it."""
+    rng = np.random.default_rng(11)
+    f, ou, ov = 290.0, 160.0, 120.0
+    dets, truth = [], []
+    for _ in range(4000):
+        r = rng.uniform(3.0, 10.0)
+        area = int(round(math.pi * r * r))
+        d = rng.uniform(4.0, 30.0)
+        u = ou + rng.uniform(-150, 150)
+        t = np.array([u + d / 2, ov + rng.uniform(-60, 60), u - d / 2, 0.0])
+        t[3] = t[1]
+        vm, vd = 0.001 + 0.02 / r ** 2, 0.005 + 0.3 / r
+        m, delta = math.sqrt(vm) * rng.standard_normal(), math.sqrt(vd) * rng.standard_normal()
+        e = np.array([m + delta / 2, 0.0, m - delta / 2, 0.0])
+        e[[1, 3]] = 0.1 * rng.standard_normal(2)
+        dets.append(Detection(*(t + e), area, area, None, None, 0.9, 0.9))
+        truth.append(t)
+    truth = np.array(truth)
+    fit = PixelNoiseModel.fit(dets, truth, intrinsics=(f, ou, ov))
+    assert fit.common is not None and PixelNoiseModel.from_dict(fit.to_dict()) == fit
+    without = dataclasses.replace(fit, common=None)
+    err = np.array([d[:4] for d in dets]) - truth
+    radius = np.sqrt(np.array([d.area_left for d in dets]) / math.pi)
+    small, large = radius < 4.5, radius > 8.5
+
+    def whitened(model, mask):
+        cov = np.array([model.predict(dets[i]) for i in np.flatnonzero(mask)])
+        vm = (cov[:, 0, 0] + cov[:, 2, 2] + 2 * cov[:, 0, 2]) / 4
+        vd = cov[:, 0, 0] + cov[:, 2, 2] - 2 * cov[:, 0, 2]
+        return (float(np.mean(((err[mask, 0] + err[mask, 2]) / 2) ** 2 / vm)),
+                float(np.mean((err[mask, 0] - err[mask, 2]) ** 2 / vd)))
+
+    for mask in (small, large):
+        wm, wd = whitened(fit, mask)
+        assert wm == pytest.approx(1.0, abs=0.15) and wd == pytest.approx(1.0, abs=0.15)
+    worst = max(abs(whitened(without, mask)[0] - 1.0) for mask in (small, large))
+    assert worst > 0.3  # the per-image terms' bearing variance is off for one size
+    vdis = lambda m: m[0, 0] + m[2, 2] - 2 * m[0, 2]  # noqa: E731
+    for det in dets[:50]:
+        c, c0 = fit.predict(det), without.predict(det)
+        assert np.linalg.eigvalsh(c).min() > 0
+        assert vdis(c) == pytest.approx(vdis(c0), rel=1e-9)  # the disparity term's, unchanged
