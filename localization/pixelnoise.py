@@ -222,25 +222,8 @@ class PixelNoiseModel:
                 raise ValueError(f"PixelNoiseModel.disparity must be 6 finite numbers (c_d, "
                                  f"f_d, e_d, p_d, q_d >= 0, psi), got {self.disparity!r}")
             object.__setattr__(self, "disparity", tuple(d.tolist()))
-        if self.offaxis is not None:
-            k = np.asarray(self.offaxis, dtype=float)
-            if k.shape != (2,) or not np.all(np.isfinite(k)) or (k < 0).any():
-                raise ValueError(f"PixelNoiseModel.offaxis must be 2 finite numbers >= 0 "
-                                 f"(k_u, k_v), got {self.offaxis!r}")
-            object.__setattr__(self, "offaxis", tuple(k.tolist()))
-            if self.intrinsics is None:
-                raise ValueError("PixelNoiseModel.offaxis needs the camera's intrinsics "
-                                 "(f, o_u, o_v)")
-        if self.common is not None:
-            cm = np.asarray(self.common, dtype=float)
-            if cm.shape != (4,) or not np.all(np.isfinite(cm)) or (cm < 0).any() \
-                    or not cm.any():
-                raise ValueError(f"PixelNoiseModel.common must be 4 finite numbers >= 0, not "
-                                 f"all 0 (c_m, f_m, e_m, k_m), got {self.common!r}")
-            object.__setattr__(self, "common", tuple(cm.tolist()))
-            if self.intrinsics is None:
-                raise ValueError("PixelNoiseModel.common needs the camera's intrinsics "
-                                 "(f, o_u, o_v)")
+        self._check_angle_term("offaxis", "(k_u, k_v)", 2, allow_zero=True)
+        self._check_angle_term("common", "(c_m, f_m, e_m, k_m)", 4, allow_zero=False)
         if self.intrinsics is not None:
             c = np.asarray(self.intrinsics, dtype=float)
             if c.shape != (3,) or not np.all(np.isfinite(c)) or c[0] <= 0:
@@ -253,6 +236,21 @@ class PixelNoiseModel:
         if not 0 <= self.typical_core <= 1:
             raise ValueError(f"PixelNoiseModel.typical_core must be in [0, 1], got "
                              f"{self.typical_core!r}")
+
+    def _check_angle_term(self, name, labels, n, allow_zero):
+        """Validate (and store as a tuple) a term that needs the intrinsics: ``n`` finite
+        coefficients >= 0 (not all zero unless ``allow_zero``)."""
+        value = getattr(self, name)
+        if value is None:
+            return
+        a = np.asarray(value, dtype=float)
+        if a.shape != (n,) or not np.all(np.isfinite(a)) or (a < 0).any() \
+                or not (allow_zero or a.any()):
+            raise ValueError(f"PixelNoiseModel.{name} must be {n} finite numbers >= 0"
+                             f"{'' if allow_zero else ', not all 0'} {labels}, got {value!r}")
+        object.__setattr__(self, name, tuple(a.tolist()))
+        if self.intrinsics is None:
+            raise ValueError(f"PixelNoiseModel.{name} needs the camera's intrinsics (f, o_u, o_v)")
 
     @property
     def uses_noise_level(self) -> bool:

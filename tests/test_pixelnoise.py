@@ -87,6 +87,15 @@ def test_disparity_term_follows_the_colour_period():
     assert max(abs(flat[b].mean() - 1) for b in bins) > 0.3
 
 
+def _random_view(rng, ou, ov):
+    """A random landmark image for the synthetic fits: blob radius ``r`` (px), its area and
+    the true ``(u_l, v_l, u_r, v_r)`` at a random disparity (4-30 px) and image position."""
+    r = rng.uniform(3.0, 10.0)
+    d = rng.uniform(4.0, 30.0)
+    u, v = ou + rng.uniform(-150, 150), ov + rng.uniform(-60, 60)
+    return r, int(round(math.pi * r * r)), np.array([u + d / 2, v, u - d / 2, v])
+
+
 def test_offaxis_term_recovers_a_shared_radial_error():
     """Errors with a radial part ``b (u - o_u) / f`` shared by both images (``b ~ N(0, k)``
     per view, the off-axis term's cause written out) on top of a model without it: the fit
@@ -98,12 +107,7 @@ def test_offaxis_term_recovers_a_shared_radial_error():
                            typical_core=0.9, disparity=(0.01, 0.0, 0.0, 0.0, 0.0, 0.0))
     dets, truth, ids = [], [], []
     for i in range(3000):
-        r = rng.uniform(3.0, 10.0)
-        area = int(round(math.pi * r * r))
-        d = rng.uniform(4.0, 30.0)
-        u = ou + rng.uniform(-150, 150)
-        t = np.array([u + d / 2, ov + rng.uniform(-60, 60), u - d / 2, 0.0])
-        t[3] = t[1]
+        r, area, t = _random_view(rng, ou, ov)
         sd = math.sqrt(0.006 + 0.2 / r ** 2)
         c_lr = sd * sd - 0.005  # disparity variance 0.01
         e = np.zeros(4)
@@ -256,12 +260,7 @@ def test_common_mode_term_whitens_the_bearing_where_the_image_terms_cannot():
     f, ou, ov = 290.0, 160.0, 120.0
     dets, truth = [], []
     for _ in range(4000):
-        r = rng.uniform(3.0, 10.0)
-        area = int(round(math.pi * r * r))
-        d = rng.uniform(4.0, 30.0)
-        u = ou + rng.uniform(-150, 150)
-        t = np.array([u + d / 2, ov + rng.uniform(-60, 60), u - d / 2, 0.0])
-        t[3] = t[1]
+        r, area, t = _random_view(rng, ou, ov)
         vm, vd = 0.001 + 0.02 / r ** 2, 0.005 + 0.3 / r
         m, delta = math.sqrt(vm) * rng.standard_normal(), math.sqrt(vd) * rng.standard_normal()
         e = np.array([m + delta / 2, 0.0, m - delta / 2, 0.0])
