@@ -78,18 +78,15 @@ def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Gener
         ``(detections, true_pixels (n, 4), view_ids (n,))`` for :meth:`PixelNoiseModel.fit`
         (one view id per landmark and view). ``progress(i)`` is called after each view.
     """
-    from localization.vision import detect_landmarks
-
     from .calibration import _clutter_kw, random_clutter
     from .lighting import LightingRandomization
     from .views import random_pose
 
     world = getattr(scene.config, "world", "plain")
-    shapes = landmark_shapes(scene.config)
-    palette, gate = scene_palette(scene), dict(WORLD_GATES.get(world, {}))
     lights = None if world == "plain" else LightingRandomization()
     before = getattr(scene, "lighting", None)
     probe = PixelNoiseModel(noise=[[0, 1, 0]] * 4, systematic=[[0, 0]] * 4)  # measures noise
+    detect = scene_detector(scene, probe)
     dets, truth, ids = [], [], []
     names = list(scene.landmarks)
     try:
@@ -102,8 +99,7 @@ def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Gener
             tp = scene.true_pixels(pose, pan)
             for _ in range(n_seeds):
                 left, right = scene.render_stereo(pose, pan, rng=rng, **kw)
-                found = detect_landmarks(left, right, palette, rig=scene.rig, shapes=shapes,
-                                         noise_model=probe, **gate)
+                found = detect(left, right)
                 for name, det in found.items():
                     if np.all(np.abs(np.array(det[:4]) - tp[name]) < 3):  # a true detection
                         dets.append(det._replace(cov=None))
@@ -130,27 +126,31 @@ def scene_palette(scene):
     return scene.palette
 
 
-def scene_detector(scene):
-    """``detect(left, right) -> {name: Detection}``: :func:`localization.vision.detect_landmarks`
-    with everything the scene knows bound: its palette (:func:`scene_palette`), its rig (undistorted pixels, the
-    physical gates), the landmark shapes, and the pixel-noise model shipped for its camera
-    preset in its world (``Detection.cov``; None where none is shipped, e.g. a custom camera). The one
-    detector the rendered sensor, the experiment and the scorecard's built-in entry use."""
+def scene_detector(scene, noise_model=None):
+    """``detect(left, right, return_blobs=False) -> {name: Detection}``:
+    :func:`localization.vision.detect_landmarks` with everything the scene knows bound: its
+    palette (:func:`scene_palette`), its rig (undistorted pixels, the physical gates), the
+    landmark shapes, its world's gates (:data:`WORLD_GATES`) and ``noise_model`` (None: the
+    pixel-noise model shipped for its camera preset in its world; None where none is shipped,
+    e.g. a custom camera). The one detector the rendered sensor, the experiment, the
+    noise-model fits and the scorecard's built-in entry use."""
     from localization.vision import detect_landmarks
 
     palette, rig = scene_palette(scene), scene.rig
     shapes = landmark_shapes(scene.config)
     world = getattr(scene.config, "world", "plain")
-    try:
-        model = default_pixel_noise_model(scene.config.camera, world)
-    except ValueError:  # no model shipped for this camera and world: no covariance
-        model = None
+    model = noise_model
+    if model is None:
+        try:
+            model = default_pixel_noise_model(scene.config.camera, world)
+        except ValueError:  # no model shipped for this camera and world: no covariance
+            model = None
 
     gate = dict(WORLD_GATES.get(world, {}))
 
-    def detect(left, right):
+    def detect(left, right, return_blobs=False):
         return detect_landmarks(left, right, palette, rig=rig, shapes=shapes, noise_model=model,
-                                **gate)
+                                return_blobs=return_blobs, **gate)
 
     detect.__name__ = "builtin"
     detect.noise_model = model
@@ -169,12 +169,11 @@ def collect_trajectory_errors(cfg, rng: np.random.Generator, *, scene=None, ever
 
     Returns:
         ``(detections, true_pixels (n, 4), info)``: ``info`` a dict of ``(n,)`` arrays:
-        ``method`` (0 single, 1 two), ``range`` (m, camera to landmark), ``blur`` (px, the
+        ``method`` (0 single, 1 two), ``range`` (m, the landmark's depth from its true
+        disparity), ``blur`` (px, the
         exposure's blur length at the image centre, left camera), ``trial``, ``step``,
         and ``blob_moments`` ``(n, 2, 3)`` (the left and right blobs' central moments).
     """
-    from localization.vision import detect_landmarks
-
     from .exposure import image_speed
     from .experiment.keys import METHODS
     from .experiment.observation import exposure_motion
@@ -186,12 +185,9 @@ def collect_trajectory_errors(cfg, rng: np.random.Generator, *, scene=None, ever
     try:
         rig = scene.rig
         landmarks = cfg.scene.landmark_positions()
-        shapes = landmark_shapes(cfg.scene)
-        palette, gate = scene_palette(scene), dict(WORLD_GATES.get(cfg.scene.world, {}))
-        model = noise_model if noise_model is not None else default_pixel_noise_model(
-            cfg.scene.camera, cfg.scene.world)
+        detect = scene_detector(scene, noise_model if noise_model is not None else
+                                default_pixel_noise_model(cfg.scene.camera, cfg.scene.world))
         exposure = float(cfg.scene.camera.exposure_s)
-        names = list(scene.landmarks)
         dets, truth = [], []
         info = {k: [] for k in ("method", "range", "blur", "trial", "step", "blob_moments")}
         for t, trial in enumerate(cfg.trials()):
@@ -202,9 +198,7 @@ def collect_trajectory_errors(cfg, rng: np.random.Generator, *, scene=None, ever
                 for k in range(0, len(poses), every):
                     left, right = scene.render_stereo(poses[k], float(pan[k]), rng=rng,
                                                       motion=motion[k])
-                    found, blobs = detect_landmarks(left, right, palette, rig=rig,
-                                                    shapes=shapes, noise_model=model,
-                                                    return_blobs=True, **gate)
+                    found, blobs = detect(left, right, return_blobs=True)
                     tp = scene.true_pixels(poses[k], float(pan[k]))
                     blur = abs(image_speed(rig, float(pan[k]), motion[k], 1.0)) * exposure
                     for name, det in found.items():
