@@ -54,7 +54,9 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from typing import Mapping, NamedTuple, Sequence
 
 import cv2
@@ -172,6 +174,12 @@ class Palette:
         elif (not isinstance(self.core, np.ndarray) or self.core.dtype != bool
               or self.core.shape != lut.shape):
             raise ValueError(f"Palette.core must be a bool array of shape {lut.shape}")
+
+    @cached_property
+    def _maybe565(self) -> np.ndarray:
+        # Derived from lut on first use (a pickled palette carries it once built): which
+        # RGB565 codes may hold a class, the coarse pass's pre-filter (_coarse_samples).
+        return _maybe_class_565(self.lut, self.bits)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -342,6 +350,27 @@ class Palette:
         idx <<= self.bits
         idx |= q[..., 2]
         return idx
+
+
+def _maybe_class_565(lut, bits):
+    """``(65536,)`` uint8, read-only: 1 where some RGB colour with that RGB565 code
+    (``cv2.COLOR_RGB2BGR565``: R in bits 11-15, G in 5-10, B in 0-4) falls in a
+    ``bits``-bit cell of ``lut`` of a landmark class, else 0. A superset of the classes'
+    colours, used only to pre-select pixels that are then classified exactly."""
+    n, s = 1 << bits, 8 - bits
+
+    def cells(code_bits):  # (levels, m): the lut cells each code level covers
+        levels, drop = np.arange(1 << code_bits), 8 - code_bits  # bits the code drops
+        if s >= drop:
+            return (levels >> (s - drop))[:, None]
+        return (levels[:, None] << (drop - s)) + np.arange(1 << (drop - s))
+
+    r, g, b = cells(5), cells(6), cells(5)
+    sub = lut.reshape(n, n, n)[r[:, None, None, :, None, None], g[None, :, None, None, :, None],
+                               b[None, None, :, None, None, :]]
+    out = (sub.reshape(1 << 16, -1) > 0).any(axis=1).astype(np.uint8)
+    out.flags.writeable = False
+    return out
 
 
 def _dilate3(a):
@@ -688,9 +717,59 @@ def classify(image: np.ndarray, palette: Palette) -> np.ndarray:
     return palette.classify(image)
 
 
-def _coarse_rois(image, palette, only=None):
+def _coarse_samples(image, palette, rows=None):
+    """The coarse pass's samples (every 2nd pixel of every 2nd row) of a landmark class:
+    ``(pts (N, 2) int32 coarse (x, y), classes (N,) uint8 k + 1)``, both None if there are
+    none; ``rows = (y0, y1)`` (y0 even) restricts it to those image rows (coarse y still
+    counts from row 0).
+
+    One OpenCV call packs each sampled row to RGB565 and a 64k table marks the codes that
+    may hold a class (:func:`_maybe_class_565`); only those few samples are classified
+    exactly, so the classes are those of ``palette.classify`` at the samples."""
+    s = _COARSE_STEP
+    H, W = image.shape[:2]
+    y0, y1 = (0, H) if rows is None else rows
+    band = image[y0:y1:s]
+    if band.strides[1:] != (3, 1):  # OpenCV needs contiguous pixels within a row
+        band = np.ascontiguousarray(band)
+    code = cv2.cvtColor(band, cv2.COLOR_RGB2BGR565)  # (h, W, 2) bytes of native uint16
+    if W % 2 == 0 and sys.byteorder == "little":
+        # Each pixel pair as one uint32 whose low half is the even pixel: a contiguous
+        # index array for the look-up, ~3x faster than a strided one.
+        code = code.reshape(len(code), -1).view(np.uint32) & 0xFFFF
+    else:
+        code = code.view(np.uint16)[:, ::s, 0]
+    pts = cv2.findNonZero(palette._maybe565.take(code))
+    if pts is None:
+        return None, None
+    pts = pts.reshape(-1, 2)  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
+    pts[:, 1] += y0 // s
+    if image.flags.c_contiguous:
+        px = image.reshape(-1, 3).take(pts[:, 1] * (s * W) + pts[:, 0] * s, axis=0)
+    else:
+        px = image[pts[:, 1] * s, pts[:, 0] * s]
+    vals = palette.classify(px)
+    keep = vals > 0
+    if not keep.all():
+        pts, vals = pts[keep], vals[keep]
+    return (pts, vals) if len(vals) else (None, None)
+
+
+def _epipolar_rows(rois, max_dv, H):
+    """``(y0, y1)``, y0 even: the rows of the right image where a blob that can pair with
+    one in the left ``rois`` lies. Rectified images share rows up to ``max_dv``; a paired
+    blob may be up to ~25 % larger (area ratio >= 0.6); and the 8 rows more cover the rows
+    lens distortion moves a point between the two images (<= 4.6 px for webcam_jpeg's strong
+    barrel at 60 px disparity, the nearest landmark on the field)."""
+    y0, y1 = min(r[1] for r in rois), max(r[3] for r in rois)
+    m = math.ceil(max_dv) + 8 + max(r[3] - r[1] for r in rois) // 4
+    return max(0, y0 - m) & ~1, min(H, y1 + m)
+
+
+def _coarse_rois(image, palette, only=None, rows=None):
     """``{class index k: (x0, y0, x1, y1)}`` full-resolution ROIs (exclusive ends)
-    around every coarse pixel of class k (of the classes in ``only``, if given).
+    around every coarse pixel of class k (of the classes in ``only``, if given; within
+    ``rows``, see :func:`_coarse_samples`).
 
     Where a class's coarse pixels are scattered (sensor noise, demosaicing fringes along
     lines), only those that lie in a 2x2 full-resolution square of their class count:
@@ -698,25 +777,30 @@ def _coarse_rois(image, palette, only=None):
     and would otherwise stretch the ROI over the whole image."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
-    coarse = palette.classify(cv2.resize(image, ((W + s - 1) // s, (H + s - 1) // s),
-                                         interpolation=cv2.INTER_NEAREST))
-    pts = cv2.findNonZero(coarse)  # few pixels (landmarks are small): ~30x faster than np.nonzero
+    pts, vals = _coarse_samples(image, palette, rows)
     if pts is None:
         return {}
-    pts = pts.reshape(-1, 2)  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
-    vals = coarse[pts[:, 1], pts[:, 0]]
-    rois = {}
+    boxes, sparse = {}, []
     # Per class in a short loop: a frame holds one or two classes (a landmark, a fringe).
     for k1 in np.flatnonzero(np.bincount(vals)).tolist():  # the classes present
-        if k1 == 0 or (only is not None and k1 - 1 not in only):
+        if only is not None and k1 - 1 not in only:
             continue
         pk = pts[vals == k1]
-        x0, y0, w, h = cv2.boundingRect(pk)
-        if w * h > 4 * len(pk) + 16:  # far sparser than a disc
-            keep = _in_square(image, palette, k1, pk[:, 0], pk[:, 1])
-            if not keep.any():
-                continue
-            x0, y0, w, h = cv2.boundingRect(pk[keep])
+        boxes[k1] = box = cv2.boundingRect(pk)
+        if box[2] * box[3] > 4 * len(pk) + 16:  # far sparser than a disc
+            sparse.append(k1)
+    if sparse:  # one look-up for all scattered classes (most frames have one or two)
+        pick = np.isin(vals, sparse) if len(sparse) > 1 else vals == sparse[0]
+        ps, vs = pts[pick], vals[pick]
+        keep = _in_square(image, palette, vs, ps[:, 0], ps[:, 1])
+        for k1 in sparse:
+            mine = keep & (vs == k1)
+            if mine.any():
+                boxes[k1] = cv2.boundingRect(ps[mine])
+            else:
+                del boxes[k1]
+    rois = {}
+    for k1, (x0, y0, w, h) in boxes.items():
         x1, y1 = x0 + w - 1, y0 + h - 1
         # A blob pixel lies within s - 1 pixels of a sampled pixel of its blob
         # (for blobs of convex-ish shape); one more for safety.
@@ -726,8 +810,9 @@ def _coarse_rois(image, palette, only=None):
 
 
 def _in_square(image, palette, k1, xs, ys):
-    """Which coarse samples ``(xs, ys)`` of class ``k1`` lie in a 2x2 full-resolution
-    square of that class (any blob with such a square contains such a sample)."""
+    """Which coarse samples ``(xs, ys)`` of class ``k1`` (one per sample, or one for all)
+    lie in a 2x2 full-resolution square of that class (any blob with such a square
+    contains such a sample)."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
     # Out-of-image neighbours read some other pixel ('clip', row wrap): that can only keep
@@ -735,7 +820,7 @@ def _in_square(image, palette, k1, xs, ys):
     flat = np.ascontiguousarray(image).reshape(-1, 3)
     idx = (ys * (s * W) + xs * s)[:, None] + np.array([dy * W + dx for dy, dx in _NEIGHBOURS],
                                                       dtype=ys.dtype)
-    same = palette.classify(flat.take(idx, axis=0, mode="clip")) == k1
+    same = palette.classify(flat.take(idx, axis=0, mode="clip")) == np.reshape(k1, (-1, 1))
     # The nine flags as one 9-bit number per sample (little-endian bit order), then a table.
     pattern = np.packbits(same, axis=1, bitorder="little").view("<u2")[:, 0]
     return _HAS_SQUARE[pattern]
@@ -1017,7 +1102,9 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     # the left one has, and blobs are measured only for colours that both have (most frames
     # hold no landmark or one).
     rois_l = _coarse_rois(left, palette)
-    rois_r = _coarse_rois(right, palette, only=rois_l.keys()) if rois_l else {}
+    rois_r = (_coarse_rois(right, palette, only=rois_l.keys(),
+                           rows=_epipolar_rows(rois_l.values(), max_dv, left.shape[0]))
+              if rois_l else {})
     both = rois_l.keys() & rois_r.keys()
     bl = _blobs_of(left, palette, {k: rois_l[k] for k in both}, g)
     br = _blobs_of(right, palette, {k: rois_r[k] for k in both}, g)

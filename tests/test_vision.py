@@ -608,3 +608,78 @@ def test_motion_blur_is_not_mistaken_for_occlusion():
     np.testing.assert_allclose(det.cov, plain.cov)
     err = np.array(det[:4]) - truth
     assert np.all(np.abs(err) <= 3 * np.sqrt(np.diag(det.cov)))
+
+
+# --------------------------------------------------------------------------- coarse pass
+def test_rgb565_prefilter_marks_every_colour_of_a_class(palette):
+    """The coarse pass pre-selects pixels by OpenCV's RGB565 packing of them and a table
+    (Palette._maybe565): every one of the 2^24 colours the palette classes as a landmark
+    must have its code marked, or a landmark of that colour could be missed."""
+    allrgb = np.arange(1 << 24, dtype=np.uint32).view(np.uint8).reshape(4096, 4096, 4)[..., :3]
+    allrgb = np.ascontiguousarray(allrgb)
+    code = cv2.cvtColor(allrgb, cv2.COLOR_RGB2BGR565).view(np.uint16)[..., 0]
+    marked = palette._maybe565.take(code).astype(bool)
+    is_class = palette.classify(allrgb) > 0
+    assert is_class.any() and not (is_class & ~marked).any()
+    assert marked.mean() < 3 * is_class.mean()  # a pre-filter, not "everything"
+
+
+def test_coarse_samples_are_the_exact_classes_of_every_second_pixel(palette):
+    """Against the definition: the palette's classes at every 2nd pixel of every 2nd row
+    (and only those rows with ``rows=``), on an image with landmarks, field, lines and noise."""
+    from localization.vision import _coarse_samples
+
+    left, _ = stereo_discs([("red", 100.3, 80.6, 7), ("blue", 200.8, 150.2, 4),
+                            ("yellow", 40.1, 30.9, 2.5)])
+    noise = np.random.default_rng(9).normal(0, 12, left.shape)
+    img = np.clip(left + noise, 0, 255).astype(np.uint8)
+    for rows in (None, (60, 171), (0, 240)):
+        y0, y1 = rows or (0, 240)
+        truth = np.zeros((120, 160), np.uint8)
+        truth[y0 // 2:(y1 + 1) // 2] = palette.classify(img[::2, ::2])[y0 // 2:(y1 + 1) // 2]
+        pts, vals = _coarse_samples(img, palette, rows)
+        got = np.zeros_like(truth)
+        got[pts[:, 1], pts[:, 0]] = vals
+        assert (truth > 0).sum() > 50 and np.array_equal(got, truth)
+    strided = np.ascontiguousarray(img[:, ::-1])[:, ::-1]  # negative strides: the slow path
+    pts, vals = _coarse_samples(strided, palette)
+    assert len(vals) == np.count_nonzero(palette.classify(strided[::2, ::2]))
+
+
+def test_right_image_rows_hold_every_pairable_blob():
+    """The right image is searched only in the rows a blob that can pair with a left one
+    occupies (_epipolar_rows). Checked where lens distortion moves rows most (webcam_jpeg's
+    strong barrel): every right blob that passes the epipolar and disparity checks against a
+    left blob, found by searching the whole right image, lies inside those rows."""
+    from localization.vision import _blobs_of, _centroids, _coarse_rois, _epipolar_rows, _make_gate
+    from sim.scene import SoccerScene
+    from sim.views import random_pose
+
+    gate, checked = _make_gate(), 0
+    with SoccerScene(SceneConfig(camera="webcam_jpeg")) as sc:
+        pal, rng = sc.palette, np.random.default_rng(12)
+        for _ in range(30):
+            left, right = sc.render_stereo(*random_pose(sc, rng))
+            rois = _coarse_rois(left, pal)
+            if not rois:
+                continue
+            y0, y1 = _epipolar_rows(rois.values(), 1.5, left.shape[0])
+            bl, br = _blobs_of(left, pal, rois, gate), _blobs_of(right, pal, _coarse_rois(right, pal), gate)
+            cl, cr = _centroids(bl, br, sc.rig)
+            for name in bl.keys() & br.keys():
+                for a, (_, av) in zip(bl[name], cl[name]):
+                    for b, (bu, bv) in zip(br[name], cr[name]):
+                        if a.ok and b.ok and abs(av - bv) <= 1.5 and a.u > b.u:
+                            assert y0 <= b.bbox[1] and b.bbox[1] + b.bbox[3] <= y1
+                            checked += 1
+    assert checked >= 15
+    # The worst case the 8 extra rows are for: a point and the same point 60 px (the nearest
+    # landmark's disparity) to the side, projected through webcam_jpeg's lens by OpenCV.
+    rig = sc.rig
+    K = np.array([[rig.f, 0, rig.ou], [0, rig.f, rig.ov], [0, 0, 1.0]])
+    u, v = np.meshgrid(np.linspace(0, 319, 81), np.linspace(0, 239, 61))
+    ray = np.stack([(u.ravel() - rig.ou) / rig.f, (v.ravel() - rig.ov) / rig.f, np.ones(u.size)], 1)
+    shifted = ray - [60 / rig.f, 0, 0]
+    dv = [cv2.projectPoints(p, np.zeros(3), np.zeros(3), K, np.array(rig.dist_coeffs))[0][:, 0, 1]
+          for p in (ray, shifted)]
+    assert 2.0 < np.abs(dv[0] - dv[1]).max() < 8 - 1.5
