@@ -8,7 +8,10 @@ Pipeline, per image (robot-soccer style colour segmentation):
 2. A *coarse pass* classifies every 2nd pixel of every 2nd row and gives one
    region of interest (ROI) per colour; only ROIs are classified at full
    resolution. Any blob containing a 2x2 pixel square is seen by the coarse
-   pass, so nothing the shape gate would accept is missed.
+   pass, so nothing the shape gate would accept is missed. (Cost: the sampled rows
+   are packed to RGB565 by OpenCV and a 64k table derived from the palette marks the
+   codes that may hold a class; only those samples are classified exactly. The right
+   image is searched only in the rows where a blob that can pair with a left one lies.)
 3. *Clean* each class mask: holes (specular highlights) are filled, specks
    below ``min_area`` are dropped; then connected components
    (``cv2.connectedComponentsWithStats``, 8-connected).
