@@ -438,3 +438,41 @@ def test_steps_to_gate_counts_steps_until_the_nees_is_first_inside():
     none = Estimates("ekf", err, cov, np.zeros(15, bool), err, cov, np.zeros(15),
                      np.zeros((15, 2)), obs)
     assert steps_to_gate(none)["worst"] is None
+
+
+def test_heading_draws_measure_each_trials_mean_heading_error():
+    """z of a trial = its mean heading error / (sigma / sqrt(n)): exact for a planted
+    constant error (wrapped across +-pi), N(0, 1) for white readings of the stated variance
+    (mean z^2 over many trials within its sampling error); the category is the trial's and
+    the gate share that of its estimates' NEES."""
+    from types import SimpleNamespace
+
+    from sim.experiment.estimation import Estimates
+    from sim.experiment.statistics import heading_draws
+
+    rng = np.random.default_rng(8)
+    n_trials, n, sigma = 400, 50, math.radians(3.5)
+    N = n_trials * n
+    truth = rng.uniform(-math.pi, math.pi, N)
+    heading = truth + sigma * rng.standard_normal(N)
+    heading[:n] = truth[:n] + 0.01  # trial 0: a planted constant error
+    heading = np.angle(np.exp(1j * heading))  # wrapped, as the sensor reports it
+    obs = SimpleNamespace(heading=heading, poses=np.column_stack([np.zeros((N, 2)), truth]),
+                          trial=np.repeat(np.arange(n_trials), n),
+                          category=np.repeat(np.arange(n_trials) % len(CATEGORIES), n))
+    err = np.zeros((N, 3))
+    err[:n // 5, 0] = 3.0  # trial 0: NEES 9 > 7.81 on its first 10 steps
+    cov = np.broadcast_to(np.eye(3), (N, 3, 3))
+    valid = np.ones(N, bool)
+    valid[n:2 * n] = False  # trial 1: no estimates
+    est = Estimates("ekf", err, cov, valid, err, cov, np.zeros(N), np.zeros((N, 2)), obs)
+    d = heading_draws(est, sigma ** 2)
+    assert d["z"][0] == pytest.approx(0.01 / (sigma / math.sqrt(n)), rel=1e-6)
+    assert d["category"][:len(CATEGORIES)] == list(CATEGORIES)
+    assert d["in_gate"][:3] == [pytest.approx(0.8), None, 1.0]
+    white = np.square(d["z"][1:])
+    assert np.mean(white) == pytest.approx(1.0, abs=3 * math.sqrt(2 / len(white)))
+    # half the stated variance: readings look twice as far out
+    assert heading_draws(est, sigma ** 2 / 2)["mean_z2"] > 1.6
+    with pytest.raises(ValueError, match="sigma_theta2"):
+        heading_draws(est, 0.0)

@@ -112,7 +112,32 @@ def ekf_section(summary: dict) -> list[str]:
         lines += ["", "Steps from a trial's first estimate until its full-pose NEES is first "
                   "inside the 95 % gate, worst trial (median over trials): "
                   + "; ".join(starts) + "."]
+    lines += _heading_draw_lines(runs)
     return lines
+
+
+def _heading_draw_lines(runs) -> list[str]:
+    """Per EKF run, its trials' heading draws (:func:`.statistics.heading_draws`): the far
+    ones named with their gate coverage."""
+    parts = []
+    for name, r in runs.items():
+        d = r.get("heading_draws")
+        if not d or not d.get("z"):
+            continue
+        far = [f"{t} ({c}, z {v:+.2f}, {_fmt(g, True)} in gate)"
+               for t, (v, c, g) in enumerate(zip(d["z"], d["category"], d["in_gate"]))
+               if abs(v) > 1.8]
+        parts.append(f"{name}: mean z² {d['mean_z2']:.2f}; |z| > 1.8: "
+                     + (", ".join(far) if far else "none"))
+    if not parts:
+        return []
+    n = len(next(r["heading_draws"]["z"] for r in runs.values() if r.get("heading_draws")))
+    return ["", "Heading draws: the mean heading error of each trial's readings in units of "
+            "the standard deviation of a mean of that many white readings (z, N(0, 1) per "
+            f"trial; mean z² over {n} trials 1 ± {math.sqrt(2 / n):.2f}). With one landmark in "
+            "view only the heading fixes the rotation about it, so a track follows its trial's "
+            "draw: a far draw can take a consistent filter's NEES out of the gate for much of a "
+            "trial that keeps one landmark in view. " + "; ".join(parts) + "."]
 
 
 def seed_study_section(summary: dict) -> list[str]:

@@ -10,7 +10,8 @@ from .estimation import Estimates, estimate, track, track_active
 from .keys import METHODS, RunKey
 from .observation import Observations, observe_all
 from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_correlation,
-                         pixel_error_stats, pixel_errors, propagation_coverage, steps_to_gate,
+                         heading_draws, pixel_error_stats, pixel_errors, propagation_coverage,
+                         steps_to_gate,
                          summarise)
 
 
@@ -49,7 +50,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                       sigma_omega=cfg.odometry_sigma_omega, dt=cfg.odometry_dt,
                       pixel_noise="constant" if sigma_u2 is not None else "detection",
                       pixel_corr=pixel_corr)
-            extra = {"pixel_corr": float(pixel_corr), "steps_to_gate": steps_to_gate(e)}
+            extra = {"pixel_corr": float(pixel_corr), "steps_to_gate": steps_to_gate(e),
+                     "heading_draws": heading_draws(e, cfg.sigma_theta2)}
         else:
             e = estimate(o, key.method, rig, lm, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2)
         ests[key] = e
@@ -96,7 +98,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                              seed_seq=active_seeds[mode], workers=workers)
             ests[key] = e
             runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(cfg.sigma_u2),
-                              "steps_to_gate": steps_to_gate(e)}
+                              "steps_to_gate": steps_to_gate(e),
+                              "heading_draws": heading_draws(e, cfg.sigma_theta2)}
     if cfg.seed_study and cfg.tracking and "synthetic" in cfg.modes:
         from .seeds import synthetic_seed_study
         study = synthetic_seed_study(cfg, range(cfg.seed, cfg.seed + cfg.seed_study),

@@ -89,6 +89,39 @@ def steps_to_gate(est: Estimates) -> dict:
             "median": float(np.median(list(counts.values())))}
 
 
+def heading_draws(est: Estimates, sigma_theta2: float) -> dict:
+    """How far each trial's heading readings sit from the truth on average, in units of
+    the standard deviation of the mean of that many readings: ``z = mean(err) /
+    sqrt(sigma_theta2 / n)`` (N(0, 1) for white readings of variance ``sigma_theta2``), with
+    the share of the trial's estimates whose full-pose NEES is inside the 95 % gate.
+
+    With one landmark in view only the heading sensor fixes the rotation about it, so a
+    track follows a trial whose draw lies far out (its NEES leaves the gate) although the
+    filter is consistent.
+
+    Returns ``{"z": [per trial], "category": [per trial], "in_gate": [per trial, None
+    without estimates], "mean_z2": float}`` (``mean_z2``: 1 for white readings; its
+    sampling sd is ``sqrt(2 / trials)``).
+    """
+    if not (isinstance(sigma_theta2, (int, float)) and sigma_theta2 > 0):
+        raise ValueError(f"sigma_theta2 must be a number > 0, got {sigma_theta2!r}")
+    obs, v = est.obs, est.valid
+    err = np.angle(np.exp(1j * (np.asarray(obs.heading) - np.asarray(obs.poses)[:, 2])))
+    q = np.full(len(v), np.inf)
+    q[v] = mahalanobis2(est.err[v], est.err_cov[v])
+    gate = chi2_gate(est.err.shape[1])
+    z, cat, inside = [], [], []
+    for t in np.unique(obs.trial).tolist():
+        s = (obs.trial == t) & np.isfinite(err)
+        if s.any():
+            z.append(float(err[s].mean() / math.sqrt(sigma_theta2 / s.sum())))
+            cat.append(CATEGORIES[int(obs.category[s][0])])
+            sv = s & v
+            inside.append(float(np.mean(q[sv] <= gate)) if sv.any() else None)
+    return {"z": z, "category": cat, "in_gate": inside,
+            "mean_z2": float(np.mean(np.square(z))) if z else None}
+
+
 def range_labels(edges) -> list[str]:
     return [f"{a:.1f}-{b:.1f}" if math.isfinite(b) else f"{a:.1f}-inf"
             for a, b in zip(edges[:-1], edges[1:])]
