@@ -21,7 +21,12 @@ Pipeline, per image (robot-soccer style colour segmentation):
    blob's pixels must be strong members of the class (``Palette.core``); a landmark's
    blob is, a speck of sensor noise that falls in a class mostly is not. (Not a large
    ``min_area``: far landmarks are small.)
-5. *Sub-pixel centroid* from the binary image moments of the cleaned blob.
+5. *Sub-pixel centroid* (of the two blobs of each detection, once paired in 6 and gated in
+   7, which judge the binary mask's centroid) from the pixels' coverage of the landmark's
+   colour (:func:`soft_centroid`: the rim's partial pixels weighted by how much of the
+   colour they hold), not the binary mask's moments, whose error is periodic in the blob's
+   sub-pixel position (period 1 px, and 2 px with a Bayer mosaic or 4:2:2 chroma) and
+   biases the disparity. The shape measures stay the binary mask's.
 6. *Stereo pairing by identity*: for each colour the left/right candidate pair
    with ``|v_l - v_r| <= max_dv``, disparity ``u_l - u_r > 0`` and area ratio
    at least ``min_area_ratio`` is kept (largest area wins if several pass).
@@ -64,7 +69,8 @@ from .pixelnoise import PixelNoiseModel
 
 __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "PhysicalGate",
            "OcclusionPolicy", "missing_fraction", "occlusion_cov",
-           "PixelNoiseModel", "blob_noise", "classify", "find_blobs", "segment", "sphere_centre", "detect_landmarks"]
+           "PixelNoiseModel", "blob_noise", "classify", "find_blobs", "segment", "soft_centroid",
+           "sphere_centre", "detect_landmarks"]
 
 _COARSE_STEP = 2
 # A coarse sample's 3x3 full-resolution neighbourhood (row, column offsets, flattened) and
@@ -930,20 +936,95 @@ def blob_noise(image: np.ndarray, blob: Blob) -> float:
     return float(math.sqrt(float(np.mean(diff * diff)) / 2.0))
 
 
+_SQUARE3 = np.ones((3, 3), np.uint8)
+_SOFT_PAD = 2  # px around the mask where the rim's partial pixels lie (PSF, demosaic, 4:2:2)
+
+
+def soft_centroid(image: np.ndarray, blob: Blob) -> tuple[float, float]:
+    """Sub-pixel centroid ``(u, v)`` of a blob from its pixels' *coverage*, not its binary mask.
+
+    The binary mask's centroid moves in steps as the blob slides over the pixel grid: a rim
+    pixel is in or out, and with a Bayer mosaic and 4:2:2 chroma (one colour per 2 pixels)
+    whole column pairs flip together. Its error is periodic in the true position (period 1
+    and 2 px, about +-0.15 px on robot_qvga at 1.5-2 m), and as the two images see the blob at
+    phases ``d`` apart it does not cancel in the disparity. Here every pixel within
+    ``_SOFT_PAD`` px of the blob's bounding box gets the share ``alpha`` of the landmark's
+    colour ``C`` in it, its colour projected on the line from the background ``B`` to ``C``:
+    ``alpha = (p - B) . (C - B) / |C - B|^2`` clipped to [0, 1] (1 inside the mask eroded by
+    one pixel; ``C`` the mean there, ``B`` the mean of the one-pixel frame around that box),
+    and the centroid is the ``alpha``-weighted mean position. The projection uses luma and chroma
+    together (display values: the ISP's demosaic and 4:2:2 mix them there). Falls back to
+    the binary centroid for a blob without interior, or whose colour equals the
+    background's. Pixel convention as the module's (centres at integers).
+
+    Args:
+        image: the RGB uint8 image ``(H, W, 3)`` the blob was found in.
+        blob: a :class:`Blob` of it (e.g. from :func:`find_blobs`).
+    """
+    _check_image(image, "image")
+    if not isinstance(blob, Blob):
+        raise ValueError(f"blob must be a localization.vision.Blob, got {type(blob).__name__}")
+    x, y, w, h = blob.bbox
+    if (x < 0 or y < 0 or x + w > image.shape[1] or y + h > image.shape[0]
+            or np.shape(blob.mask) != (h, w)):
+        raise ValueError(f"blob (bbox {blob.bbox}, mask {np.shape(blob.mask)}) does not lie in "
+                         f"the image {image.shape[:2]}")
+    return _soft_centroid(image, blob._replace(mask=np.ascontiguousarray(blob.mask, bool)))
+
+
+def _soft_centroid(image, blob):
+    """:func:`soft_centroid` without the checks (``blob.mask`` C-contiguous bool)."""
+    H, W = image.shape[:2]
+    x, y, w, h = blob.bbox
+    p = _SOFT_PAD + 1
+    x0, y0, x1, y1 = max(0, x - p), max(0, y - p), min(W, x + w + p), min(H, y + h + p)
+    crop = image[y0:y1, x0:x1]
+    inner = cv2.erode(blob.mask.view(np.uint8), _SQUARE3, borderType=cv2.BORDER_CONSTANT,
+                      borderValue=0)
+    ch, cw = crop.shape[:2]
+    if not cv2.countNonZero(inner) or ch < 3 or cw < 3:
+        return blob.u, blob.v  # no interior to take the landmark's colour from
+    c = cv2.mean(image[y:y + h, x:x + w], inner)
+    # The background: the crop's outermost pixels (``_SOFT_PAD + 1`` px off the bounding box).
+    s_all, s_in = cv2.sumElems(crop), cv2.sumElems(crop[1:-1, 1:-1])
+    n = ch * cw - (ch - 2) * (cw - 2)
+    b0, b1, b2 = ((s_all[i] - s_in[i]) / n for i in range(3))
+    cb0, cb1, cb2 = c[0] - b0, c[1] - b1, c[2] - b2
+    norm = cb0 * cb0 + cb1 * cb1 + cb2 * cb2
+    if norm < 1.0:  # no contrast: no coverage to measure
+        return blob.u, blob.v
+    # 255 alpha = 255 (p - B) . (C - B) / |C - B|^2 over the box _SOFT_PAD px around the
+    # bounding box, as one affine transform to uint8 (which rounds and clips to [0, 255]);
+    # 255 in the interior.
+    g = 255.0 / norm
+    k = np.array([[cb0 * g, cb1 * g, cb2 * g, -(b0 * cb0 + b1 * cb1 + b2 * cb2) * g]])
+    alpha = cv2.transform(crop[1:-1, 1:-1], k)
+    iy, ix = y - y0 - 1, x - x0 - 1
+    alpha[iy:iy + h, ix:ix + w][inner.view(bool)] = 255
+    mo = cv2.moments(alpha)
+    return x0 + 1 + mo["m10"] / mo["m00"], y0 + 1 + mo["m01"] / mo["m00"]
+
+
+def _undistorted(pts, rig):
+    """``(n, 2)`` pixel points undistorted to the ideal pinhole image when ``rig`` has lens
+    distortion (``rig.dist_coeffs``; one ``cv2.undistortPoints`` call), else as given."""
+    pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+    dist = getattr(rig, "dist_coeffs", None)
+    if dist is None or not any(c != 0.0 for c in dist) or not len(pts):
+        return pts
+    K = np.array([[rig.f, 0.0, rig.ou], [0.0, rig.f, rig.ov], [0.0, 0.0, 1.0]])
+    return cv2.undistortPoints(pts.reshape(-1, 1, 2), K, np.asarray(dist, dtype=float), P=K,
+                               criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
+
+
 def _centroids(left, right, rig):
     """``({name: [(u, v), ...]}, ...)`` parallel to the blobs of ``left`` and ``right``: the
-    blob centroids, undistorted to the ideal pinhole image when ``rig`` has lens distortion
-    (``rig.dist_coeffs``; both images in one call)."""
+    blobs' binary centroids, undistorted (:func:`_undistorted`; both images in one call).
+    What the pairing and the gates judge; the reported centroids are :func:`soft_centroid`."""
     outs = [{name: [(b.u, b.v) for b in bs] for name, bs in blobs.items()}
             for blobs in (left, right)]
-    dist = getattr(rig, "dist_coeffs", None)
-    if dist is None or not any(c != 0.0 for c in dist) or not (outs[0] or outs[1]):
-        return outs
     where = [(o, name, i) for o in outs for name, cs in o.items() for i in range(len(cs))]
-    pts = np.array([o[name][i] for o, name, i in where], dtype=float).reshape(-1, 1, 2)
-    K = np.array([[rig.f, 0.0, rig.ou], [0.0, rig.f, rig.ov], [0.0, 0.0, 1.0]])
-    ideal = cv2.undistortPoints(pts, K, np.asarray(dist, dtype=float), P=K,
-                                criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
+    ideal = _undistorted([o[name][i] for o, name, i in where], rig)
     for (o, name, i), (u, v) in zip(where, ideal):
         o[name][i] = (float(u), float(v))
     return outs
@@ -1022,7 +1103,7 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
     bl = _blobs_of(left, palette, {k: rois_l[k] for k in both}, g)
     br = _blobs_of(right, palette, {k: rois_r[k] for k in both}, g)
     cl, cr = _centroids(bl, br, rig)
-    dets, chosen = {}, {}
+    picked = []
     for name in palette.names:
         cands = []
         for a, (au, av) in zip(bl.get(name, ()), cl.get(name, ())):
@@ -1033,23 +1114,30 @@ def detect_landmarks(left: np.ndarray, right: np.ndarray, palette: Palette, *,
                         and min(a.area, b.area) >= min_area_ratio * max(a.area, b.area)
                         and (not gated or _physically_plausible(
                             a, b, au, av, bu, bv, rig, shapes.get(name), physical))):
-                    cands.append((a.area + b.area, a, b, (au, av), (bu, bv)))
+                    cands.append((a.area + b.area, a, b, au - bu))
         if cands:
-            _, a, b, (ul, vl), (ur, vr) = max(cands, key=lambda t: t[0])
-            miss, radii = _occlusion(a, b, rig, shapes.get(name), ul - ur, occlusion)
+            _, a, b, d = max(cands, key=lambda t: t[0])
+            miss, radii = _occlusion(a, b, rig, shapes.get(name), d, occlusion)
             if max(miss) > occlusion.max_missing:
                 continue  # less than half of it in view: its centroid says little
-            if rig is not None:
-                ul, vl = sphere_centre(ul, vl, a.moments, rig.f, rig.ou, rig.ov)
-                ur, vr = sphere_centre(ur, vr, b.moments, rig.f, rig.ou, rig.ov)
-            det = Detection(float(ul), float(vl), float(ur), float(vr), a.area, b.area,
-                            core_left=a.core_fraction, core_right=b.core_fraction)
-            if noise_model is not None:
-                if noise_model.uses_noise_level:  # measured only where it is used (cost)
-                    det = det._replace(noise_left=blob_noise(left, a),
-                                       noise_right=blob_noise(right, b))
-                det = det._replace(cov=noise_model.predict(det)
-                                   + occlusion_cov(miss, radii, occlusion))
-            dets[name] = det
-            chosen[name] = (a, b)
+            picked.append((name, a, b, miss, radii))
+    # The reported centroids: the chosen blobs' coverage centroids (step 5), undistorted in
+    # one call; the pairing and the gates above judged the binary ones (the same choices).
+    ideal = _undistorted([_soft_centroid(img, blob) for _, a, b, _, _ in picked
+                          for img, blob in ((left, a), (right, b))], rig)
+    dets, chosen = {}, {}
+    for (name, a, b, miss, radii), (ul, vl), (ur, vr) in zip(picked, ideal[0::2], ideal[1::2]):
+        if rig is not None:
+            ul, vl = sphere_centre(ul, vl, a.moments, rig.f, rig.ou, rig.ov)
+            ur, vr = sphere_centre(ur, vr, b.moments, rig.f, rig.ou, rig.ov)
+        det = Detection(float(ul), float(vl), float(ur), float(vr), a.area, b.area,
+                        core_left=a.core_fraction, core_right=b.core_fraction)
+        if noise_model is not None:
+            if noise_model.uses_noise_level:  # measured only where it is used (cost)
+                det = det._replace(noise_left=blob_noise(left, a),
+                                   noise_right=blob_noise(right, b))
+            det = det._replace(cov=noise_model.predict(det)
+                               + occlusion_cov(miss, radii, occlusion))
+        dets[name] = det
+        chosen[name] = (a, b)
     return (dets, chosen) if return_blobs else dets

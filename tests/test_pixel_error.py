@@ -85,3 +85,29 @@ def test_fully_in_view_agrees_with_mujoco_masks(scene):
 def test_observe_rejects_bad_shapes(scene):
     with pytest.raises(ValueError, match="poses"):
         RenderedStereoSensor(scene).observe(np.zeros(3), 0.0)
+
+
+def test_centroid_error_does_not_follow_the_colour_period(scene):
+    """Issue 14's disparity bias: a landmark straight ahead at 1.7-1.8 m (the single-landmark
+    pointing puts it at u_l = o_u + d/2), slid sideways over 2 px in 12 steps, against the
+    rig's exact projection. The binary mask's centroid followed the camera's 2-px colour
+    period (Bayer mosaic, 4:2:2 chroma) with an amplitude of 0.12-0.14 px per image and a
+    disparity error of 0.19 px rms; the coverage centroid (``soft_centroid``) leaves 0.04-0.05
+    px and 0.09 px rms, about the error's frame-to-frame part (0.05 px per image)."""
+    rig, lm = scene.rig, scene.config.landmarks[0]
+    poses = np.array([[lm.position[0] + z + rig.xc, lm.position[1] + (j / 12) * 2.0 * z / rig.f,
+                       np.pi] for z in (1.7, 1.8) for j in range(12)])
+    true, measured = RenderedStereoSensor(scene).observe(poses, np.zeros(len(poses)),
+                                                         np.random.default_rng(0))
+    i = scene.landmark_names.index(lm.name)
+    true, err = true[:, i], measured[:, i] - true[:, i]
+    assert np.isfinite(err).all()  # seen in every view
+    for col in (0, 2):  # u_l, u_r: the period-2 (and period-1) harmonics of the error
+        ph = np.pi * true[:, col]
+        basis = np.stack([np.ones_like(ph), np.cos(ph), np.sin(ph), np.cos(2 * ph),
+                          np.sin(2 * ph)], axis=1)
+        c = np.linalg.lstsq(basis, err[:, col], rcond=None)[0]
+        assert np.hypot(c[1], c[2]) < 0.08, col
+        assert np.hypot(c[3], c[4]) < 0.06, col
+    disparity_err = err[:, 0] - err[:, 2]
+    assert np.sqrt(np.mean(disparity_err ** 2)) < 0.13

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from localization.vision import (Detection, Palette, classify, detect_landmarks, find_blobs,
-                                 segment, sphere_centre)
+                                 segment, soft_centroid, sphere_centre)
 from sim.config import SceneConfig, default_landmarks
 
 COLOURS = {lm.name: lm.rgba[:3] for lm in default_landmarks()}
@@ -116,6 +116,54 @@ def test_subpixel_centroids_of_antialiased_discs(palette, radius):
     errs = np.abs(errs)
     assert np.median(errs) < 0.12
     assert errs.max() < 0.35
+
+
+def coverage_disc(u, v, r, rgb, bg=FIELD, h=48, w=64, k=8):
+    """An image of a disc whose pixels hold its exact coverage: drawn k times larger without
+    anti-aliasing, then averaged over each k x k block (pixel centres at integers)."""
+    big = np.full((h * k, w * k, 3), bg, np.uint8)
+    cx, cy = (u + 0.5) * k - 0.5, (v + 0.5) * k - 0.5
+    cv2.circle(big, (round(cx * 16), round(cy * 16)), round(r * k * 16), rgb, -1, cv2.LINE_8, 4)
+    return cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
+
+
+@pytest.mark.parametrize("bg", [FIELD, (0, 0, 0)])
+def test_soft_centroid_follows_coverage_where_the_binary_mask_snaps(palette, bg):
+    """A disc of radius 4 px slid over 2 px in 0.1 px steps: the binary mask's centroid errs
+    periodically (to 0.07-0.12 px; through 4:2:2 chroma, whose column pairs flip together,
+    0.2-0.33 px), the coverage centroid follows the disc (< 0.01 px; 4:2:2 leaves < 0.06 px).
+    Red and blue (chroma on the field, luma on black carry the contrast)."""
+    from sim.camera import _yuv422
+
+    for yuv, soft_tol, binary_min in ((False, 0.01, 0.06), (True, 0.08, 0.18)):
+        soft_err, binary_err = [], []
+        for name in ("red", "blue"):
+            for j in range(20):
+                u, v = 30 + j / 10, 24.3
+                img = coverage_disc(u, v, 4.0, RGB8[name], bg)
+                img = _yuv422(img) if yuv else img
+                blob = max(find_blobs(img, palette)[name], key=lambda b: b.area)
+                su, sv = soft_centroid(img, blob)
+                soft_err.append((su - u, sv - v))
+                binary_err.append(blob.u - u)
+        assert np.abs(soft_err).max() < soft_tol, yuv
+        assert np.abs(binary_err).max() > binary_min, yuv  # what the fix is for
+
+
+def test_soft_centroid_falls_back_to_the_binary_centroid(palette):
+    """Without an interior (a blob 2 px thin) or without contrast, the binary centroid; a
+    blob that is not of the image is an error."""
+    img = np.zeros((20, 20, 3), np.uint8)
+    img[5:15, 9:11] = RGB8["red"]
+    blob = find_blobs(img, palette, max_elongation=10.0)["red"][0]
+    assert soft_centroid(img, blob) == (blob.u, blob.v)
+    flat = np.full((20, 20, 3), RGB8["red"], np.uint8)
+    blob = find_blobs(flat, palette)["red"][0]  # the whole image: the frame is the colour
+    assert soft_centroid(flat, blob) == (blob.u, blob.v)
+    with pytest.raises(ValueError, match="does not lie in"):
+        soft_centroid(img[:10], find_blobs(img, palette, max_elongation=10.0)["red"][0])
+    with pytest.raises(ValueError, match="Blob"):
+        soft_centroid(img, (10.0, 10.0))
 
 
 def test_field_lines_alone_give_nothing(palette):
