@@ -938,6 +938,7 @@ def blob_noise(image: np.ndarray, blob: Blob) -> float:
 
 _SQUARE3 = np.ones((3, 3), np.uint8)
 _SOFT_PAD = 2  # px around the mask where the rim's partial pixels lie (PSF, demosaic, 4:2:2)
+_SOFT_MAX_SHIFT = 0.5  # px: the most soft_centroid moves a centroid from the binary one, per axis
 
 
 def soft_centroid(image: np.ndarray, blob: Blob) -> tuple[float, float]:
@@ -955,7 +956,11 @@ def soft_centroid(image: np.ndarray, blob: Blob) -> tuple[float, float]:
     and the centroid is the ``alpha``-weighted mean position. The projection uses luma and chroma
     together (display values: the ISP's demosaic and 4:2:2 mix them there). Falls back to
     the binary centroid for a blob without interior, or whose colour equals the
-    background's. Pixel convention as the module's (centres at integers).
+    background's. The shift from the binary centroid is clamped to ``_SOFT_MAX_SHIFT`` (0.5
+    px) per axis: the binary error is smaller than that, a larger shift means that another
+    object of a similar colour lies within reach (seen in the robocup world: without the
+    clamp the disparity error of close landmarks had outliers to 1.9 px). Pixel convention
+    as the module's (centres at integers).
 
     Args:
         image: the RGB uint8 image ``(H, W, 3)`` the blob was found in.
@@ -1002,7 +1007,12 @@ def _soft_centroid(image, blob):
     iy, ix = y - y0 - 1, x - x0 - 1
     alpha[iy:iy + h, ix:ix + w][inner.view(bool)] = 255
     mo = cv2.moments(alpha)
-    return x0 + 1 + mo["m10"] / mo["m00"], y0 + 1 + mo["m01"] / mo["m00"]
+    # The binary centroid errs by at most ~0.35 px (4:2:2 on a small disc); a larger shift is
+    # another object of similar colour within _SOFT_PAD px (a goal, a marker): clamp it.
+    du = x0 + 1 + mo["m10"] / mo["m00"] - blob.u
+    dv = y0 + 1 + mo["m01"] / mo["m00"] - blob.v
+    lim = _SOFT_MAX_SHIFT
+    return blob.u + min(lim, max(-lim, du)), blob.v + min(lim, max(-lim, dv))
 
 
 def _undistorted(pts, rig):

@@ -150,6 +150,18 @@ def test_soft_centroid_follows_coverage_where_the_binary_mask_snaps(palette, bg)
         assert np.abs(binary_err).max() > binary_min, yuv  # what the fix is for
 
 
+def test_soft_centroid_shift_is_bounded_next_to_a_similar_colour(palette):
+    """An orange bar (not of the red class, but 0.87 of the way from the field to red) 1 px
+    beside a red disc would pull the coverage centroid by ~1 px towards it; the shift from the
+    binary centroid is clamped to 0.5 px, more than the binary centroid's own error."""
+    img = coverage_disc(30.2, 24.3, 4.0, RGB8["red"])
+    img[16:33, 36:39] = (255, 128, 0)
+    blob = max(find_blobs(img, palette)["red"], key=lambda b: b.area)
+    su, sv = soft_centroid(img, blob)
+    assert abs(su - blob.u) <= 0.5 + 1e-9 and abs(sv - blob.v) <= 0.5 + 1e-9
+    assert su - blob.u == pytest.approx(0.5)  # it did pull, as far as allowed
+
+
 def test_soft_centroid_falls_back_to_the_binary_centroid(palette):
     """Without an interior (a blob 2 px thin) or without contrast, the binary centroid; a
     blob that is not of the image is an error."""
