@@ -222,7 +222,11 @@ def test_predicted_noise_matches_monte_carlo_over_camera_noise(scene):
     rng = np.random.default_rng(77)
     mc, pred = [], []
     views = 0
-    while views < 24:  # the model is a mean over views: pool many (per view it scatters ~2x)
+    # The model is a mean over views: pool many. Per view the coverage centroid's variance
+    # scatters 0.1-7x around it (it depends on the landmark's colour, which the model
+    # does not see): 24 views gave pooled ratios of 0.88-1.46 over three seeds, 48 views
+    # 0.93-1.01.
+    while views < 48:
         pose, pan = random_pose(scene, rng)
         runs = {}
         for _ in range(6):
@@ -243,7 +247,7 @@ def test_predicted_noise_matches_monte_carlo_over_camera_noise(scene):
             extra = ds[0].cov - model.predict(ds[0])
             assert np.array_equal(extra, np.diag(np.diag(extra))) and np.all(np.diag(extra) >= 0)
             views += 1
-    # u_l and u_r pooled (independent noise): ~240 degrees of freedom, ~9 % sampling error.
+    # u_l and u_r pooled (independent noise) over the 48 views.
     ratio = np.mean(mc) / np.mean(pred)
     assert ratio == pytest.approx(1.0, abs=0.2), (ratio, np.mean(mc, axis=0), np.mean(pred, axis=0))
 
