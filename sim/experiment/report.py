@@ -119,11 +119,12 @@ def ekf_section(summary: dict) -> list[str]:
 def _heading_draw_lines(runs) -> list[str]:
     """Per EKF run, its trials' heading draws (:func:`.statistics.heading_draws`): the far
     ones named with their gate coverage."""
-    parts = []
+    parts, n = [], 0
     for name, r in runs.items():
         d = r.get("heading_draws")
         if not d or not d.get("z"):
             continue
+        n = len(d["z"])
         far = [f"{t} ({c}, z {v:+.2f}, {_fmt(g, True)} in gate)"
                for t, (v, c, g) in enumerate(zip(d["z"], d["category"], d["in_gate"]))
                if abs(v) > 1.8]
@@ -131,7 +132,6 @@ def _heading_draw_lines(runs) -> list[str]:
                      + (", ".join(far) if far else "none"))
     if not parts:
         return []
-    n = len(next(r["heading_draws"]["z"] for r in runs.values() if r.get("heading_draws")))
     return ["", "Heading draws: the mean heading error of each trial's readings in units of "
             "the standard deviation of a mean of that many white readings (z, N(0, 1) per "
             f"trial; mean z² over {n} trials 1 ± {math.sqrt(2 / n):.2f}). With one landmark in "

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from localization import angle_residual
 from localization.metrics import chi2_gate, mahalanobis2
 from localization.visibility import visible
 
@@ -64,6 +65,13 @@ def error_stats(err, err_cov, valid) -> dict:
     return out
 
 
+def _step_nees(est: Estimates) -> np.ndarray:
+    """``(n,)`` full-pose NEES of each step's estimate (inf where there is none)."""
+    q = np.full(len(est.valid), np.inf)
+    q[est.valid] = mahalanobis2(est.err[est.valid], est.err_cov[est.valid])
+    return q
+
+
 def steps_to_gate(est: Estimates) -> dict:
     """How long each trial's track takes to become consistent: the steps from its first
     estimate until the first whose full-pose NEES is inside the 95 % gate (0: at once; a
@@ -73,9 +81,7 @@ def steps_to_gate(est: Estimates) -> dict:
     estimate (``worst`` None without any).
     """
     k = est.err.shape[1]
-    q = np.full(len(est.valid), np.inf)
-    v = est.valid
-    q[v] = mahalanobis2(est.err[v], est.err_cov[v])
+    q, v = _step_nees(est), est.valid
     counts = {}
     for t in np.unique(est.obs.trial).tolist():
         qt = q[(est.obs.trial == t) & v]
@@ -106,9 +112,8 @@ def heading_draws(est: Estimates, sigma_theta2: float) -> dict:
     if not (isinstance(sigma_theta2, (int, float)) and sigma_theta2 > 0):
         raise ValueError(f"sigma_theta2 must be a number > 0, got {sigma_theta2!r}")
     obs, v = est.obs, est.valid
-    err = np.angle(np.exp(1j * (np.asarray(obs.heading) - np.asarray(obs.poses)[:, 2])))
-    q = np.full(len(v), np.inf)
-    q[v] = mahalanobis2(est.err[v], est.err_cov[v])
+    err = angle_residual(obs.heading, np.asarray(obs.poses)[:, 2])
+    q = _step_nees(est)
     gate = chi2_gate(est.err.shape[1])
     z, cat, inside = [], [], []
     for t in np.unique(obs.trial).tolist():
