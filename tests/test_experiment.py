@@ -417,6 +417,50 @@ def test_seed_study_is_each_seeds_own_ekf_run_and_pools_their_steps():
         synthetic_seed_study(cfg, [], progress=False)
 
 
+
+def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_estimates():
+    """Each seed's figures are that seed's own rendered experiment's (tracks per category,
+    snapshot fixes per range bin); pooled counts add up and pooled shares are the
+    estimate-weighted means of the seeds'."""
+    from dataclasses import replace
+
+    from sim.experiment.seeds import RENDERED_SNAPSHOTS, RENDERED_TRACKS, rendered_seed_study
+
+    cfg = ExperimentConfig(trials_scale=0.1, n_steps=8, active=False)
+    study = rendered_seed_study(cfg, [0, 1], progress=False)
+    assert study["seeds"] == [0, 1]
+    assert set(study["tracks"]) == set(RENDERED_TRACKS)
+    assert set(study["snapshots"]) == set(RENDERED_SNAPSHOTS)
+    runs = run_experiment(replace(cfg, modes=("rendered",), seed=1), progress=False,
+                          propagation=False)[0]["runs"]
+    for name in RENDERED_TRACKS:
+        for group in ("all", *CATEGORIES):
+            want = runs[name]["all"] if group == "all" else runs[name]["categories"][group]
+            got = study["tracks"][name]["per_seed"][1][group]
+            assert got == {k: want[k] for k in got}
+    for name in RENDERED_SNAPSHOTS:
+        for label, got in study["snapshots"][name]["per_seed"][1].items():
+            want = runs[name]["all"]["by_range"][label]
+            assert got["estimates"] == want["estimates"]
+            assert got["within_1sigma"] == want["within_1sigma"][:2]
+            assert got["within_2sigma"] == want["within_2sigma"][:2]
+            assert got["gate"] == want.get("nees_xy_within_95", want["nees_within_95"])
+        for label, pooled in study["snapshots"][name]["pooled"].items():
+            per = [study["snapshots"][name]["per_seed"][s][label] for s in (0, 1)]
+            n = sum(p["estimates"] for p in per)
+            assert pooled["estimates"] == n
+            if n:
+                assert pooled["gate"] == pytest.approx(
+                    sum(p["gate"] * p["estimates"] for p in per if p["estimates"]) / n)
+    for name in RENDERED_TRACKS:
+        per = [study["tracks"][name]["per_seed"][s]["all"] for s in (0, 1)]
+        n = sum(p["estimates"] for p in per)
+        assert study["tracks"][name]["pooled"]["all"]["estimates"] == n > 0
+        assert study["tracks"][name]["pooled"]["all"]["nees_within_95"] == pytest.approx(
+            sum(p["nees_within_95"] * p["estimates"] for p in per) / n)
+    with pytest.raises(ValueError, match="seed"):
+        rendered_seed_study(cfg, [], progress=False)
+
 def test_steps_to_gate_counts_steps_until_the_nees_is_first_inside():
     from types import SimpleNamespace
 

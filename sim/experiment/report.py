@@ -410,3 +410,84 @@ def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
         (docs / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command,
                                                         fig_prefix="figures/"))
     return figs
+
+
+#: Issue bands the seed study marks (coverage in %): per axis within 1 and 2 sigma and the
+#: position gate of a snapshot fix's range bin; a track's full-pose gate share overall and
+#: per category.
+SEED_STUDY_BANDS = {"within_1sigma": (65.3, 71.3), "within_2sigma": (93.4, 97.4),
+                    "gate": (93.0, 97.0), "track_all": (93.5, 96.5),
+                    "track_category": (92.0, 100.0)}
+
+
+def _mark(v, band) -> str:
+    return "" if v is None else (" ✓" if band[0] <= 100 * v <= band[1] else " ✗")
+
+
+def _pct(v, pooled: bool) -> str:
+    """A share in %: one decimal, two for a pooled cell (whose mark may sit at a band's
+    edge)."""
+    return "n/a" if v is None else f"{100 * v:.{2 if pooled else 1}f} %"
+
+
+def rendered_seed_study_markdown(study: dict, *, camera: str, world: str, n_trials: int,
+                                 max_range: float = 2.0, command: str = "") -> str:
+    """The markdown page of :func:`.seeds.rendered_seed_study`: per seed and pooled, each
+    track's gate share per category and each snapshot run's coverage per range bin (up to
+    ``max_range`` m), pooled cells marked against :data:`SEED_STUDY_BANDS`."""
+    b = SEED_STUDY_BANDS
+    seeds = study["seeds"]
+    lines = [f"# Rendered seed study ({camera}, {world} world)", "",
+             f"The rendered experiment (each seed {n_trials} trials: the same trajectories; "
+             "each seed draws its own camera noise, heading and odometry errors) for root seeds "
+             f"{', '.join(map(str, seeds))}, and pooled over all their estimates. One seed's "
+             "figure in a category of 5-6 trials, or in a range bin that a few places fill, is "
+             "a noisy number: a shortfall in one seed only is a fluctuation, one that stays "
+             "when pooled is a bias. The views are the same in every seed, so a view's "
+             "systematic pixel error (fixed for a view: blur, colour phase, shading, where the "
+             "landmark lies in the image) repeats: pooling averages the frame-to-frame noise "
+             "and the heading and odometry draws, not the views. Pooled cells are marked "
+             "against the bands of the issues "
+             f"(per axis within 1σ {b['within_1sigma'][0]}-{b['within_1sigma'][1]} %, within "
+             f"2σ {b['within_2sigma'][0]}-{b['within_2sigma'][1]} %, position gate "
+             f"{b['gate'][0]}-{b['gate'][1]} %; a track's full-pose gate share "
+             f"{b['track_all'][0]}-{b['track_all'][1]} % overall and ≥ "
+             f"{b['track_category'][0]} % per category)."]
+    if command:
+        lines += ["", f"Command: `{command}`"]
+    groups = ("all",) + tuple(CATEGORIES)
+    for name, run in study["tracks"].items():
+        lines += ["", f"## {name}: full-pose NEES in its 95 % gate / mean NEES", "",
+                  "| seed | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+        rows = [(str(s), g, False) for s, g in run["per_seed"].items()]
+        for label, g, pooled in rows + [("**pooled**", run["pooled"], True)]:
+            cells = []
+            for k in groups:
+                v = g[k]["nees_within_95"]
+                mark = _mark(v, b["track_all"] if k == "all" else b["track_category"]) \
+                    if pooled else ""
+                cells.append(f"{_pct(v, pooled)}{mark} / {_fmt(g[k]['mean_nees'])}")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for name, run in study["snapshots"].items():
+        bins = [k for k in run["pooled"] if float(k.split("-")[1]) <= max_range]
+        lines += ["", f"## {name}: x, y within 1σ / within 2σ; position gate (estimates)", "",
+                  "| seed | " + " | ".join(f"{k} m" for k in bins) + " |",
+                  "|---" * (len(bins) + 1) + "|"]
+        rows = [(str(s), g, False) for s, g in run["per_seed"].items()]
+        for label, g, pooled in rows + [("**pooled**", run["pooled"], True)]:
+            cells = []
+            for k in bins:
+                c = g[k]
+                if not c["estimates"]:
+                    cells.append("-")
+                    continue
+                one = ", ".join(f"{_pct(v, pooled)}"
+                                f"{_mark(v, b['within_1sigma']) if pooled else ''}"
+                                for v in c["within_1sigma"])
+                two = ", ".join(f"{_pct(v, pooled)}"
+                                f"{_mark(v, b['within_2sigma']) if pooled else ''}"
+                                for v in c["within_2sigma"])
+                gate = f"{_pct(c['gate'], pooled)}{_mark(c['gate'], b['gate']) if pooled else ''}"
+                cells.append(f"{one} / {two}; gate {gate} ({c['estimates']})")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,11 +1,14 @@
-"""How much a synthetic EKF run's NEES gate coverage varies from seed to seed.
+"""How much the experiment's consistency figures vary from seed to seed.
 
 A category of the paper's experiment has few trials (linear: 6), and the NEES of one trial is
 correlated in time (a track that is off stays off for tens of steps), so one seed's
-per-category gate coverage is a noisy number. :func:`synthetic_seed_study` runs the synthetic
-``ekf`` for several root seeds and reports each seed's and the pooled per-category figures:
-a shortfall that appears in one seed only is a fluctuation; one that persists when pooled is
-a bias of the filter.
+per-category gate coverage is a noisy number; a range bin of the two-landmark method may hold
+a few dozen estimates from a handful of places. :func:`synthetic_seed_study` runs the
+synthetic ``ekf`` for several root seeds, :func:`rendered_seed_study` the rendered runs
+(rendered images through the vision: the EKF tracks with the calibrated and the per-detection
+pixel covariance, and the per-detection snapshot fixes per range bin). Each reports every
+seed's and the pooled figures: a shortfall that appears in one seed only is a fluctuation; one
+that persists when pooled is a bias (of the filter, or of the pixel covariance).
 """
 from __future__ import annotations
 
@@ -17,7 +20,12 @@ from ..trajectories import CATEGORIES
 from .config import ExperimentConfig
 from .estimation import track
 from .observation import observe_all
-from .statistics import error_stats
+from .statistics import _by_range, error_stats, range_labels
+
+#: The rendered runs :func:`rendered_seed_study` follows: EKF tracks (per category) and
+#: snapshot fixes (per range bin).
+RENDERED_TRACKS = ("rendered_calibrated/ekf", "rendered_modelled/ekf")
+RENDERED_SNAPSHOTS = ("rendered_modelled/single", "rendered_modelled/two")
 
 
 def synthetic_seed_study(cfg: ExperimentConfig, seeds, progress: bool = True, **track_kw) -> dict:
@@ -58,4 +66,64 @@ def _groups(err, cov, valid, category) -> dict:
     for name, m in masks.items():
         s = error_stats(err[m], cov[m], valid[m])
         out[name] = {k: s[k] for k in keep}
+    return out
+
+
+def rendered_seed_study(cfg: ExperimentConfig, seeds, *, workers: int = 1,
+                        progress: bool = True) -> dict:
+    """The rendered experiment (:func:`~sim.experiment.run.run_experiment` with ``modes =
+    ("rendered",)``, no ``best_pan`` runs, no propagation study, no extra cameras) for each
+    root seed in ``seeds``, on ``cfg``'s scene and camera.
+
+    Returns ``{"seeds": [...], "tracks": {run: {"per_seed": {seed: {group: G}}, "pooled":
+    {group: G}}}, "snapshots": {run: {"per_seed": {seed: {bin: B}}, "pooled": {bin: B}}}}``
+    for the runs of :data:`RENDERED_TRACKS` (groups ``all`` and each category; ``G`` as
+    :func:`synthetic_seed_study`'s) and :data:`RENDERED_SNAPSHOTS` (range bins of
+    ``cfg.range_edges``, ``B = {"estimates", "within_1sigma", "within_2sigma", "gate"}``:
+    per axis of the position, and the position chi-square gate (2 dof) share). Pooled: over
+    all seeds' estimates together. A run the seeds did not produce (no rendered detections
+    with covariances) is absent.
+    """
+    from tqdm import tqdm
+
+    from .run import run_experiment
+
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds must name at least one seed")
+    base = replace(cfg, modes=("rendered",), active=False, extra_cameras=(), seed_study=0,
+                   world_views=0)
+    parts = {name: [] for name in RENDERED_TRACKS + RENDERED_SNAPSHOTS}
+    for seed in tqdm(seeds, desc="seeds", unit="seed", disable=not progress):
+        _, ests = run_experiment(replace(base, seed=seed), workers=workers, progress=False,
+                                 propagation=False)
+        by_name = {str(k): e for k, e in ests.items()}
+        for name in parts:
+            if name in by_name:
+                e = by_name[name]
+                parts[name].append((seed, e.err, e.err_cov, e.valid, e.obs.category,
+                                    e.range))
+    out = {"seeds": seeds, "tracks": {}, "snapshots": {}}
+    for name, got in parts.items():
+        if not got:
+            continue
+        track_run = name in RENDERED_TRACKS  # full-pose NEES (3 dof), per category
+        fn = (lambda *a: _groups(*a[:4])) if track_run else (
+            lambda *a: _bins(*a, cfg.range_edges))
+        per = {seed: fn(*arrays) for seed, *arrays in got}
+        pooled = fn(*(np.concatenate(a) for a in zip(*(g[1:] for g in got))))
+        out["tracks" if track_run else "snapshots"][name] = {"per_seed": per, "pooled": pooled}
+    return out
+
+
+def _bins(err, cov, valid, category, ranges, edges) -> dict:
+    """Per range bin: estimates, per-axis 1- and 2-sigma coverage, position gate share
+    (the position ``(x, y)`` only: the two-landmark heading follows from it)."""
+    err, cov = err[:, :2], cov[:, :2, :2]
+    b = _by_range(ranges, edges)
+    out = {}
+    for i, label in enumerate(range_labels(edges)):
+        s = error_stats(err[b == i], cov[b == i], valid[b == i])
+        out[label] = {"estimates": s["estimates"], "within_1sigma": s["within_1sigma"],
+                      "within_2sigma": s["within_2sigma"], "gate": s["nees_within_95"]}
     return out
