@@ -56,6 +56,16 @@ measured on rendered views (``scripts/fit_pixel_noise.py``):
   fuses many frames follows that error. Fitted directly it whitens to 0.9-1.1 in every
   range and off-axis bin. Needs ``intrinsics``.
 
+* **edge** (format 6) -- the disparity's systematic variance grows towards the image sides:
+  ``var_sys_d += k_e rho^4`` with ``rho`` the angle of the detection's mean position
+  ``((u_l + u_r) / 2, (v_l + v_r) / 2)`` off the principal point (``/ f``). Measured on
+  robot_qvga's held-out trajectory views (the two-landmark pointing puts its landmarks at
+  ``|u - o_u| ~ 0.3-0.45 f``): with format 5 the disparity error at 1-1.5 m whitened to 1.5
+  beyond ``rho = 0.4`` and to 1.15 at the centre. ``k_e`` is fitted *on top of* the other
+  terms (theirs unchanged, by the same Gaussian likelihood): fitted jointly, the random views'
+  small centre errors pulled the constant down and the centre's predictions with it. Needs
+  ``intrinsics``.
+
 :meth:`PixelNoiseModel.predict` gives the sum as a ``(4, 4)`` covariance over
 ``(u_l, v_l, u_r, v_r)`` (the cross terms between u and v are not modelled: zeros);
 ``predict(det, systematic=False)`` gives the frame-to-frame part alone.
@@ -80,9 +90,11 @@ __all__ = ["PixelNoiseModel"]
 
 _COORDS = ("ul", "vl", "ur", "vr")
 _SIDE = (0, 0, 1, 1)  # which image each coordinate comes from
-_FORMAT = "pixel_noise_model/5"
-# 2: no disparity term (u_l, u_r by rho); 3: no off-axis term.
-_FORMATS = ("pixel_noise_model/2", "pixel_noise_model/3", "pixel_noise_model/4", _FORMAT)
+_FORMAT = "pixel_noise_model/6"
+# 2: no disparity term (u_l, u_r by rho); 3: no off-axis term; 4: no common-mode term;
+# 5: no edge term.
+_FORMATS = ("pixel_noise_model/2", "pixel_noise_model/3", "pixel_noise_model/4",
+            "pixel_noise_model/5", _FORMAT)
 
 
 def _nonneg_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -143,6 +155,29 @@ def _fit_disparity(r, d, y, n_psi=48, n_iter=4):
     return best[1]
 
 
+def _fit_edge(v0, rho4, y) -> float:
+    """``k_e >= 0`` of the edge term: the Gaussian negative log-likelihood of the per-view
+    squared disparity errors ``y`` under variances ``v0 + k_e rho4`` (``v0`` the other terms'
+    prediction, held fixed), minimised over ``k_e`` (a scan, then a bounded refinement)."""
+    from scipy.optimize import minimize_scalar
+
+    v0, rho4, y = (np.asarray(a, dtype=float) for a in (v0, rho4, y))
+    if not (rho4 > 0).any():
+        return 0.0
+
+    def nll(k):
+        v = np.maximum(v0 + k * rho4, 1e-6)
+        return float(np.sum(y / v + np.log(v)))
+
+    kmax = 100.0 * float(np.max(np.maximum(v0, 1e-6))) / float(np.max(rho4))
+    grid = np.linspace(0.0, kmax, 201)
+    i = int(np.argmin([nll(k) for k in grid]))
+    if i == 0 and nll(grid[1]) >= nll(0.0):
+        return 0.0
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    return float(minimize_scalar(nll, bounds=(lo, hi), method="bounded").x)
+
+
 def _fit_variance(A, y, n_iter=4):
     """Coefficients (>= 0) of a variance ``A @ coef`` fitted to squared errors ``y`` by
     iteratively reweighted least squares, rows scaled by ``1 / var`` (weights ``1 / var^2``:
@@ -191,6 +226,8 @@ class PixelNoiseModel:
         common: ``(4,)`` ``(c_m, f_m, e_m, k_m)`` of the common-mode variance ``var_m``
             (module docstring); None (formats 2-4): the (u_l, u_r) block as the other terms
             give it. Needs ``intrinsics``.
+        disparity_edge: ``k_e`` (px^2) of the disparity's edge term ``k_e rho^4`` (module
+            docstring); None (formats 2-5): none. Needs ``intrinsics`` and ``disparity``.
     """
 
     noise: tuple
@@ -203,6 +240,7 @@ class PixelNoiseModel:
     offaxis: tuple | None = None
     intrinsics: tuple | None = None
     common: tuple | None = None
+    disparity_edge: float | None = None
 
     def __post_init__(self):
         for name, cols in (("noise", 3), ("systematic", 2)):
@@ -224,6 +262,16 @@ class PixelNoiseModel:
             object.__setattr__(self, "disparity", tuple(d.tolist()))
         self._check_angle_term("offaxis", "(k_u, k_v)", 2, allow_zero=True)
         self._check_angle_term("common", "(c_m, f_m, e_m, k_m)", 4, allow_zero=False)
+        if self.disparity_edge is not None:
+            k = self.disparity_edge
+            if isinstance(k, bool) or not isinstance(k, (int, float)) or not (
+                    math.isfinite(k) and k >= 0):
+                raise ValueError(f"PixelNoiseModel.disparity_edge must be a number >= 0 (px^2), "
+                                 f"got {k!r}")
+            if self.disparity is None or self.intrinsics is None:
+                raise ValueError("PixelNoiseModel.disparity_edge needs the disparity term and "
+                                 "the camera's intrinsics (f, o_u, o_v)")
+            object.__setattr__(self, "disparity_edge", float(k))
         if self.intrinsics is not None:
             c = np.asarray(self.intrinsics, dtype=float)
             if c.shape != (3,) or not np.all(np.isfinite(c)) or c[0] <= 0:
@@ -300,7 +348,8 @@ class PixelNoiseModel:
                 if k == 0 and self.disparity is not None:
                     # The disparity's own systematic variance: cov = (v_l + v_r - v_d) / 2.
                     vd = float(self.disparity_variance(float(np.mean(r)),
-                                                       float(det.ul) - float(det.ur)))
+                                                       float(det.ul) - float(det.ur),
+                                                       self.edge_rho2(det)))
                     cov[i, j] = min(max(0.5 * (vi + vj - vd), -bound), bound)
                 else:
                     cov[i, j] = self.rho[k] * bound
@@ -329,12 +378,27 @@ class PixelNoiseModel:
         s, c = vm + 0.25 * vd, vm - 0.25 * vd  # det = vm vd - half^2 > 0: positive definite
         return np.array([[s + half, c], [c, s - half]])
 
-    def disparity_variance(self, r, d) -> np.ndarray:
-        """``var_sys_d`` (px^2, module docstring) at mean blob radius ``r`` and disparity
-        ``d`` (px; arrays broadcast)."""
+    def disparity_variance(self, r, d, rho2=0.0) -> np.ndarray:
+        """``var_sys_d`` (px^2, module docstring) at mean blob radius ``r``, disparity ``d``
+        (px) and squared off-axis angle ``rho2`` of the edge term (:meth:`edge_rho2`; arrays
+        broadcast)."""
         if self.disparity is None:
             raise ValueError("this model has no disparity term (format 2): rho sets (u_l, u_r)")
-        return _disparity_columns(r, d, self.disparity[5]) @ np.asarray(self.disparity[:5])
+        var = _disparity_columns(r, d, self.disparity[5]) @ np.asarray(self.disparity[:5])
+        if self.disparity_edge is not None:
+            var = var + self.disparity_edge * np.square(np.asarray(rho2, dtype=float))
+        return var
+
+    def edge_rho2(self, det) -> float:
+        """``rho^2`` of the edge term: the squared angle (``/ f``) of the detection's mean
+        position ``((u_l + u_r) / 2, (v_l + v_r) / 2)`` off the principal point (0 without
+        ``intrinsics``)."""
+        if self.intrinsics is None:
+            return 0.0
+        f, ou, ov = self.intrinsics
+        du = 0.5 * (float(det.ul) + float(det.ur)) - ou
+        dv = 0.5 * (float(det.vl) + float(det.vr)) - ov
+        return (du * du + dv * dv) / (f * f)
 
     # --- fitting ---------------------------------------------------------------------------
     @classmethod
@@ -422,6 +486,14 @@ class PixelNoiseModel:
         if offaxis is not None:  # the shared radial error's small part in the disparity
             y = y - offaxis[0] * (dd / f) ** 2
         disparity = _fit_disparity(rd, dd, y)
+        edge = None
+        if intrinsics is not None:
+            # The edge term on top of the others (theirs fixed), per view at its mean position.
+            pm = np.stack([np.bincount(inverse, 0.5 * (pix[:, i] + pix[:, i + 2])) / counts
+                           for i in (0, 1)], axis=1)
+            rho2 = ((pm[:, 0] - ou) ** 2 + (pm[:, 1] - ov) ** 2) / f ** 2
+            v0 = _disparity_columns(rd, dd, disparity[5]) @ np.asarray(disparity[:5])
+            edge = _fit_edge(v0, rho2 ** 2, y)
         common = None
         if intrinsics is not None:
             # The mean's total error of every detection (noise and systematic together: what
@@ -435,7 +507,7 @@ class PixelNoiseModel:
                    typical_core=typical_core, camera=camera, disparity=tuple(disparity),
                    offaxis=offaxis,
                    intrinsics=None if intrinsics is None else tuple(map(float, intrinsics)),
-                   common=common)
+                   common=common, disparity_edge=edge)
 
     # --- files -----------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -446,7 +518,8 @@ class PixelNoiseModel:
                 "disparity": None if self.disparity is None else list(self.disparity),
                 "offaxis": None if self.offaxis is None else list(self.offaxis),
                 "intrinsics": None if self.intrinsics is None else list(self.intrinsics),
-                "common": None if self.common is None else list(self.common)}
+                "common": None if self.common is None else list(self.common),
+                "disparity_edge": self.disparity_edge}
 
     @classmethod
     def from_dict(cls, d) -> "PixelNoiseModel":
@@ -457,7 +530,8 @@ class PixelNoiseModel:
                        typical_noise=float(d["typical_noise"]),
                        typical_core=float(d["typical_core"]), camera=str(d.get("camera", "")),
                        disparity=d.get("disparity"), offaxis=d.get("offaxis"),
-                       intrinsics=d.get("intrinsics"), common=d.get("common"))
+                       intrinsics=d.get("intrinsics"), common=d.get("common"),
+                       disparity_edge=d.get("disparity_edge"))
         except KeyError as exc:
             raise ValueError(f"pixel noise model: missing field {exc}") from None
 

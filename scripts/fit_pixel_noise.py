@@ -15,11 +15,11 @@ The random views put landmarks anywhere but never move; the experiment's traject
 them at the image centre (single) or near the sides (two) with exposure motion. In the plain
 world ``--trajectory-every N`` adds every N-th step of the paper's trials, each trial moved
 by a random offset (``collect_trajectory_errors``; not the seed-0 run's views), rendered
-once each; they fit the systematic, disparity, off-axis and common-mode terms (format 5)
-with the random views, whose repeats alone fit the noise part.
+once each; they fit the systematic, disparity, off-axis, common-mode and edge terms (format
+6) with the random views, whose repeats alone fit the noise part.
 
     python scripts/fit_pixel_noise.py --preset robot_qvga --preset low_light \
-        --views 600 --trajectory-every 4   # the shipped plain-world files (format 5)
+        --views 600 --trajectory-every 4   # the shipped plain-world files (format 6)
     python scripts/fit_pixel_noise.py --world robocup --preset robot_qvga
 """
 from __future__ import annotations

@@ -146,6 +146,70 @@ def test_offaxis_term_recovers_a_shared_radial_error():
     assert vd(c) == pytest.approx(vd(fit.predict(at_centre)), rel=0.05)
 
 
+
+def test_edge_term_recovers_a_disparity_error_growing_towards_the_sides():
+    """Disparity errors whose systematic variance is ``0.01 + k rho^4`` (``rho`` the mean
+    position's angle off the principal point: the edge term's definition, drawn directly).
+    Given the other terms, the likelihood fit recovers ``k``; in the model's fit the term
+    comes on top of the other terms as they are fitted (they take part of the sides'
+    variance, so ``k`` comes out lower), and whitens the disparity at the sides without
+    changing the centre, where it vanishes; without it the sides are too tight. Format 5
+    still loads."""
+    from localization.pixelnoise import _fit_edge
+
+    rng = np.random.default_rng(11)
+    n = 20000
+    rho4 = rng.uniform(0.0, 0.55, n) ** 4
+    v0 = rng.uniform(0.005, 0.02, n)
+    y = (v0 + 0.1 * rho4) * rng.standard_normal(n) ** 2
+    assert _fit_edge(v0, rho4, y) == pytest.approx(0.1, rel=0.15)
+    assert _fit_edge(v0, rho4, v0 * rng.standard_normal(n) ** 2) < 0.02
+    assert _fit_edge(v0, np.zeros(n), y) == 0.0
+    f, ou, ov, k_true = 290.0, 160.0, 120.0, 0.1
+    dets, truth, ids = [], [], []
+    for i in range(3000):
+        r, area, t = _random_view(rng, ou, ov)
+        rho2 = (((t[0] + t[2]) / 2 - ou) ** 2 + (t[1] - ov) ** 2) / f ** 2
+        vd = 0.01 + k_true * rho2 ** 2
+        sd = math.sqrt(0.006 + 0.2 / r ** 2)
+        c_lr = sd * sd - vd / 2
+        e = np.zeros(4)
+        e[[0, 2]] = np.linalg.cholesky([[sd ** 2, c_lr], [c_lr, sd ** 2]]) @ rng.standard_normal(2)
+        e[[1, 3]] = sd * rng.standard_normal(2)
+        for _ in range(2):
+            n = np.sqrt(0.006 / r) * rng.standard_normal(4)
+            dets.append(Detection(*(t + e + n), area, area, None, None, 0.9, 0.9))
+            truth.append(t)
+            ids.append(i)
+    truth, ids = np.array(truth), np.array(ids)
+    fit = PixelNoiseModel.fit(dets, truth, view_ids=ids, intrinsics=(f, ou, ov))
+    assert 0.3 * k_true < fit.disparity_edge < 1.2 * k_true
+    assert PixelNoiseModel.from_dict(fit.to_dict()) == fit
+    without = dataclasses.replace(fit, disparity_edge=None)
+    err = np.array([d[:4] for d in dets]) - truth
+    rho = np.sqrt(np.array([fit.edge_rho2(d) for d in dets]))
+
+    def whitened_disparity(model, mask):
+        cov = np.array([model.predict(dets[i]) for i in np.flatnonzero(mask)])
+        var = cov[:, 0, 0] + cov[:, 2, 2] - 2 * cov[:, 0, 2]
+        return float(np.mean((err[mask, 0] - err[mask, 2]) ** 2 / var))
+
+    side, centre = rho > 0.4, rho < 0.15
+    assert whitened_disparity(fit, side) == pytest.approx(1.0, abs=0.12)
+    assert whitened_disparity(without, side) > 1.2
+    assert whitened_disparity(fit, centre) == pytest.approx(
+        whitened_disparity(without, centre), abs=0.01)
+    d = dets[0]._replace(ul=ou + 3.0, ur=ou - 3.0, vl=ov, vr=ov)
+    assert np.allclose(fit.predict(d), without.predict(d), atol=1e-5)  # ~0 at the centre
+    old = {**fit.to_dict(), "format": "pixel_noise_model/5"}
+    del old["disparity_edge"]
+    assert PixelNoiseModel.from_dict(old) == without
+    for bad in (-0.1, math.nan, "0.1", True):
+        with pytest.raises(ValueError, match="disparity_edge"):
+            dataclasses.replace(fit, disparity_edge=bad)
+    with pytest.raises(ValueError, match="disparity_edge needs"):
+        dataclasses.replace(fit, disparity_edge=0.1, intrinsics=None, offaxis=None, common=None)
+
 def test_prediction_is_a_covariance():
     for area in (15, 60, 500):
         cov = TRUE.predict(Detection(0, 0, 0, 0, area, int(area * 0.8), math.nan, 4.0))
