@@ -77,8 +77,7 @@ def main(argv=None) -> int:
         study, camera=args.camera, world=args.world, n_trials=len(cfg.trials()),
         command=command))
     if args.json is not None:
-        args.json.write_text(json.dumps({"command": command, **study}, indent=1,
-                                        default=lambda x: None) + "\n")
+        args.json.write_text(json.dumps({"command": command, **study}, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
 
