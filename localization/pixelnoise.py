@@ -395,10 +395,8 @@ class PixelNoiseModel:
         ``intrinsics``)."""
         if self.intrinsics is None:
             return 0.0
-        f, ou, ov = self.intrinsics
-        du = 0.5 * (float(det.ul) + float(det.ur)) - ou
-        dv = 0.5 * (float(det.vl) + float(det.vr)) - ov
-        return (du * du + dv * dv) / (f * f)
+        a = self._offaxis_angles(det)
+        return float((0.5 * (a[0] + a[2])) ** 2 + (0.5 * (a[1] + a[3])) ** 2)
 
     # --- fitting ---------------------------------------------------------------------------
     @classmethod
@@ -462,8 +460,9 @@ class PixelNoiseModel:
             f, ou, ov = (float(v) for v in intrinsics)
             pix = np.array([[float(getattr(d, c)) for c in _COORDS] for d in dets])
             ang = (pix - (ou, ov, ou, ov)) / f
-            x2 = np.stack([np.bincount(inverse, ang[:, k]) / counts for k in range(4)],
-                          axis=1) ** 2  # per view
+            am = np.stack([np.bincount(inverse, ang[:, k]) / counts for k in range(4)],
+                          axis=1)  # per view: the mean angles of (u_l, v_l, u_r, v_r)
+            x2 = am ** 2
             kk = [_nonneg_lstsq(np.column_stack([sys_a[k], x2[:, k]]), sys_y[k])[2]
                   for k in range(4)]
             offaxis = (0.5 * (kk[0] + kk[2]), 0.5 * (kk[1] + kk[3]))
@@ -489,9 +488,7 @@ class PixelNoiseModel:
         edge = None
         if intrinsics is not None:
             # The edge term on top of the others (theirs fixed), per view at its mean position.
-            pm = np.stack([np.bincount(inverse, 0.5 * (pix[:, i] + pix[:, i + 2])) / counts
-                           for i in (0, 1)], axis=1)
-            rho2 = ((pm[:, 0] - ou) ** 2 + (pm[:, 1] - ov) ** 2) / f ** 2
+            rho2 = (0.5 * (am[:, 0] + am[:, 2])) ** 2 + (0.5 * (am[:, 1] + am[:, 3])) ** 2
             v0 = _disparity_columns(rd, dd, disparity[5]) @ np.asarray(disparity[:5])
             edge = _fit_edge(v0, rho2 ** 2, y)
         common = None
