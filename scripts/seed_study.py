@@ -39,6 +39,18 @@ def _seeds(text: str) -> list[int]:
     return seeds
 
 
+def _jitter(text: str) -> tuple[float, float, float]:
+    """``"0.1,0.1,0.2"`` -> ``(0.1, 0.1, 0.2)``."""
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(x >= 0 for x in v):
+        raise argparse.ArgumentTypeError(f"trial jitter must be DX,DY,DTHETA (3 numbers >= 0), "
+                                         f"got {text!r}")
+    return v
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -52,6 +64,11 @@ def main(argv=None) -> int:
                          "reproduce_paper.py --world robocup)")
     ap.add_argument("--trials-scale", type=float, default=1.0,
                     help="scale in (0, 1]: fewer trials per category and fewer steps")
+    ap.add_argument("--trial-jitter", type=_jitter, default=(0.0, 0.0, 0.0),
+                    metavar="DX,DY,DTHETA",
+                    help="move each trial by its own random offset within +-DX m, +-DY m, "
+                         "+-DTHETA rad, drawn per seed: every seed sees its own views (e.g. "
+                         "0.1,0.1,0.2); 0,0,0: the paper's trials in every seed")
     ap.add_argument("--workers", type=int, default=1, help="trials in parallel processes")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -68,8 +85,13 @@ def main(argv=None) -> int:
     if args.world != "plain":  # as reproduce_paper.py --world: the hall lights drawn per trial
         from sim.lighting import LightingRandomization
         lighting = LightingRandomization()
-    cfg = replace(ExperimentConfig(trials_scale=args.trials_scale), scene=scene,
-                  lighting_randomization=lighting)
+    try:
+        cfg = replace(ExperimentConfig(trials_scale=args.trials_scale), scene=scene,
+                      lighting_randomization=lighting, trial_jitter=args.trial_jitter)
+        for seed in args.seeds:  # a jitter that moves a trial onto a landmark: say so now
+            replace(cfg, seed=seed).trials()
+    except ValueError as err:
+        ap.error(str(err))
     study = rendered_seed_study(cfg, args.seeds, workers=args.workers, progress=not args.quiet)
     command = "python scripts/seed_study.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -461,6 +461,56 @@ def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_esti
     with pytest.raises(ValueError, match="seed"):
         rendered_seed_study(cfg, [], progress=False)
 
+
+def test_trial_jitter_moves_each_trial_by_its_own_offset_drawn_from_the_seed():
+    """Zero jitter: the paper's trials. Otherwise each trial is the paper's moved by one
+    constant offset within +-jitter (heading wrapped), the same for the same seed, another
+    for another seed and another per trial; the observations follow the moved poses; a
+    jitter that brings the robot onto a landmark or a malformed one is refused."""
+    from sim.experiment.config import MIN_LANDMARK_CLEARANCE
+    from sim.trajectories import paper_trials
+
+    from localization.geometry import wrap_angle
+
+    paper = paper_trials(0.2, 10)
+    base = dict(trials_scale=0.2, n_steps=10)
+    for t, p in zip(ExperimentConfig(**base).trials(), paper):
+        np.testing.assert_array_equal(t.poses, p.poses)
+    jitter = (0.1, 0.05, 0.2)
+    moved = ExperimentConfig(**base, seed=3, trial_jitter=jitter).trials()
+    offsets = []
+    for t, p in zip(moved, paper):
+        assert (t.name, t.category) == (p.name, p.category)
+        d = t.poses - p.poses
+        d[:, 2] = wrap_angle(d[:, 2])
+        np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape), atol=1e-12)  # rigid
+        assert np.all(np.abs(d[0]) <= jitter) and np.all(np.abs(t.poses[:, 2]) <= np.pi)
+        offsets.append(d[0])
+    offsets = np.array(offsets)
+    assert len(np.unique(offsets[:, 0])) == len(offsets)  # one offset per trial
+    assert np.all(np.abs(offsets).max(axis=0) > 0.5 * np.array(jitter))  # spread out
+    again = ExperimentConfig(**base, seed=3, trial_jitter=jitter).trials()
+    other = ExperimentConfig(**base, seed=4, trial_jitter=jitter).trials()
+    np.testing.assert_array_equal(again[0].poses, moved[0].poses)
+    assert not np.allclose(other[0].poses, moved[0].poses)
+    cfg = ExperimentConfig(**base, seed=3, trial_jitter=jitter, modes=("synthetic",))
+    obs = observe_all(cfg, progress=False)["synthetic", "single"]
+    np.testing.assert_allclose(obs.poses, np.concatenate([t.poses for t in moved]))
+    assert cfg.to_json()["trial_jitter"] == list(jitter)
+    for bad in ((0.1, 0.1), (-0.1, 0, 0), (np.nan, 0, 0), "abc", None):
+        with pytest.raises(ValueError, match="trial_jitter"):
+            ExperimentConfig(trial_jitter=bad)
+    with pytest.raises(ValueError, match=f"< {MIN_LANDMARK_CLEARANCE} m"):
+        ExperimentConfig(trial_jitter=(0.3, 0.3, 0.0)).trials()
+    # The seed study's page says which views it pooled.
+    from sim.experiment.report import rendered_seed_study_markdown
+    page = {j: rendered_seed_study_markdown(
+        {"seeds": [0, 1], "trial_jitter": list(j), "tracks": {}, "snapshots": {}},
+        camera="robot_qvga", world="plain", n_trials=25) for j in ((0, 0, 0), jitter)}
+    assert "the same trajectories" in page[0, 0, 0] and "moves every trial" not in page[0, 0, 0]
+    assert "moves every trial" in page[jitter] and "±0.05 m" in page[jitter]
+
+
 def test_steps_to_gate_counts_steps_until_the_nees_is_first_inside():
     from types import SimpleNamespace
 

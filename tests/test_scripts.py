@@ -19,3 +19,16 @@ def test_help(script):
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("usage:") and len(r.stdout.splitlines()) > 3
+
+
+@pytest.mark.parametrize("jitter, message", [("0.1,0.1", "DX,DY,DTHETA"),
+                                             ("0.3,0.3,0", "of a landmark")])
+def test_seed_study_refuses_a_bad_trial_jitter_before_rendering(tmp_path, jitter, message):
+    """A malformed jitter, or one that moves a trial onto a landmark, is a usage error with
+    the reason (exit 2, nothing written), not a failure minutes into the run."""
+    script = SCRIPTS[0].parent / "seed_study.py"
+    out = tmp_path / "s.md"
+    r = subprocess.run([sys.executable, str(script), "--out", str(out), "--seeds", "0",
+                        "--trial-jitter", jitter], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert not out.exists()

@@ -9,10 +9,17 @@ import numpy as np
 
 from localization.constants import (BORDER_MARGIN_PX, ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V,
                                     SIGMA_THETA2_FIG3, SIGMA_U2_PAPER, rad2_to_deg2)
+from localization.geometry import wrap_angle
 
 from ..config import SceneConfig
 from ..trajectories import Trial, paper_trials
 from .keys import METHODS, MODES
+
+
+#: The closest a trial moved by ``ExperimentConfig.trial_jitter`` may bring the robot's
+#: centre to a landmark's (m): the chassis' half-diagonal (0.05 m) and a landmark's radius
+#: (0.025 m) with a margin. The paper's trials keep 0.25 m.
+MIN_LANDMARK_CLEARANCE = 0.1
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,11 @@ class ExperimentConfig:
             tell a one-seed fluctuation from a bias); 0: none. Needs the synthetic mode.
         world_views: views per world of the world study (:mod:`.worlds`: the vision's recall,
             precision and coverage in the plain world and in ``scene.world``); 0: none.
+        trial_jitter: ``(dx m, dy m, dtheta rad)``: each trial moved by its own offset, uniform
+            within ``+-trial_jitter``, drawn from the root seed (stream ``SeedSequence([seed,
+            3])``), so that each seed sees its own set of views (a view's systematic pixel
+            error is fixed for the view: with the paper's trials every seed repeats it). Zero
+            (the default): the paper's trials as they are.
     """
 
     sigma_u2: float = SIGMA_U2_PAPER
@@ -75,6 +87,7 @@ class ExperimentConfig:
     lighting_randomization: object = None
     world_views: int = 0
     seed_study: int = 0
+    trial_jitter: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
         for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega",
@@ -120,6 +133,14 @@ class ExperimentConfig:
             raise ValueError(f"ExperimentConfig: every camera must have its own name, got "
                              f"{names} (the scene's camera first)")
         object.__setattr__(self, "extra_cameras", cams)
+        try:
+            jitter = tuple(float(v) for v in self.trial_jitter)
+        except (TypeError, ValueError):
+            jitter = ()
+        if len(jitter) != 3 or not all(math.isfinite(v) and v >= 0 for v in jitter):
+            raise ValueError(f"ExperimentConfig.trial_jitter must be 3 finite numbers >= 0 "
+                             f"(dx m, dy m, dtheta rad), got {self.trial_jitter!r}")
+        object.__setattr__(self, "trial_jitter", jitter)
 
     @property
     def tracking(self) -> bool:
@@ -127,7 +148,26 @@ class ExperimentConfig:
         return self.sigma_u2 > 0 and self.sigma_theta2 > 0
 
     def trials(self) -> list[Trial]:
-        return paper_trials(self.trials_scale, self.n_steps)
+        """The paper's trials (:func:`sim.trajectories.paper_trials`), each moved by its
+        ``trial_jitter`` offset. Raises ValueError where an offset brings the robot within
+        :data:`MIN_LANDMARK_CLEARANCE` of a landmark."""
+        trials = paper_trials(self.trials_scale, self.n_steps)
+        if not any(self.trial_jitter):
+            return trials
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 3]))
+        offsets = rng.uniform(-1.0, 1.0, (len(trials), 3)) * np.asarray(self.trial_jitter)
+        landmarks = self.scene.landmark_positions()[:, :2]
+        moved = []
+        for trial, off in zip(trials, offsets):
+            poses = np.asarray(trial.poses, dtype=float) + off
+            poses[:, 2] = wrap_angle(poses[:, 2])
+            gap = np.hypot(*(poses[:, None, :2] - landmarks[None]).transpose(2, 0, 1)).min()
+            if gap < MIN_LANDMARK_CLEARANCE:
+                raise ValueError(f"ExperimentConfig.trial_jitter {self.trial_jitter} moves trial "
+                                 f"{trial.name!r} (seed {self.seed}) to {gap:.2f} m of a "
+                                 f"landmark (< {MIN_LANDMARK_CLEARANCE} m): use a smaller jitter")
+            moved.append(replace(trial, poses=poses))
+        return moved
 
     def to_json(self) -> dict:
         """The config as it is written into ``summary.json`` (``config``)."""

@@ -437,16 +437,28 @@ def rendered_seed_study_markdown(study: dict, *, camera: str, world: str, n_tria
     ``max_range`` m), pooled cells marked against :data:`SEED_STUDY_BANDS`."""
     b = SEED_STUDY_BANDS
     seeds = study["seeds"]
+    jitter = study.get("trial_jitter") or [0.0, 0.0, 0.0]
+    if any(jitter):
+        views = (f"each seed moves every trial by its own random offset, uniform within "
+                 f"±{jitter[0]:g} m, ±{jitter[1]:g} m and ±{jitter[2]:g} rad, and draws its "
+                 "own camera noise, heading and odometry errors")
+        repeat = ("Each seed sees its own views, so pooling averages the views' systematic "
+                  "pixel errors too (fixed for a view: blur, colour phase, shading, where the "
+                  "landmark lies in the image): a shortfall that stays when pooled belongs to "
+                  "the model, not to the paper's particular views.")
+    else:
+        views = ("the same trajectories; each seed draws its own camera noise, heading and "
+                 "odometry errors")
+        repeat = ("The views are the same in every seed, so a view's systematic pixel error "
+                  "(fixed for a view: blur, colour phase, shading, where the landmark lies in "
+                  "the image) repeats: pooling averages the frame-to-frame noise and the "
+                  "heading and odometry draws, not the views.")
     lines = [f"# Rendered seed study ({camera}, {world} world)", "",
-             f"The rendered experiment (each seed {n_trials} trials: the same trajectories; "
-             "each seed draws its own camera noise, heading and odometry errors) for root seeds "
+             f"The rendered experiment (each seed {n_trials} trials: {views}) for root seeds "
              f"{', '.join(map(str, seeds))}, and pooled over all their estimates. One seed's "
              "figure in a category of 5-6 trials, or in a range bin that a few places fill, is "
              "a noisy number: a shortfall in one seed only is a fluctuation, one that stays "
-             "when pooled is a bias. The views are the same in every seed, so a view's "
-             "systematic pixel error (fixed for a view: blur, colour phase, shading, where the "
-             "landmark lies in the image) repeats: pooling averages the frame-to-frame noise "
-             "and the heading and odometry draws, not the views. Pooled cells are marked "
+             f"when pooled is a bias. {repeat} Pooled cells are marked "
              "against the bands of the issues "
              f"(per axis within 1σ {b['within_1sigma'][0]}-{b['within_1sigma'][1]} %, within "
              f"2σ {b['within_2sigma'][0]}-{b['within_2sigma'][1]} %, position gate "

@@ -150,6 +150,7 @@ class Config(TypedDict, total=False):
     lighting_randomization: dict[str, Any] | None
     world_views: int
     seed_study: int
+    trial_jitter: list[float]
 
 
 class _SummaryRequired(TypedDict):

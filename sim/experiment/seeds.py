@@ -73,10 +73,12 @@ def rendered_seed_study(cfg: ExperimentConfig, seeds, *, workers: int = 1,
                         progress: bool = True) -> dict:
     """The rendered experiment (:func:`~sim.experiment.run.run_experiment` with ``modes =
     ("rendered",)``, no ``best_pan`` runs, no propagation study, no extra cameras) for each
-    root seed in ``seeds``, on ``cfg``'s scene and camera.
+    root seed in ``seeds``, on ``cfg``'s scene and camera (with ``cfg.trial_jitter``, each
+    seed moves the trials by its own offsets: a set of views of its own).
 
-    Returns ``{"seeds": [...], "tracks": {run: {"per_seed": {seed: {group: G}}, "pooled":
-    {group: G}}}, "snapshots": {run: {"per_seed": {seed: {bin: B}}, "pooled": {bin: B}}}}``
+    Returns ``{"seeds": [...], "trial_jitter": [dx, dy, dtheta], "tracks": {run:
+    {"per_seed": {seed: {group: G}}, "pooled": {group: G}}}, "snapshots": {run: {"per_seed":
+    {seed: {bin: B}}, "pooled": {bin: B}}}}``
     for the runs of :data:`RENDERED_TRACKS` (groups ``all`` and each category; ``G`` as
     :func:`synthetic_seed_study`'s) and :data:`RENDERED_SNAPSHOTS` (range bins of
     ``cfg.range_edges``, ``B = {"estimates", "within_1sigma", "within_2sigma", "gate"}``:
@@ -103,7 +105,7 @@ def rendered_seed_study(cfg: ExperimentConfig, seeds, *, workers: int = 1,
                 e = by_name[name]
                 parts[name].append((seed, e.err, e.err_cov, e.valid, e.obs.category,
                                     e.range))
-    out = {"seeds": seeds, "tracks": {}, "snapshots": {}}
+    out = {"seeds": seeds, "trial_jitter": list(cfg.trial_jitter), "tracks": {}, "snapshots": {}}
     for name, got in parts.items():
         if not got:
             continue
