@@ -61,12 +61,15 @@ class NoiseSpec:
         blocks: keyword of a correlated covariance ``(..., n, n)`` -> the ``n`` noisy inputs
             it covers (e.g. ``pixel_cov`` -> ``(ul, ur)``); given, it replaces those inputs'
             variances (their keyword is then None).
+        cross: keyword of a cross-covariance ``(..., n, m)`` -> the two ``blocks`` keywords
+            whose inputs it correlates (e.g. ``pixel_cov12`` -> ``(pixel_cov1, pixel_cov2)``).
     """
 
     noisy: Mapping[str, str]
     points: tuple[str, ...]
     mean: Callable
     blocks: Mapping[str, tuple] = field(default_factory=dict)
+    cross: Mapping[str, tuple] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ import numpy as np
 
 from .estimate import PoseEstimate
 from .geometry import pose_residual
+from .pixelnoise import frame_cross_cov
 from .propagation import gauss_hermite, unscented
 from .rig import StereoRig
 from .single import single_landmark_pose
@@ -84,6 +85,14 @@ PROPAGATIONS = ("first_order", "unscented", "gauss_hermite")
 PIXEL_NOISE = ("detection", "constant")
 
 
+def check_frame_corr(frame_corr) -> float:
+    """``frame_corr`` as a float; ValueError unless it is a correlation in [-1, 1]."""
+    if isinstance(frame_corr, bool) or not (isinstance(frame_corr, (int, float))
+                                            and -1.0 <= frame_corr <= 1.0):
+        raise ValueError(f"frame_corr must be a correlation in [-1, 1], got {frame_corr!r}")
+    return float(frame_corr)
+
+
 def detection_pixel_cov(det, sigma_u2: float, pixel_noise: str = "detection"):
     """The ``(2, 2)`` covariance (px^2) of a detection's ``(u_l, u_r)`` the estimators assume:
     the ``(u_l, u_r)`` block of its ``cov`` (``(4, 4)`` over ``(u_l, v_l, u_r, v_r)``) with
@@ -136,7 +145,7 @@ def _estimate(estimator, propagation, *args, **kwargs) -> PoseEstimate:
 def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan,
                    *, sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0,
                    propagation: str = "first_order",
-                   pixel_noise: str = "detection") -> list[Fix]:
+                   pixel_noise: str = "detection", frame_corr: float = 0.0) -> list[Fix]:
     """All valid single-landmark and pair estimates of one observation (in no set order).
 
     Args:
@@ -152,14 +161,19 @@ def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, h
         pixel_noise: ``"detection"`` (default): each detection's own ``(u_l, u_r)``
             covariance (``Detection.cov``, :func:`detection_pixel_cov`), ``sigma_u2 I``
             for a detection without one; ``"constant"``: ``sigma_u2`` for every pixel.
+        frame_corr: with the detections' own covariances, the correlation of two landmarks'
+            disparity errors in one frame (the noise model's frame term,
+            :attr:`localization.pixelnoise.PixelNoiseModel.frame_corr`): the pairs' cross-
+            covariance :func:`localization.pixelnoise.frame_cross_cov`; 0: independent.
 
     Raises ValueError for a detection of a landmark not in ``landmarks_xy``, an unknown
-    propagation or pixel_noise.
+    propagation or pixel_noise, a frame_corr outside [-1, 1].
     """
     if propagation not in PROPAGATIONS:
         raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
     if pixel_noise not in PIXEL_NOISE:
         raise ValueError(f"pixel_noise must be one of {PIXEL_NOISE}, got {pixel_noise!r}")
+    frame_corr = check_frame_corr(frame_corr)
     names = list(detections)
     unknown = [n for n in names if n not in landmarks_xy]
     if unknown:
@@ -184,6 +198,8 @@ def fix_candidates(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, h
         i, j = np.triu_indices(len(names), k=1)
         noise = ({"pixel_cov1": pc[i], "pixel_cov2": pc[j]} if own
                  else {"sigma_u2": sigma_u2})
+        if own and frame_corr != 0:
+            noise["pixel_cov12"] = frame_cross_cov(pc[i], pc[j], frame_corr)
         two = _estimate(two_landmark_pose, propagation, rig, px[i, 0], px[i, 1], px[j, 0],
                         px[j, 1], xy[i], xy[j], **noise, pan=pan, sigma_pan2=sigma_pan2)
         out += [Fix(two.mean[k], two.cov[k], "two", (names[i[k]], names[j[k]]))
@@ -206,12 +222,13 @@ def best_fix(candidates) -> Fix:
 
 def global_fix(rig: StereoRig, detections: Mapping, landmarks_xy: Mapping, heading, pan, *,
                sigma_u2: float, sigma_theta2: float, sigma_pan2: float = 0.0,
-               propagation: str = "first_order", pixel_noise: str = "detection") -> Fix:
+               propagation: str = "first_order", pixel_noise: str = "detection",
+               frame_corr: float = 0.0) -> Fix:
     """:func:`best_fix` of :func:`fix_candidates` (same arguments)."""
     return best_fix(fix_candidates(rig, detections, landmarks_xy, heading, pan,
                                    sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
                                    sigma_pan2=sigma_pan2, propagation=propagation,
-                                   pixel_noise=pixel_noise))
+                                   pixel_noise=pixel_noise, frame_corr=frame_corr))
 
 
 #: ``METHODS[code]`` is the method of a :func:`global_fix_batch` code.

@@ -23,7 +23,8 @@ from typing import Mapping
 import numpy as np
 
 from .ekf import EKFTracker, StepReport
-from .globalfix import METHODS, PIXEL_NOISE, PROPAGATIONS, Fix, fix_candidates, global_fix
+from .globalfix import (METHODS, PIXEL_NOISE, PROPAGATIONS, Fix, check_frame_corr,
+                        fix_candidates, global_fix)
 from .rig import StereoRig
 
 __all__ = ["Fix", "METHODS", "PIXEL_NOISE", "LocalizationPipeline"]
@@ -50,12 +51,15 @@ class LocalizationPipeline:
             detection without one gets ``sigma_u2``); ``"constant"``: the paper's one
             ``sigma_u2`` (:func:`localization.globalfix.fix_candidates`). The tracker gets
             the detections as they are and decides for itself.
+        frame_corr: the correlation of two detections' disparity errors in one frame (the
+            vision's noise model's frame term, ``PixelNoiseModel.frame_corr``), for the pair
+            fixes from the detections' own covariances; 0 (default): independent.
     """
 
     def __init__(self, rig: StereoRig, landmarks: Mapping[str, np.ndarray], *, sigma_u2: float,
                  sigma_theta2: float, sigma_pan2: float = 0.0,
                  tracker: EKFTracker | None = None, propagation: str = "gauss_hermite",
-                 pixel_noise: str = "detection"):
+                 pixel_noise: str = "detection", frame_corr: float = 0.0):
         for name, v in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2),
                         ("sigma_pan2", sigma_pan2)):
             if not (math.isfinite(v) and v >= 0):
@@ -75,6 +79,7 @@ class LocalizationPipeline:
         if pixel_noise not in PIXEL_NOISE:
             raise ValueError(f"pixel_noise must be one of {PIXEL_NOISE}, got {pixel_noise!r}")
         self.pixel_noise = pixel_noise
+        self.frame_corr = check_frame_corr(frame_corr)
         self.tracker = tracker
         self.last_report: StepReport | None = None
 
@@ -87,7 +92,7 @@ class LocalizationPipeline:
     def _noise(self):
         return dict(sigma_u2=self.sigma_u2, sigma_theta2=self.sigma_theta2,
                     sigma_pan2=self.sigma_pan2, propagation=self.propagation,
-                    pixel_noise=self.pixel_noise)
+                    pixel_noise=self.pixel_noise, frame_corr=self.frame_corr)
 
     def candidates(self, detections: Mapping, heading: float, pan: float) -> list[Fix]:
         """All valid single-landmark and pair estimates (in no particular order)."""

@@ -66,6 +66,19 @@ measured on rendered views (``scripts/fit_pixel_noise.py``):
   small centre errors pulled the constant down and the centre's predictions with it. Needs
   ``intrinsics``.
 
+* **frame** (format 7) -- two landmarks seen in the same frame have correlated disparity
+  errors: ``corr(d_a, d_b) = kappa`` (``frame_disparity_corr``), one constant, fitted by the
+  bivariate Gaussian likelihood of the two-landmark frames of the trajectory views on top of
+  the other terms (:meth:`PixelNoiseModel.fit_frame_correlation`). Measured on robot_qvga's
+  trajectory views (the two-landmark pointing, both landmarks near the image sides): the
+  whitened disparity errors of the two landmarks correlate at +0.4 at 1-1.5 m and +0.17 at
+  1.5-2 m. The range circles' intersection moves along the landmarks' baseline with the
+  difference of the two ranges and across it with their sum, so a positive correlation
+  moves variance from the first to the second: over views of their own (the trials moved
+  per seed) the two-landmark fixes at 1.5-2 m covered 62 % within 1 sigma across and 78 %
+  along without it, 64.5 and 73.5 % with it. A pairwise term, so not in a detection's ``cov``:
+  :func:`frame_cross_cov` gives the ``(u_l, u_r)`` cross-covariance of two detections.
+
 :meth:`PixelNoiseModel.predict` gives the sum as a ``(4, 4)`` covariance over
 ``(u_l, v_l, u_r, v_r)`` (the cross terms between u and v are not modelled: zeros);
 ``predict(det, systematic=False)`` gives the frame-to-frame part alone.
@@ -80,21 +93,52 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-__all__ = ["PixelNoiseModel"]
+__all__ = ["PixelNoiseModel", "frame_cross_cov"]
 
 _COORDS = ("ul", "vl", "ur", "vr")
 _SIDE = (0, 0, 1, 1)  # which image each coordinate comes from
-_FORMAT = "pixel_noise_model/6"
+_FORMAT = "pixel_noise_model/7"
 # 2: no disparity term (u_l, u_r by rho); 3: no off-axis term; 4: no common-mode term;
-# 5: no edge term.
+# 5: no edge term; 6: no frame term.
 _FORMATS = ("pixel_noise_model/2", "pixel_noise_model/3", "pixel_noise_model/4",
-            "pixel_noise_model/5", _FORMAT)
+            "pixel_noise_model/5", "pixel_noise_model/6", _FORMAT)
+_W = np.array([1.0, -1.0])  # the disparity d = u_l - u_r as a combination of (u_l, u_r)
+
+
+def frame_cross_cov(cov_a, cov_b, kappa) -> np.ndarray:
+    """Cross-covariance ``(..., 2, 2)`` ``E[e_a e_b^T]`` (px^2) of the ``(u_l, u_r)`` errors of
+    two detections in one frame whose disparity errors correlate at ``kappa`` (the frame
+    term, module docstring), from their own ``(u_l, u_r)`` covariances ``cov_a``, ``cov_b``
+    ``(..., 2, 2)``.
+
+    Each detection's error is split into its disparity's share ``A = C w / sqrt(w^T C w)``
+    (``w = (1, -1)``: the regression of ``(u_l, u_r)`` on ``d``) and an independent rest; the
+    shares correlate at ``kappa``: ``kappa A_a A_b^T``. Hence ``corr(d_a, d_b) = kappa`` and
+    the joint ``(4, 4)`` covariance is positive semi-definite for ``|kappa| <= 1``. Zeros where
+    a disparity variance is 0. ``kappa``: a number or an array that broadcasts with the
+    batch."""
+    ca, cb = np.asarray(cov_a, dtype=float), np.asarray(cov_b, dtype=float)
+    if ca.shape[-2:] != (2, 2) or cb.shape[-2:] != (2, 2):
+        raise ValueError(f"cov_a and cov_b must be (..., 2, 2) over (u_l, u_r), got "
+                         f"{ca.shape} and {cb.shape}")
+    try:
+        k = np.asarray(kappa, dtype=float)
+    except (TypeError, ValueError):
+        k = np.array(np.nan)
+    if isinstance(kappa, bool) or not (np.isfinite(k).all() and (np.abs(k) <= 1.0).all()):
+        raise ValueError(f"kappa must be a correlation in [-1, 1], got {kappa!r}")
+    ga, gb = ca @ _W, cb @ _W                       # (..., 2): C w
+    va, vb = ga @ _W, gb @ _W                       # w^T C w: the disparities' variances
+    den = np.sqrt(np.maximum(va * vb, 0.0))
+    k, den = np.broadcast_arrays(k, den)
+    scale = np.divide(k, den, out=np.zeros(den.shape), where=den > 0)
+    return scale[..., None, None] * ga[..., :, None] * gb[..., None, :]
 
 
 def _nonneg_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -228,6 +272,9 @@ class PixelNoiseModel:
             give it. Needs ``intrinsics``.
         disparity_edge: ``k_e`` (px^2) of the disparity's edge term ``k_e rho^4`` (module
             docstring); None (formats 2-5): none. Needs ``intrinsics`` and ``disparity``.
+        frame_disparity_corr: ``kappa``, the correlation of the disparity errors of two
+            landmarks in the same frame (module docstring, :func:`frame_cross_cov`); None
+            (formats 2-6): 0.
     """
 
     noise: tuple
@@ -241,6 +288,7 @@ class PixelNoiseModel:
     intrinsics: tuple | None = None
     common: tuple | None = None
     disparity_edge: float | None = None
+    frame_disparity_corr: float | None = None
 
     def __post_init__(self):
         for name, cols in (("noise", 3), ("systematic", 2)):
@@ -272,6 +320,13 @@ class PixelNoiseModel:
                 raise ValueError("PixelNoiseModel.disparity_edge needs the disparity term and "
                                  "the camera's intrinsics (f, o_u, o_v)")
             object.__setattr__(self, "disparity_edge", float(k))
+        if self.frame_disparity_corr is not None:
+            k = self.frame_disparity_corr
+            if isinstance(k, bool) or not isinstance(k, (int, float)) or not (
+                    math.isfinite(k) and -1.0 < k < 1.0):
+                raise ValueError(f"PixelNoiseModel.frame_disparity_corr must be a correlation "
+                                 f"in (-1, 1), got {k!r}")
+            object.__setattr__(self, "frame_disparity_corr", float(k))
         if self.intrinsics is not None:
             c = np.asarray(self.intrinsics, dtype=float)
             if c.shape != (3,) or not np.all(np.isfinite(c)) or c[0] <= 0:
@@ -398,7 +453,56 @@ class PixelNoiseModel:
         a = self._offaxis_angles(det)
         return float((0.5 * (a[0] + a[2])) ** 2 + (0.5 * (a[1] + a[3])) ** 2)
 
+    @property
+    def frame_corr(self) -> float:
+        """``kappa`` of the frame term (0 without it)."""
+        return 0.0 if self.frame_disparity_corr is None else self.frame_disparity_corr
+
+    def frame_cross_cov(self, det_a, det_b) -> np.ndarray:
+        """``(2, 2)`` cross-covariance (px^2) of the ``(u_l, u_r)`` errors of two detections of
+        one frame (:func:`frame_cross_cov` of their ``cov``, or of :meth:`predict` where a
+        detection carries none, with this model's ``kappa``)."""
+        blocks = []
+        for det in (det_a, det_b):
+            c = getattr(det, "cov", None)
+            c = self.predict(det) if c is None else np.asarray(c, dtype=float)
+            blocks.append(c[np.ix_((0, 2), (0, 2))])
+        return frame_cross_cov(blocks[0], blocks[1], self.frame_corr)
+
     # --- fitting ---------------------------------------------------------------------------
+    def fit_frame_correlation(self, detections_a: Sequence, detections_b: Sequence, true_a,
+                              true_b) -> "PixelNoiseModel":
+        """This model with ``frame_disparity_corr`` fitted on pairs of detections of the same
+        frame (``detections_a[i]`` and ``detections_b[i]``, two landmarks; their exact
+        projections ``true_a``, ``true_b`` ``(n, 4)``): the ``kappa`` in (-0.95, 0.95) that
+        maximises the bivariate Gaussian likelihood of the two disparity errors under this
+        model's predicted variances (the other terms held as they are). Needs 8 pairs."""
+        from scipy.optimize import minimize_scalar
+
+        da, db = list(detections_a), list(detections_b)
+        ta, tb = np.asarray(true_a, dtype=float), np.asarray(true_b, dtype=float)
+        n = len(da)
+        if n < 8 or len(db) != n or ta.shape != (n, 4) or tb.shape != (n, 4) \
+                or not (np.isfinite(ta).all() and np.isfinite(tb).all()):
+            raise ValueError(f"need at least 8 pairs of detections and true pixels (n, 4) "
+                             f"each, finite; got {n}, {len(db)}, {ta.shape}, {tb.shape}")
+        z = []
+        for dets, truth in ((da, ta), (db, tb)):
+            px = np.array([[float(getattr(d, c)) for c in _COORDS] for d in dets])
+            err = (px[:, 0] - px[:, 2]) - (truth[:, 0] - truth[:, 2])
+            var = np.array([c[0, 0] + c[2, 2] - 2.0 * c[0, 2]
+                            for c in (self.predict(d) for d in dets)])
+            z.append(err / np.sqrt(np.maximum(var, 1e-12)))
+        z1, z2 = z
+        s11, s22, s12 = float(z1 @ z1), float(z2 @ z2), float(z1 @ z2)
+
+        def nll(k):  # of the pairs' whitened disparity errors with correlation k
+            return (0.5 * (s11 - 2.0 * k * s12 + s22) / (1.0 - k * k)
+                    + 0.5 * n * math.log(1.0 - k * k))
+
+        k = float(minimize_scalar(nll, bounds=(-0.95, 0.95), method="bounded").x)
+        return replace(self, frame_disparity_corr=k)
+
     @classmethod
     def fit(cls, detections: Sequence, true_pixels, *, view_ids=None,
             camera: str = "", intrinsics=None) -> "PixelNoiseModel":
@@ -516,7 +620,8 @@ class PixelNoiseModel:
                 "offaxis": None if self.offaxis is None else list(self.offaxis),
                 "intrinsics": None if self.intrinsics is None else list(self.intrinsics),
                 "common": None if self.common is None else list(self.common),
-                "disparity_edge": self.disparity_edge}
+                "disparity_edge": self.disparity_edge,
+                "frame_disparity_corr": self.frame_disparity_corr}
 
     @classmethod
     def from_dict(cls, d) -> "PixelNoiseModel":
@@ -528,7 +633,8 @@ class PixelNoiseModel:
                        typical_core=float(d["typical_core"]), camera=str(d.get("camera", "")),
                        disparity=d.get("disparity"), offaxis=d.get("offaxis"),
                        intrinsics=d.get("intrinsics"), common=d.get("common"),
-                       disparity_edge=d.get("disparity_edge"))
+                       disparity_edge=d.get("disparity_edge"),
+                       frame_disparity_corr=d.get("frame_disparity_corr"))
         except KeyError as exc:
             raise ValueError(f"pixel noise model: missing field {exc}") from None
 

@@ -64,7 +64,8 @@ def _bind(estimator, args, kwargs):
 
     The covariance is diagonal (the variances the estimator's ``noise_spec`` names) except
     where a correlated block is given (``noise_spec.blocks``, e.g. a detection's
-    ``pixel_cov`` over ``(u_l, u_r)``): that block replaces those inputs' variances."""
+    ``pixel_cov`` over ``(u_l, u_r)``): that block replaces those inputs' variances; a cross
+    block (``noise_spec.cross``, e.g. ``pixel_cov12``) fills the entries between two blocks."""
     spec = _noise_spec(estimator)
     try:
         bound = inspect.signature(estimator).bind(*args, **kwargs)
@@ -87,7 +88,15 @@ def _bind(estimator, args, kwargs):
         idx = [names.index(c) for c in cols]
         block = np.broadcast_to(np.asarray(values[kw], float), shape + (len(idx), len(idx)))
         cov[..., np.array(idx)[:, None], np.array(idx)[None, :]] = block
-    variance_names = set(spec.noisy.values()) | set(spec.blocks)
+    for kw, (ka, kb) in spec.cross.items():
+        if values.get(kw) is None:
+            continue
+        ia = np.array([names.index(c) for c in spec.blocks[ka]])
+        ib = np.array([names.index(c) for c in spec.blocks[kb]])
+        block = np.broadcast_to(np.asarray(values[kw], float), shape + (len(ia), len(ib)))
+        cov[..., ia[:, None], ib[None, :]] = block
+        cov[..., ib[:, None], ia[None, :]] = np.swapaxes(block, -1, -2)
+    variance_names = set(spec.noisy.values()) | set(spec.blocks) | set(spec.cross)
 
     def evaluate(points):
         """Poses ``(..., m, 3)`` and validity ``(..., m)`` at inputs ``points (..., m, k)``."""
@@ -96,7 +105,8 @@ def _bind(estimator, args, kwargs):
             if name in spec.noisy:
                 call[name] = points[..., names.index(name)]
             elif name in variance_names:    # the mean function ignores them
-                call[name] = None if name in spec.blocks or v is None else 0.0
+                call[name] = (None if name in spec.blocks or name in spec.cross or v is None
+                              else 0.0)
             elif name in spec.points:
                 call[name] = np.asarray(v, float)[..., None, :]
             elif name != "rig" and np.ndim(v) > 0:

@@ -16,7 +16,9 @@ robot-frame bearing, ``theta = atan2(y_l1 - y, x_l1 - x) - atan2(Y1, X1)``. Inpu
 ``(u_l1, u_r1, u_l2, u_r2, phi)``, ``Sigma_i = diag(sigma_u2 I_4, sigma_pan2)`` (eq. 6, plus the
 pan), ``Sigma = J Sigma_i J^T`` (eq. 7) with the analytic Jacobian below; with per-landmark
 correlated pixel covariances ``pixel_cov1``, ``pixel_cov2`` (``(u_l, u_r)`` of each landmark)
-``Sigma_i = blockdiag(P_1, P_2, sigma_pan2)`` (the two landmarks' errors independent).
+``Sigma_i = blockdiag(P_1, P_2, sigma_pan2)`` (the two landmarks' errors independent), and with
+their cross-covariance ``pixel_cov12`` (two landmarks of one frame, e.g.
+:func:`localization.pixelnoise.frame_cross_cov`) the full ``[[P_1, P_12], [P_12^T, P_2]]``.
 """
 from __future__ import annotations
 
@@ -29,9 +31,10 @@ from .triangulation import triangulate_planar
 
 
 def _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan, sigma_pan2,
-             pixel_cov1=None, pixel_cov2=None):
+             pixel_cov1=None, pixel_cov2=None, pixel_cov12=None):
     """Validate once, vectorised; returns the float arrays and the batch shape. ``a["pix"]``
-    is ``((var_l, cov_lr, var_r) of landmark 1, the same of landmark 2)``."""
+    is ``((var_l, cov_lr, var_r) of landmark 1, the same of landmark 2)``, ``a["cross"]``
+    the ``(..., 2, 2)`` cross-covariance or None."""
     check_rig(rig)
     a = dict(ul1=finite_array("ul1", ul1), ur1=finite_array("ur1", ur1),
              ul2=finite_array("ul2", ul2), ur2=finite_array("ur2", ur2),
@@ -40,6 +43,16 @@ def _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
         raise ValueError("give both pixel_cov1 and pixel_cov2 (one per landmark), or neither")
     pix = (pixel_noise("pixel_cov1", sigma_u2, pixel_cov1),
            pixel_noise("pixel_cov2", sigma_u2, pixel_cov2))
+    cross = None
+    if pixel_cov12 is not None:
+        if pixel_cov1 is None:
+            raise ValueError("pixel_cov12 (the two landmarks' cross-covariance) needs "
+                             "pixel_cov1 and pixel_cov2")
+        cross = finite_array("pixel_cov12", pixel_cov12)
+        if cross.ndim < 2 or cross.shape[-2:] != (2, 2):
+            raise ValueError(f"pixel_cov12 must have shape (..., 2, 2): (u_l1, u_r1) x "
+                             f"(u_l2, u_r2), got {cross.shape}")
+        _check_joint(np.asarray(pixel_cov1, float), np.asarray(pixel_cov2, float), cross)
     l1 = point_array("landmark1_xy", landmark1_xy)
     l2 = point_array("landmark2_xy", landmark2_xy)
     shape = batch_shape(landmark1_xy=l1[..., 0], landmark2_xy=l2[..., 0], pixel_noise1=pix[0][0],
@@ -48,7 +61,22 @@ def _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
         raise ValueError("landmark1_xy and landmark2_xy coincide: two distinct landmarks "
                          "are needed")
     a["pix"] = pix
+    a["cross"] = cross
     return a, l1, l2, shape
+
+
+def _check_joint(c1, c2, c12):
+    """ValueError unless ``[[c1, c12], [c12^T, c2]]`` is a covariance (positive
+    semi-definite, to rounding)."""
+    c1, c2, c12 = np.broadcast_arrays(c1, c2, c12)
+    joint = np.concatenate([np.concatenate([c1, c12], -1),
+                            np.concatenate([np.swapaxes(c12, -1, -2), c2], -1)], -2)
+    lam = np.linalg.eigvalsh(0.5 * (joint + np.swapaxes(joint, -1, -2)))
+    scale = np.maximum(np.abs(lam).max(axis=-1, initial=0.0), 1e-300)
+    if (lam.min(axis=-1, initial=0.0) < -1e-9 * scale).any():
+        raise ValueError("pixel_cov12 with pixel_cov1 and pixel_cov2 is not a covariance: the "
+                         "joint (4, 4) over (u_l1, u_r1, u_l2, u_r2) must be positive "
+                         "semi-definite")
 
 
 def _circle_terms(rig, a, l1, l2, with_jacobian):
@@ -96,7 +124,8 @@ def _circle_terms(rig, a, l1, l2, with_jacobian):
 
 
 def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2=None,
-                      pan=0.0, sigma_pan2=0.0, pixel_cov1=None, pixel_cov2=None) -> PoseEstimate:
+                      pan=0.0, sigma_pan2=0.0, pixel_cov1=None, pixel_cov2=None,
+                      pixel_cov12=None) -> PoseEstimate:
     """Pose ``[x, y, theta]`` from two landmarks (no heading needed), with its 3x3 covariance.
 
     Args:
@@ -109,13 +138,16 @@ def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, si
             ``(u_l, u_r)`` of landmark 1 and of landmark 2 (px^2), e.g. per detection from
             :class:`localization.vision.PixelNoiseModel` (the sampling methods of
             :mod:`localization.propagation` perturb with it too).
+        pixel_cov12: with ``pixel_cov1`` and ``pixel_cov2``, the cross-covariance
+            ``(..., 2, 2)`` ``E[(u_l1, u_r1)^T (u_l2, u_r2)]`` of two landmarks of one frame
+            (:func:`localization.pixelnoise.frame_cross_cov`); None: independent.
 
     Returns a PoseEstimate (``mean (..., 3)``, first-order ``cov (..., 3, 3)``, ``valid (...)``);
     invalid with NaN where a disparity is at or below ``rig.min_disparity`` or the range
     circles do not meet.
     """
     a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
-                                sigma_pan2, pixel_cov1, pixel_cov2)
+                                sigma_pan2, pixel_cov1, pixel_cov2, pixel_cov12)
     with np.errstate(divide="ignore", invalid="ignore"):
         x, y, theta, valid, J = _circle_terms(rig, a, l1, l2, with_jacobian=True)
         (p1l, p1c, p1r), (p2l, p2c, p2r) = a["pix"]
@@ -127,6 +159,9 @@ def two_landmark_pose(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, si
                 ji, jj = J[..., :, i], J[..., :, j]
                 cross = ji[..., :, None] * jj[..., None, :]
                 cov = cov + np.asarray(c)[..., None, None] * (cross + np.swapaxes(cross, -1, -2))
+        if a["cross"] is not None:  # between the landmarks: J_1 P_12 J_2^T + its transpose
+            both = J[..., :, 0:2] @ a["cross"] @ np.swapaxes(J[..., :, 2:4], -1, -2)
+            cov = cov + both + np.swapaxes(both, -1, -2)
     # The variances may carry batch axes that the observations lack: broadcast to ``shape``.
     mean = np.broadcast_to(np.stack(np.broadcast_arrays(x, y, theta), axis=-1),
                            shape + (3,)).copy()
@@ -150,12 +185,14 @@ def two_landmark_jacobian(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *
 
 
 def two_landmark_mean(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, *, sigma_u2=None,
-                      pan=0.0, sigma_pan2=0.0, pixel_cov1=None, pixel_cov2=None):
-    """Eq. (5) only: ``(mean (..., 3), valid (...))`` without the covariance (for sampling)."""
+                      pan=0.0, sigma_pan2=0.0, pixel_cov1=None, pixel_cov2=None,
+                      pixel_cov12=None):
+    """Eq. (5) only: ``(mean (..., 3), valid (...))`` without the covariance (for sampling;
+    the noise arguments are checked, not used)."""
     if sigma_u2 is None and pixel_cov1 is None and pixel_cov2 is None:
         sigma_u2 = 0.0
     a, l1, l2, shape = _prepare(rig, ul1, ur1, ul2, ur2, landmark1_xy, landmark2_xy, sigma_u2, pan,
-                                sigma_pan2, pixel_cov1, pixel_cov2)
+                                sigma_pan2, pixel_cov1, pixel_cov2, pixel_cov12)
     with np.errstate(divide="ignore", invalid="ignore"):
         x, y, theta, valid, _ = _circle_terms(rig, a, l1, l2, with_jacobian=False)
     mean = np.stack(np.broadcast_arrays(x, y, theta), axis=-1)
@@ -170,4 +207,5 @@ two_landmark_pose.noise_spec = NoiseSpec(
     noisy={"ul1": "sigma_u2", "ur1": "sigma_u2", "ul2": "sigma_u2", "ur2": "sigma_u2",
            "pan": "sigma_pan2"},
     points=("landmark1_xy", "landmark2_xy"), mean=two_landmark_mean,
-    blocks={"pixel_cov1": ("ul1", "ur1"), "pixel_cov2": ("ul2", "ur2")})
+    blocks={"pixel_cov1": ("ul1", "ur1"), "pixel_cov2": ("ul2", "ur2")},
+    cross={"pixel_cov12": ("pixel_cov1", "pixel_cov2")})

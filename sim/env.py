@@ -347,7 +347,9 @@ class StereoSoccerEnv(gym.Env):
         self.pipeline = LocalizationPipeline(self.rig, landmarks, sigma_u2=config.sigma_u2,
                                              sigma_theta2=config.sigma_theta2, tracker=tracker,
                                              propagation=config.propagation,
-                                             pixel_noise=config.pixel_noise)
+                                             pixel_noise=config.pixel_noise,
+                                             frame_corr=float(getattr(self.sensor, "frame_corr",
+                                                                      0.0)))
 
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = self._make_observation_space()

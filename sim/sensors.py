@@ -175,6 +175,8 @@ class SyntheticStereoSensor:
     """
 
     renders = False
+    #: Its pixel errors are drawn independently for every landmark: no frame term.
+    frame_corr = 0.0
 
     def __init__(self, rig: StereoRig, landmarks: Sequence[LandmarkSpec],
                  noise=GaussianPixelNoise(), border_margin_px: float = BORDER_MARGIN_PX):
@@ -290,6 +292,24 @@ class RenderedStereoSensor:
 
     def __getstate__(self):
         return {"scene": self.scene, "_detect": None}
+
+    @property
+    def frame_corr(self) -> float:
+        """The correlation of two landmarks' disparity errors in one frame that the
+        detector's noise model reports (its frame term; 0 without a model). Before the
+        detector exists: the model shipped for the scene's camera and world, which the
+        detector will use (no scene, and no GL context, is made for it)."""
+        if self._detect is not None:
+            model = getattr(self._detect, "noise_model", None)
+        else:
+            from .vision_presets import default_pixel_noise_model
+            config = getattr(self.scene, "config", None) or self.scene.get().config
+            try:
+                model = default_pixel_noise_model(config.camera, getattr(config, "world",
+                                                                         "plain"))
+            except ValueError:  # none shipped for this camera: no covariances, no frame term
+                model = None
+        return 0.0 if model is None else model.frame_corr
 
     def measure(self, pose, pan, rng: np.random.Generator | None = None,
                 motion=None, *, robots=None, ball=None) -> SensorReading:

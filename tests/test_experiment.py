@@ -390,6 +390,47 @@ def test_pixel_error_correlation_recovers_the_lag1_correlation_of_ar1_errors():
     assert pixel_error_correlation(obs) is None
 
 
+def test_two_landmark_estimates_take_the_frame_correlation_the_sensor_reports():
+    """``obs.frame_corr`` (the sensor's frame term) becomes the two-landmark estimator's
+    cross-covariance of the two detections' (u_l, u_r) with the per-detection covariances;
+    0 (the synthetic sensor's, and the default) leaves them independent; the constant
+    sigma_u2 ignores it; the rendered observations carry the camera model's value."""
+    from localization import two_landmark_pose
+    from localization.pixelnoise import frame_cross_cov
+    from sim.experiment.estimation import estimate
+    from sim.experiment.observation import Observations
+
+    cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
+    rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
+    pose, pan = np.array([[0.2, 0.0, 0.0]] * 3), np.zeros(3)
+    true = rig.project_world(pose[:, None, :], lm[None], pan[:, None])  # (3, L, 4)
+    pixels = true.copy()
+    pixels[:, :2] = np.nan  # only the two landmarks ahead (x = +1.15) are seen
+    cov = np.broadcast_to(np.array([[0.04, 0.01], [0.01, 0.06]]), true.shape[:2] + (2, 2))
+    base = (pose, pan, np.zeros(3), pixels, true, np.full((3, 2), -1), np.zeros(3, int),
+            np.zeros(3, int), np.zeros((3, 3)), cov.copy())
+    with_k = estimate(Observations(*base, np.full(3, 0.4)), "two", rig, lm, sigma_u2=None,
+                      sigma_theta2=cfg.sigma_theta2)
+    without = estimate(Observations(*base), "two", rig, lm, sigma_u2=None,
+                       sigma_theta2=cfg.sigma_theta2)
+    assert with_k.valid.all() and without.valid.all()
+    a, b = with_k.used[0]
+    ref = two_landmark_pose(rig, *pixels[0, a, [0, 2]], *pixels[0, b, [0, 2]], lm[a, :2],
+                            lm[b, :2], pan=0.0, pixel_cov1=cov[0, a], pixel_cov2=cov[0, b],
+                            pixel_cov12=frame_cross_cov(cov[0, a], cov[0, b], 0.4))
+    np.testing.assert_allclose(with_k.cov[0], ref.cov, rtol=1e-12)
+    assert not np.allclose(with_k.cov, without.cov)
+    const = [estimate(Observations(*base, k), "two", rig, lm, sigma_u2=0.9,
+                      sigma_theta2=cfg.sigma_theta2).cov for k in (np.full(3, 0.4), None)]
+    np.testing.assert_array_equal(const[0], const[1])
+    obs = observe_all(ExperimentConfig(trials_scale=0.1, n_steps=2, active=False),
+                      progress=False)
+    from sim.vision_presets import default_pixel_noise_model
+    assert np.all(obs["rendered", "two"].frame_corr
+                  == default_pixel_noise_model("robot_qvga").frame_corr)
+    assert not obs["synthetic", "two"].frame_corr.any()
+
+
 def test_seed_study_is_each_seeds_own_ekf_run_and_pools_their_steps():
     from dataclasses import replace
 

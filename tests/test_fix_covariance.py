@@ -169,3 +169,73 @@ def test_fixes_use_each_detections_own_pixel_covariance():
         LocalizationPipeline(RIG, lms, pixel_noise="paper", **kw)
     with pytest.raises(ValueError, match=r"\(4, 4\)"):
         fix_candidates(RIG, {"blue": plain["blue"]._replace(cov=np.eye(2))}, lms, 0.0, 0.0, **kw)
+
+
+def test_pair_fixes_take_the_frame_correlation_of_the_detections():
+    """``frame_corr``: a pair fix from the detections' own covariances is the two-landmark
+    estimator called with their frame cross-covariance (every propagation: the sampling
+    rules perturb with the joint covariance); 0 is independent; it does not touch the
+    single-landmark fixes, nor fixes from the constant sigma_u2; the pipeline passes it on
+    and the env takes its rendered sensor's (the shipped noise model's frame term)."""
+    from localization import two_landmark_pose
+    from localization.pixelnoise import frame_cross_cov
+    from localization.vision import Detection
+
+    pose, pan = np.array([0.1, -0.2, 0.15]), 0.0
+    lms = {"blue": (1.15, 0.55, 0.15), "magenta": (1.15, -0.55, 0.15)}
+    uv = {k: RIG.project_world(pose, np.array(v), pan) for k, v in lms.items()}
+    cov4 = np.diag([0.05, 0.1, 0.06, 0.1])
+    cov4[0, 2] = cov4[2, 0] = 0.04
+    own = {k: Detection(*u, 40, 40, cov=cov4) for k, u in uv.items()}
+    kw = dict(sigma_u2=SIGMA_U2, sigma_theta2=SIGMA_THETA2)
+    c2 = cov4[np.ix_((0, 2), (0, 2))]
+    for p in PROPAGATIONS:
+        by = {c: {f.landmarks: f for f in fix_candidates(RIG, own, lms, pose[2], pan,
+                                                         propagation=p, frame_corr=c, **kw)}
+              for c in (0.0, 0.5)}
+        pair = ("blue", "magenta")
+        assert by[0.5][pair].cov[0, 0] > 1.2 * by[0.0][pair].cov[0, 0], p  # across the baseline
+        for name in lms:
+            np.testing.assert_array_equal(by[0.5][(name,)].cov, by[0.0][(name,)].cov)
+        if p == "first_order":
+            b, m = own["blue"], own["magenta"]
+            ref = two_landmark_pose(RIG, b.ul, b.ur, m.ul, m.ur, lms["blue"][:2],
+                                    lms["magenta"][:2], pan=pan, pixel_cov1=c2, pixel_cov2=c2,
+                                    pixel_cov12=frame_cross_cov(c2, c2, 0.5))
+            np.testing.assert_allclose(by[0.5][pair].cov, ref.cov, rtol=1e-12)
+    const = {f.landmarks: f.cov for f in fix_candidates(RIG, own, lms, pose[2], pan,
+                                                        pixel_noise="constant", frame_corr=0.5,
+                                                        **kw)}
+    plain = {f.landmarks: f.cov for f in fix_candidates(RIG, own, lms, pose[2], pan,
+                                                        pixel_noise="constant", **kw)}
+    np.testing.assert_array_equal(const[("blue", "magenta")], plain[("blue", "magenta")])
+    pipe = LocalizationPipeline(RIG, lms, frame_corr=0.5, **kw)
+    np.testing.assert_allclose(
+        pipe.fix(own, None, pan).cov,
+        fix_candidates(RIG, own, lms, None, pan, propagation="gauss_hermite", frame_corr=0.5,
+                       **kw)[0].cov)
+    for bad in (1.5, -2.0, True, "0.5", math.nan):
+        with pytest.raises(ValueError, match="frame_corr"):
+            fix_candidates(RIG, own, lms, pose[2], pan, frame_corr=bad, **kw)
+        with pytest.raises(ValueError, match="frame_corr"):
+            LocalizationPipeline(RIG, lms, frame_corr=bad, **kw)
+
+
+def test_env_and_rendered_sensor_report_the_shipped_frame_term_without_a_scene():
+    import gymnasium as gym
+
+    from sim.config import SceneConfig
+    from sim.sensors import LazyScene, RenderedStereoSensor
+    from sim.vision_presets import default_pixel_noise_model
+
+    for camera in ("robot_qvga", "ideal"):
+        want = default_pixel_noise_model(camera).frame_corr
+        lazy = LazyScene(SceneConfig(camera=camera))
+        assert RenderedStereoSensor(lazy).frame_corr == want != 0.0
+        assert not lazy.created  # no scene (no GL context) made for it
+        env = gym.make("sim:StereoSoccer-v0", sensor="rendered", camera=camera)
+        assert env.unwrapped.pipeline.frame_corr == want
+        env.close()
+    env = gym.make("sim:StereoSoccer-v0", sensor="synthetic")
+    assert env.unwrapped.pipeline.frame_corr == 0.0  # independent draws per landmark
+    env.close()

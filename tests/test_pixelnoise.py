@@ -360,3 +360,63 @@ def test_common_mode_term_whitens_the_bearing_where_the_image_terms_cannot():
         c, c0 = fit.predict(det), without.predict(det)
         assert np.linalg.eigvalsh(c).min() > 0
         assert vdis(c) == pytest.approx(vdis(c0), rel=1e-9)  # the disparity term's, unchanged
+
+
+def test_frame_term_recovers_the_correlation_of_two_landmarks_disparity_errors():
+    """Pairs of detections of one frame whose disparity errors correlate at kappa (drawn from
+    the joint covariance of the model's own predictions and the frame term's cross block):
+    the likelihood fit recovers kappa, and 0 where the pairs are independent. The cross block
+    gives corr(d_a, d_b) = kappa exactly and a positive semi-definite joint covariance for any
+    |kappa| <= 1; format 6 files load with kappa 0; bad values are refused."""
+    from localization.pixelnoise import frame_cross_cov
+    from sim.vision_presets import default_pixel_noise_model
+
+    model = default_pixel_noise_model("robot_qvga")
+    f, ou, ov = model.intrinsics
+    rng = np.random.default_rng(12)
+    w = np.array([1.0, -1.0])
+    for kappa in (-1.0, 0.3, 1.0):  # the definition, on random covariances
+        A = rng.standard_normal((200, 2, 2)) * 0.2
+        B = rng.standard_normal((200, 2, 2)) * 0.2
+        ca, cb = A @ A.transpose(0, 2, 1), B @ B.transpose(0, 2, 1)
+        x = frame_cross_cov(ca, cb, kappa)
+        corr = (w @ x @ w) / np.sqrt((w @ ca @ w) * (w @ cb @ w))
+        np.testing.assert_allclose(corr, kappa, rtol=1e-12)
+        joint = np.block([[ca, x], [x.transpose(0, 2, 1), cb]])
+        assert np.linalg.eigvalsh(joint).min() > -1e-12
+    assert not frame_cross_cov(np.eye(2), np.eye(2), 0.0).any()
+
+    def pairs(kappa, n):
+        da, db, ta, tb = [], [], [], []
+        for _ in range(n):
+            views = [_random_view(rng, ou, ov) for _ in range(2)]
+            dets = [Detection(*t, area, area, None, None, 0.9, 0.9) for _, area, t in views]
+            c = [model.predict(d)[np.ix_((0, 2), (0, 2))] for d in dets]
+            joint = np.block([[c[0], frame_cross_cov(c[0], c[1], kappa)],
+                              [frame_cross_cov(c[1], c[0], kappa), c[1]]])
+            e = np.linalg.cholesky(joint) @ rng.standard_normal(4)
+            for d, (_, _, t), ei, out_d, out_t in ((dets[0], views[0], e[:2], da, ta),
+                                                    (dets[1], views[1], e[2:], db, tb)):
+                out_d.append(d._replace(ul=d.ul + ei[0], ur=d.ur + ei[1]))
+                out_t.append(t)
+        return da, db, np.array(ta), np.array(tb)
+
+    fitted = model.fit_frame_correlation(*pairs(0.3, 2500))
+    assert fitted.frame_disparity_corr == pytest.approx(0.3, abs=0.06)
+    assert abs(model.fit_frame_correlation(*pairs(0.0, 2500)).frame_disparity_corr) < 0.06
+    # The model's own cross block: its kappa on the detections' (u_l, u_r) covariances.
+    d1, d2 = pairs(0.0, 1)[:2]
+    want = frame_cross_cov(model.predict(d1[0])[np.ix_((0, 2), (0, 2))],
+                           model.predict(d2[0])[np.ix_((0, 2), (0, 2))], fitted.frame_corr)
+    np.testing.assert_allclose(fitted.frame_cross_cov(d1[0], d2[0]), want, rtol=1e-12)
+    assert PixelNoiseModel.from_dict(fitted.to_dict()) == fitted
+    old = {**fitted.to_dict(), "format": "pixel_noise_model/6"}
+    del old["frame_disparity_corr"]
+    assert PixelNoiseModel.from_dict(old).frame_corr == 0.0
+    for bad in (1.0, -1.5, math.nan, "0.2", True):
+        with pytest.raises(ValueError, match="frame_disparity_corr"):
+            dataclasses.replace(model, frame_disparity_corr=bad)
+    with pytest.raises(ValueError, match="kappa"):
+        frame_cross_cov(np.eye(2), np.eye(2), 1.5)
+    with pytest.raises(ValueError, match="at least 8 pairs"):
+        model.fit_frame_correlation(*pairs(0.0, 3))

@@ -275,3 +275,64 @@ def test_pixel_covs_match_monte_carlo_and_diagonal_equals_sigma_u2():
 def test_pixel_covs_malformed(kw, match):
     with pytest.raises(ValueError, match=match):
         two_landmark_pose(RIG, 230.0, 214.0, 90.0, 74.0, [1.15, 0.55], [1.15, -0.55], **kw)
+
+
+def _frame_joint(rng, kappa):
+    """Two (u_l, u_r) covariances and the frame term's cross-covariance between them."""
+    from localization.pixelnoise import frame_cross_cov
+    P1 = np.array([[0.04, 0.03], [0.03, 0.05]])
+    P2 = np.array([[0.05, -0.01], [-0.01, 0.06]])
+    return P1, P2, frame_cross_cov(P1, P2, kappa)
+
+
+def test_cross_covariance_of_one_frame_matches_monte_carlo_and_finite_differences():
+    """With pixel_cov12 the first-order covariance is J S J^T of the full (4, 4) (finite-
+    difference Jacobian), matches Monte Carlo of correlated draws, moves variance between the
+    directions across and along the landmarks' baseline as the disparities' correlation
+    says, and the sampling propagations perturb with the same joint covariance."""
+    from localization.propagation import gauss_hermite, monte_carlo
+    rng = np.random.default_rng(37)
+    l1, l2 = np.array([1.15, 0.55]), np.array([1.15, -0.55])
+    u = np.array([230.0, 214.0, 90.0, 74.0])
+    P1, P2, C12 = _frame_joint(rng, 0.6)
+    d12 = C12 @ [1, -1] @ [1, -1]  # cov(d1, d2): corr(d1, d2) is the kappa asked for
+    v1, v2 = P1 @ [1, -1] @ [1, -1], P2 @ [1, -1] @ [1, -1]
+    assert d12 / np.sqrt(v1 * v2) == pytest.approx(0.6)
+    est = two_landmark_pose(RIG, *u, l1, l2, pixel_cov1=P1, pixel_cov2=P2, pixel_cov12=C12)
+    S = np.zeros((4, 4))
+    S[:2, :2], S[2:, 2:], S[:2, 2:], S[2:, :2] = P1, P2, C12, C12.T
+    h, fd = 1e-5, np.empty((3, 4))
+    for k in range(4):
+        e = np.zeros(4)
+        e[k] = h
+        fd[:, k] = pose_residual(two_landmark_mean(RIG, *(u + e), l1, l2)[0],
+                                 two_landmark_mean(RIG, *(u - e), l1, l2)[0]) / (2 * h)
+    np.testing.assert_allclose(est.cov, fd @ S @ fd.T, rtol=1e-5, atol=1e-12)
+    draws = rng.multivariate_normal(u, S, 40000)
+    m, ok = two_landmark_mean(RIG, *draws.T, l1, l2)
+    assert ok.all()
+    np.testing.assert_allclose(np.cov(pose_residual(m, est.mean).T), est.cov, rtol=0.06,
+                               atol=1e-3 * est.cov.max())
+    # The baseline runs along world y: a positive disparity correlation makes the ranges'
+    # sum (x, across) vary more and their difference (y, along) less.
+    free = two_landmark_pose(RIG, *u, l1, l2, pixel_cov1=P1, pixel_cov2=P2)
+    assert est.cov[0, 0] > 1.3 * free.cov[0, 0] and est.cov[1, 1] < 0.7 * free.cov[1, 1]
+    kw = dict(pixel_cov1=P1, pixel_cov2=P2, pixel_cov12=C12)
+    gh = gauss_hermite(two_landmark_pose, RIG, *u, l1, l2, n_nodes=5, **kw)
+    mc = monte_carlo(two_landmark_pose, RIG, *u, l1, l2, rng=np.random.default_rng(1),
+                     n_samples=40000, **kw)
+    for other in (gh, mc):
+        np.testing.assert_allclose(other.cov[:2, :2], est.cov[:2, :2], rtol=0.06)
+
+
+def test_cross_covariance_malformed():
+    P1, P2, C12 = _frame_joint(None, 0.5)
+    base = (RIG, 230.0, 214.0, 90.0, 74.0, [1.15, 0.55], [1.15, -0.55])
+    with pytest.raises(ValueError, match="needs pixel_cov1 and pixel_cov2"):
+        two_landmark_pose(*base, sigma_u2=0.9, pixel_cov12=C12)
+    with pytest.raises(ValueError, match="pixel_cov12 must have shape"):
+        two_landmark_pose(*base, pixel_cov1=P1, pixel_cov2=P2, pixel_cov12=np.ones(2))
+    with pytest.raises(ValueError, match="not a covariance"):  # |corr| > 1 between them
+        two_landmark_pose(*base, pixel_cov1=P1, pixel_cov2=P2, pixel_cov12=3 * C12)
+    with pytest.raises(ValueError, match="finite"):
+        two_landmark_pose(*base, pixel_cov1=P1, pixel_cov2=P2, pixel_cov12=np.full((2, 2), np.nan))

@@ -22,6 +22,7 @@ from localization import angle_residual, pose_residual
 from localization.active import best_pan
 from localization.ekf import EKFTracker, odometry_Q, predict
 from localization.motion import odometry_from_poses
+from localization.pixelnoise import frame_cross_cov
 from localization.pipeline import LocalizationPipeline
 
 from ..sensors import RenderedStereoSensor, SyntheticStereoSensor
@@ -74,7 +75,8 @@ def estimator_call(obs: Observations, method: str, rig, landmarks, *, sigma_u2: 
     """The estimator call for every step where ``method`` has the landmarks it needs.
 
     ``sigma_u2=None``: each detection's own ``(u_l, u_r)`` covariance (``obs.pixel_cov``, the
-    vision's noise model) instead of one constant.
+    vision's noise model) instead of one constant, and for two landmarks their
+    cross-covariance in the frame (``obs.frame_corr``, the noise model's frame term).
 
     Returns ``(rows (m,), used (n, 2), estimator, args, kwargs)``: calling
     ``estimator(*args, **kwargs)`` gives the estimates of steps ``rows``; the same call works
@@ -94,6 +96,9 @@ def estimator_call(obs: Observations, method: str, rig, landmarks, *, sigma_u2: 
         cov = obs.pixel_cov[rows[:, None], idx[ok]]     # (m, k, 2, 2)
         noise = ({"pixel_cov": cov[:, 0]} if method == "single"
                  else {"pixel_cov1": cov[:, 0], "pixel_cov2": cov[:, 1]})
+        kappa = obs.frame_corr[rows]
+        if method != "single" and np.any(kappa != 0):
+            noise["pixel_cov12"] = frame_cross_cov(cov[:, 0], cov[:, 1], kappa)
     else:
         noise = {"sigma_u2": sigma_u2}
     if method == "single":
@@ -168,8 +173,9 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
     ``ekf``; a fresh track per trial).
 
     ``pixel_noise``: ``"constant"`` (``sigma_u2 I``) or ``"detection"`` (each detection's
-    ``obs.pixel_cov``, ``sigma_u2 I`` where it has none), inflated for the lag-1 correlation
-    ``pixel_corr`` by the rule ``pixel_memory`` (:class:`localization.ekf.EKFTracker`).
+    ``obs.pixel_cov``, ``sigma_u2 I`` where it has none, and for the pair fixes the frame term
+    ``obs.frame_corr``), inflated for the lag-1 correlation ``pixel_corr`` by the rule
+    ``pixel_memory`` (:class:`localization.ekf.EKFTracker`).
 
     Each step: :meth:`LocalizationPipeline.step` with the seen landmarks' ``(u_l, u_r)``,
     ``obs.heading``, ``obs.pan`` and ``obs.odometry`` (initialisation from the global fix,
@@ -196,6 +202,8 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
         dets = {names[i]: _Pixels(px[i, 0], px[i, 2], _detection_cov(pc[i])
                                   if pixel_noise == "detection" else None)
                 for i in np.flatnonzero(seen[k])}
+        # The pair fixes take the frame term the sensor reported with these covariances.
+        pipeline.frame_corr = float(obs.frame_corr[k]) if pixel_noise == "detection" else 0.0
         u = obs.odometry[k]
         pipeline.step(dets, float(obs.heading[k]), float(obs.pan[k]),
                       u if np.all(np.isfinite(u)) else None, dt)

@@ -83,6 +83,9 @@ class Observations:
         pixel_cov: ``(n, L, 2, 2)`` the covariance of each detection's ``(u_l, u_r)`` as the
             sensor reports it (the vision's noise model; the synthetic sensor's exact
             ``sigma_u2 I``), NaN where not seen or not reported.
+        frame_corr: ``(n,)`` the correlation of two landmarks' disparity errors in each
+            step's frame as the sensor reports it (the noise model's frame term, 0 for the
+            synthetic sensor: :func:`localization.pixelnoise.frame_cross_cov`); None: 0.
     """
 
     poses: np.ndarray
@@ -95,6 +98,11 @@ class Observations:
     trial: np.ndarray
     odometry: np.ndarray
     pixel_cov: np.ndarray
+    frame_corr: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.frame_corr is None:
+            self.frame_corr = np.zeros(len(self.poses))
 
     @staticmethod
     def concatenate(parts: list["Observations"]) -> "Observations":
@@ -181,7 +189,8 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
                 out[mode, method] = Observations(
                     poses, pan, heading, meas, true, target,
                     np.full(n, CATEGORIES.index(trial.category)), np.full(n, trial_index),
-                    odometry, cov[..., [0, 2], :][..., [0, 2]])
+                    odometry, cov[..., [0, 2], :][..., [0, 2]],
+                    np.full(n, sensors[mode].frame_corr))
     finally:
         if before is not None:
             scene.set_lighting(before)
