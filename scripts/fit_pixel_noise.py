@@ -52,6 +52,13 @@ def _frame_pairs(info) -> np.ndarray:
     return np.array(out, dtype=int).reshape(-1, 2)
 
 
+def _with_frame_term(model, dets, truth, pairs):
+    """``model`` with its frame term fitted on the detection pairs ``pairs (m, 2)``."""
+    return model.fit_frame_correlation([dets[i] for i in pairs[:, 0]],
+                                       [dets[j] for j in pairs[:, 1]],
+                                       truth[pairs[:, 0]], truth[pairs[:, 1]])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", action="append", choices=sorted(PRESETS),
@@ -119,9 +126,7 @@ def main(argv=None) -> int:
             if len(pairs) < 8:
                 ap.error(f"--frame-only: {len(pairs)} two-landmark pairs on {preset}'s "
                          "trajectory views, need 8 (a smaller --trajectory-every gives more)")
-            model = base.fit_frame_correlation([tdets[i] for i in pairs[:, 0]],
-                                               [tdets[j] for j in pairs[:, 1]],
-                                               ttruth[pairs[:, 0]], ttruth[pairs[:, 1]])
+            model = _with_frame_term(base, tdets, ttruth, pairs)
             model.save(path)
             print(f"{preset}: frame term kappa {model.frame_disparity_corr:.4f} from "
                   f"{len(pairs)} two-landmark pairs -> {path} (other terms kept)")
@@ -130,9 +135,7 @@ def main(argv=None) -> int:
         model = PixelNoiseModel.fit(dets, truth, view_ids=ids, camera=preset,
                                     intrinsics=(rig.f, rig.ou, rig.ov))
         if pairs is not None and len(pairs) >= 8:
-            model = model.fit_frame_correlation([tdets[i] for i in pairs[:, 0]],
-                                                [tdets[j] for j in pairs[:, 1]],
-                                                ttruth[pairs[:, 0]], ttruth[pairs[:, 1]])
+            model = _with_frame_term(model, tdets, ttruth, pairs)
         model.save(path)
         err2 = np.mean((np.array([d[:4] for d in dets]) - truth) ** 2, axis=0)
         print(f"{preset}: {len(dets)} detections of {len(np.unique(ids))} views -> {path}; "
