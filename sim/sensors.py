@@ -302,13 +302,9 @@ class RenderedStereoSensor:
         if self._detect is not None:
             model = getattr(self._detect, "noise_model", None)
         else:
-            from .vision_presets import default_pixel_noise_model
+            from .vision_presets import shipped_pixel_noise_model
             config = getattr(self.scene, "config", None) or self.scene.get().config
-            try:
-                model = default_pixel_noise_model(config.camera, getattr(config, "world",
-                                                                         "plain"))
-            except ValueError:  # none shipped for this camera: no covariances, no frame term
-                model = None
+            model = shipped_pixel_noise_model(config.camera, getattr(config, "world", "plain"))
         return 0.0 if model is None else model.frame_corr
 
     def measure(self, pose, pan, rng: np.random.Generator | None = None,

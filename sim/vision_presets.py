@@ -23,7 +23,8 @@ from ._assets import assets_dir
 #: elongation gate and the physical gates (sphere size and height against the disparity).
 WORLD_GATES = MappingProxyType({"robocup": MappingProxyType({"min_ellipse_iou": 0.6})})
 
-__all__ = ["WORLD_GATES", "landmark_shapes", "default_pixel_noise_model", "pixel_noise_path",
+__all__ = ["WORLD_GATES", "landmark_shapes", "default_pixel_noise_model",
+           "shipped_pixel_noise_model", "pixel_noise_path",
            "collect_pixel_errors", "collect_trajectory_errors", "scene_detector",
            "scene_palette"]
 
@@ -60,6 +61,16 @@ def default_pixel_noise_model(preset, world: str = "plain") -> PixelNoiseModel:
                          f"(have {have}); fit one with scripts/fit_pixel_noise.py --preset "
                          f"{name} --world {world}")
     return PixelNoiseModel.load(path)
+
+
+def shipped_pixel_noise_model(preset, world: str = "plain") -> PixelNoiseModel | None:
+    """:func:`default_pixel_noise_model`, or None where none is shipped for ``preset`` in
+    ``world`` (e.g. a custom camera): the scene detector then reports no covariance and no
+    frame term."""
+    try:
+        return default_pixel_noise_model(preset, world)
+    except ValueError:
+        return None
 
 
 def collect_pixel_errors(scene, n_views: int, n_seeds: int, rng: np.random.Generator, *,
@@ -141,10 +152,7 @@ def scene_detector(scene, noise_model=None):
     world = getattr(scene.config, "world", "plain")
     model = noise_model
     if model is None:
-        try:
-            model = default_pixel_noise_model(scene.config.camera, world)
-        except ValueError:  # no model shipped for this camera and world: no covariance
-            model = None
+        model = shipped_pixel_noise_model(scene.config.camera, world)
 
     gate = dict(WORLD_GATES.get(world, {}))
 

@@ -431,6 +431,34 @@ def test_two_landmark_estimates_take_the_frame_correlation_the_sensor_reports():
     assert not obs["synthetic", "two"].frame_corr.any()
 
 
+def test_ekf_tracks_hand_the_sensors_frame_correlation_to_their_pair_fixes():
+    """track() sets the pipeline's frame term from ``obs.frame_corr`` each step: with two
+    landmarks ahead (their baseline along y) a positive correlation of their disparity errors
+    moves the first fix's variance from along the baseline (y) to across it (x); the constant
+    sigma_u2 ignores it."""
+    from sim.experiment.estimation import track
+    from sim.experiment.observation import Observations
+
+    cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
+    rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
+    names = [m.name for m in cfg.scene.landmarks]
+    pose, pan = np.array([[0.2, 0.0, 0.0]] * 3), np.zeros(3)
+    true = rig.project_world(pose[:, None, :], lm[None], pan[:, None])  # (3, L, 4)
+    pixels = true.copy()
+    pixels[:, :2] = np.nan  # only the two landmarks ahead (x = +1.15) are seen
+    cov = np.broadcast_to(np.array([[0.04, 0.01], [0.01, 0.06]]), true.shape[:2] + (2, 2))
+    base = (pose, pan, np.zeros(3), pixels, true, np.full((3, 2), -1), np.zeros(3, int),
+            np.zeros(3, int), np.zeros((3, 3)), cov.copy())
+    kw = dict(sigma_u2=0.9, sigma_theta2=cfg.sigma_theta2, sigma_v=0.05, sigma_omega=0.1,
+              dt=0.1)
+    runs = {(mode, k): track(Observations(*base, None if k == 0 else np.full(3, k)), rig, lm,
+                             names, pixel_noise=mode, **kw)
+            for mode in ("detection", "constant") for k in (0.0, 0.4)}
+    with_k, without = runs["detection", 0.4].cov[0], runs["detection", 0.0].cov[0]
+    assert with_k[0, 0] > 1.2 * without[0, 0] and with_k[1, 1] < 0.8 * without[1, 1]
+    np.testing.assert_array_equal(runs["constant", 0.4].cov, runs["constant", 0.0].cov)
+
+
 def test_seed_study_is_each_seeds_own_ekf_run_and_pools_their_steps():
     from dataclasses import replace
 
