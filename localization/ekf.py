@@ -17,8 +17,10 @@ Models
   *directly*, ``h(x) = StereoRig.project_world(x, landmark, pan)`` with the analytic
   Jacobian, ``R = sigma_u^2 I_2`` or each detection's own ``(u_l, u_r)`` covariance
   (:func:`detection_R`), inflated by :func:`correlated_R` where the pixel errors are
-  correlated in time (the AR(1) factor of the update's own memory, ``1 - gain``). Filtering in image coordinates avoids the range bias of triangulated
-  points (Sibley, Matthies & Sukhatme 2005).
+  correlated in time (the variance factor of the update's own memory, ``1 - gain``, for
+  errors whose correlation is ``rho`` at lag 1 and decays by ``phi`` per step after it).
+  Filtering in image coordinates avoids the range bias of triangulated points (Sibley,
+  Matthies & Sukhatme 2005).
 * Heading sensor (:func:`heading_h`): ``z = theta_meas``, ``R = sigma_theta^2``; its residual
   is wrapped with :func:`localization.geometry.angle_residual`.
 
@@ -73,9 +75,21 @@ def _check_rho(rho) -> float:
     return float(rho)
 
 
-def correlation_factor(rho: float) -> float:
+def _check_decay(rho: float, decay) -> float | None:
+    """``decay`` (``phi``) validated against the lag-1 correlation ``rho``; None: AR(1)."""
+    if decay is None:
+        return None
+    if not (isinstance(decay, (int, float, np.floating)) and rho <= decay < 1):
+        raise ValueError(f"decay must lie in [rho, 1) = [{rho}, 1) (the correlation's decay "
+                         f"per step past lag 1; None: rho, an AR(1)), got {decay!r}")
+    return float(decay)
+
+
+def correlation_factor(rho: float, decay: float | None = None) -> float:
     """Variance factor ``(1 + rho) / (1 - rho)`` for a measurement error whose lag-1
-    autocorrelation between consecutive steps is ``rho`` (``0 <= rho < 1``).
+    autocorrelation between consecutive steps is ``rho`` (``0 <= rho < 1``); with
+    ``decay`` (``phi``), ``1 + 2 rho / (1 - phi)`` for the correlation ``rho phi^(k-1)`` at
+    lag ``k`` (:func:`memory_correlation_factor`).
 
     A filter that fuses ``n`` errors of an AR(1) sequence as if they were independent takes
     their mean to have variance ``sigma^2 / n``; its true variance is ``sigma^2 / n *
@@ -83,64 +97,84 @@ def correlation_factor(rho: float) -> float:
     (1 + rho)``). This is the limit of infinite memory (:func:`memory_correlation_factor` at
     ``lam = 1``); a filter with process noise forgets, see :func:`correlated_R`.
     """
-    return memory_correlation_factor(rho, 1.0)
+    return memory_correlation_factor(rho, 1.0, decay)
 
 
-def memory_correlation_factor(rho: float, lam) -> np.ndarray | float:
-    """Variance factor ``(1 + rho lam) / (1 - rho lam)`` of an exponentially weighted mean
-    (weights ``(1 - lam) lam^k``, ``k = 0, 1, ...``) of an AR(1) sequence with lag-1
-    correlation ``rho``, against the same mean of white noise of equal variance.
+def memory_correlation_factor(rho: float, lam, decay: float | None = None) -> np.ndarray | float:
+    """Variance factor of an exponentially weighted mean (weights ``(1 - lam) lam^k``,
+    ``k = 0, 1, ...``) of a correlated error sequence, against the same mean of white noise
+    of equal variance.
 
-    Derivation: ``sum_ij lam^(i+j) rho^|i-j| = (1 + 2 sum_{d>=1} (rho lam)^d) / (1 - lam^2)
-    = (1 + rho lam) / ((1 - rho lam)(1 - lam^2))``, and white noise gives ``1 / (1 - lam^2)``.
-    A Kalman filter in steady state is such a mean with ``lam = 1 - K`` (``K`` its gain).
-    ``lam`` in ``[0, 1]`` (array or scalar); ``lam = 1``: :func:`correlation_factor`.
+    For a sequence with correlation ``c(k)`` at lag ``k`` the factor is ``1 + 2 sum_{k>=1}
+    c(k) lam^k`` (``sum_ij lam^(i+j) c(|i-j|)`` over ``sum_i lam^(2i)``). AR(1) (``decay``
+    None): ``c(k) = rho^k``, factor ``(1 + rho lam) / (1 - rho lam)``. With ``decay``
+    ``phi`` (``rho <= phi < 1``): ``c(k) = rho phi^(k-1)``, a white part plus an AR(1) of
+    coefficient ``phi`` holding the share ``rho / phi`` of the variance, factor ``1 + 2 rho
+    lam / (1 - phi lam)``. Why: rendered pixel errors are such a sum, the frame's noise (white)
+    and the view's systematic error, which changes only as the view does (along the paper's
+    trajectories, robot_qvga: correlation 0.66 at lag 1, 0.47 at 4, 0.41 at 10, where an
+    AR(1) of 0.66 gives 0.19 and 0.016). A Kalman filter in steady state is such a mean with
+    ``lam = 1 - K`` (``K`` its gain). ``lam`` in ``[0, 1]`` (array or scalar); ``lam = 1``:
+    :func:`correlation_factor`.
     """
     rho = _check_rho(rho)
+    phi = _check_decay(rho, decay)
     lam = np.asarray(lam, dtype=float)
     if not np.all((lam >= 0) & (lam <= 1)):
         raise ValueError(f"lam must lie in [0, 1], got {lam!r}")
-    out = (1.0 + rho * lam) / (1.0 - rho * lam)
+    if phi is None:
+        out = (1.0 + rho * lam) / (1.0 - rho * lam)
+    else:
+        out = 1.0 + 2.0 * rho * lam / (1.0 - phi * lam)
     return float(out) if out.ndim == 0 else out
 
 
-def memory_lambda(rho: float, s) -> np.ndarray | float:
+def memory_lambda(rho: float, s, decay: float | None = None) -> np.ndarray | float:
     """The prior's weight ``lam = c / (s + c)`` of an update whose noise ``R`` is inflated by
     its own :func:`memory_correlation_factor` ``c(lam)`` (the self-consistent fixed point).
 
     ``s = H P H^T / R`` (the prior's pixel variance in units of the noise's, one whitened
-    direction, ``>= 0``; array or scalar). Substituting ``c = lam s / (1 - lam)`` gives
-    ``rho (1 - s) lam^2 + (1 + s - rho) lam - 1 = 0``, whose root in ``[0, 1]`` is
-    ``lam = 2 / (b + sqrt(b^2 + 4 rho (1 - s)))``, ``b = 1 + s - rho`` (the discriminant is
-    positive for ``0 <= rho < 1``; ``s = 0``: ``lam = 1``; ``s -> inf``: ``lam -> 0``).
-    For a scalar random-walk state and AR(1) noise the steady-state filter with this
-    inflation reports exactly its true error variance (``tests/test_ekf.py``).
+    direction, ``>= 0``; array or scalar). Substituting ``c = lam s / (1 - lam)`` gives, for
+    the correlation ``rho phi^(k-1)`` (``phi = decay``, None: ``rho``), ``(phi (1 + s) - 2
+    rho) lam^2 - (1 + s + phi - 2 rho) lam + 1 = 0``, whose root in ``[0, 1]`` is ``lam = 2 /
+    (B + sqrt(B^2 - 4 A))`` with ``A``, ``B`` those coefficients (the discriminant is ``>= 8
+    rho (1 - phi) > 0``; ``s = 0``: ``lam = 1``; ``s -> inf``: ``lam -> 0``). AR(1): ``b = 1
+    + s - rho``, ``lam = 2 / (b + sqrt(b^2 + 4 rho (1 - s)))``. For a scalar random-walk
+    state the steady-state filter with this inflation reports its true error variance
+    (``tests/test_ekf.py``).
     """
     rho = _check_rho(rho)
+    phi = _check_decay(rho, decay)
     s = np.asarray(s, dtype=float)
     if not np.all(s >= 0):
         raise ValueError(f"s must be >= 0, got {s!r}")
-    b = 1.0 + s - rho
-    lam = 2.0 / (b + np.sqrt(b * b + 4.0 * rho * (1.0 - s)))
+    if phi is None:
+        b = 1.0 + s - rho
+        lam = 2.0 / (b + np.sqrt(b * b + 4.0 * rho * (1.0 - s)))
+    else:
+        a, b = phi * (1.0 + s) - 2.0 * rho, 1.0 + s + phi - 2.0 * rho
+        lam = 2.0 / (b + np.sqrt(b * b - 4.0 * a))
     lam = np.clip(lam, 0.0, 1.0)
     return float(lam) if lam.ndim == 0 else lam
 
 
-def correlated_R(R, HPHt, rho: float) -> np.ndarray:
-    """Measurement noise ``R (m, m)`` inflated for AR(1) errors (lag-1 correlation ``rho``)
-    by the memory of the update that fuses it.
+def correlated_R(R, HPHt, rho: float, decay: float | None = None) -> np.ndarray:
+    """Measurement noise ``R (m, m)`` inflated for time-correlated errors (lag-1
+    correlation ``rho``; ``decay`` the correlation's decay past lag 1, None: AR(1), see
+    :func:`memory_correlation_factor`) by the memory of the update that fuses it.
 
     In the directions that whiten ``R`` (``R = C C^T``), the prior's pixel covariance
     ``C^-1 H P H^T C^-T = V diag(s) V^T``; each direction ``i`` keeps the prior weight
     ``lam_i`` (:func:`memory_lambda`) and is inflated by ``c_i =``
-    :func:`memory_correlation_factor` ``(rho, lam_i)``: ``R' = C V diag(c) V^T C^T``. A
-    tight prior (long memory) gets nearly ``(1 + rho) / (1 - rho)``, a loose one (just
+    :func:`memory_correlation_factor` ``(rho, lam_i, decay)``: ``R' = C V diag(c) V^T C^T``.
+    A tight prior (long memory) gets nearly :func:`correlation_factor`, a loose one (just
     initialised, or after a fast move) nearly 1. Approximation: the prior counts as an
     exponentially weighted mean of this same error sequence; where its information comes from
     other sensors (heading, other landmarks) the factor is somewhat too large.
     ``HPHt (m, m)``: the prior's covariance of the predicted measurement.
     """
     rho = _check_rho(rho)
+    _check_decay(rho, decay)
     R = np.asarray(R, dtype=float)
     HPHt = np.asarray(HPHt, dtype=float)
     if rho == 0.0:
@@ -148,7 +182,7 @@ def correlated_R(R, HPHt, rho: float) -> np.ndarray:
     C = np.linalg.cholesky(0.5 * (R + R.T))
     A = np.linalg.solve(C, np.linalg.solve(C, 0.5 * (HPHt + HPHt.T)).T)  # C^-1 HPHt C^-T
     s, V = np.linalg.eigh(0.5 * (A + A.T))
-    c = memory_correlation_factor(rho, memory_lambda(rho, np.maximum(s, 0.0)))
+    c = memory_correlation_factor(rho, memory_lambda(rho, np.maximum(s, 0.0), decay), decay)
     CV = C @ V
     out = (CV * c) @ CV.T
     return 0.5 * (out + out.T)
@@ -570,7 +604,10 @@ class EKFTracker:
     inflated for the lag-1 correlation ``pixel_corr`` (default 0) of the pixel errors:
     rendered pixel errors of a landmark are correlated from one step to the next (nearly the
     same view, nearly the same error), and a white-noise filter would count them as
-    independent. ``pixel_memory="gain"`` (default): :func:`correlated_R`, the AR(1) variance
+    independent. ``pixel_decay`` (``phi``, in ``[pixel_corr, 1)``): the correlation at lag
+    ``k`` is ``pixel_corr phi^(k-1)`` (a white part and a slowly changing one); None (default):
+    AR(1), ``phi = pixel_corr`` (:func:`memory_correlation_factor`). ``pixel_memory="gain"``
+    (default): :func:`correlated_R`, the variance
     factor of an exponentially weighted mean whose weight ``1 - gain`` is the update's own
     (from the prior ``H P H^T`` at the track); ``"infinite"``: the constant
     :func:`correlation_factor` ``(1 + rho) / (1 - rho)``, the limit of a filter that never
@@ -585,7 +622,7 @@ class EKFTracker:
                  floor_rate=1e-6, gate_prob=0.999, reinit_after=5, reinit_prob=0.999,
                  iterations=10, update="gauss_hermite", propagation="gauss_hermite",
                  init_inflation=3.0, pixel_noise="constant",
-                 pixel_corr=0.0, pixel_memory="gain"):
+                 pixel_corr=0.0, pixel_memory="gain", pixel_decay=None):
         if not isinstance(rig, StereoRig):
             raise ValueError(f"rig must be a StereoRig, got {type(rig).__name__}")
         for name, val in (("sigma_u2", sigma_u2), ("sigma_theta2", sigma_theta2)):
@@ -625,7 +662,9 @@ class EKFTracker:
             raise ValueError(f"pixel_noise must be one of {PIXEL_NOISE}, got {pixel_noise!r}")
         self.pixel_noise = pixel_noise
         self.pixel_corr = float(pixel_corr)
-        self.pixel_factor = correlation_factor(pixel_corr)  # validates pixel_corr
+        # validates pixel_corr and pixel_decay
+        self.pixel_factor = correlation_factor(pixel_corr, pixel_decay)
+        self.pixel_decay = None if pixel_decay is None else float(pixel_decay)
         if pixel_memory not in PIXEL_MEMORY:
             raise ValueError(f"pixel_memory must be one of {PIXEL_MEMORY}, got {pixel_memory!r}")
         self.pixel_memory = pixel_memory
@@ -695,13 +734,14 @@ class EKFTracker:
 
     def correlated_R(self, name, R, pan=0.0) -> np.ndarray:
         """``R`` inflated for the pixel errors' time correlation (``pixel_corr``,
-        ``pixel_memory``) at the current prior, for landmark ``name`` seen at ``pan``."""
+        ``pixel_decay``, ``pixel_memory``) at the current prior, for landmark ``name`` seen
+        at ``pan``."""
         if self.pixel_corr == 0.0:
             return R
         if self.pixel_memory == "gain":
             _, H = stereo_h(self.x, self.rig, self.landmarks[name], pan)
             if np.all(np.isfinite(H)):
-                return correlated_R(R, H @ self.P @ H.T, self.pixel_corr)
+                return correlated_R(R, H @ self.P @ H.T, self.pixel_corr, self.pixel_decay)
         return self.pixel_factor * R  # infinite memory (or no projection: the upper bound)
 
     def update_landmark(self, name, ul, ur, pan=0.0, R=None) -> bool:

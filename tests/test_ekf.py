@@ -631,6 +631,21 @@ def test_memory_factor_is_the_variance_of_an_exponentially_weighted_ar1_mean(lam
         memory_correlation_factor(rho, 1.5)
 
 
+def _steady_state_ratio(z, x, q, r, inflate):
+    """True over reported error variance of the scalar Kalman filter of the random walks
+    ``x (m, n)`` (process variance ``q``) seen as ``z = x + e`` (noise variance ``r``) with
+    the noise ``inflate(R, HPHt)`` assumes, after ``n`` steps."""
+    m, n = z.shape
+    xh, P = np.zeros(m), 1e3
+    for k in range(n):
+        Pm = P + q
+        Rk = float(inflate(np.array([[r]]), np.array([[Pm]]))[0, 0])
+        K = Pm / (Pm + Rk)
+        xh = xh + K * (z[:, k] - xh)
+        P = (1 - K) * Pm
+    return np.mean((xh - x[:, -1]) ** 2) / P
+
+
 def test_gain_aware_inflation_makes_a_steady_state_filter_consistent():
     # Scalar random-walk state (process variance q) seen through AR(1) noise (variance r):
     # the steady-state Kalman filter with R inflated by correlated_R reports its true error
@@ -642,14 +657,7 @@ def test_gain_aware_inflation_makes_a_steady_state_filter_consistent():
     z = x + e
 
     def run(inflate):
-        xh, P = np.zeros(m), 1e3
-        for k in range(n):
-            Pm = P + q
-            Rk = float(inflate(np.array([[r]]), np.array([[Pm]]))[0, 0])
-            K = Pm / (Pm + Rk)
-            xh = xh + K * (z[:, k] - xh)
-            P = (1 - K) * Pm
-        return np.mean((xh - x[:, -1]) ** 2) / P   # true / reported variance
+        return _steady_state_ratio(z, x, q, r, inflate)
 
     # 4000 draws: ~2.2 % s.e.
     assert run(lambda R, S: correlated_R(R, S, rho)) == pytest.approx(1.0, abs=0.08)
@@ -661,6 +669,55 @@ def test_gain_aware_inflation_makes_a_steady_state_filter_consistent():
     c = memory_correlation_factor(rho, lam)
     np.testing.assert_allclose(lam, c / (s + c), atol=1e-12)
     assert lam[0] == 1.0 and np.all(np.diff(lam) < 0)
+
+
+def _white_plus_ar1(rng, rho, phi, m, n):
+    """``m`` unit-variance sequences of length ``n`` whose correlation at lag ``k >= 1`` is
+    ``rho phi^(k-1)``: white noise plus an AR(1) of coefficient ``phi`` holding the share
+    ``rho / phi`` of the variance."""
+    a = rho / phi
+    return math.sqrt(1 - a) * rng.standard_normal((m, n)) + math.sqrt(a) * _ar1(rng, phi, m, n)
+
+
+@pytest.mark.parametrize("lam", [0.5, 0.8, 0.95])
+def test_memory_factor_with_a_decay_is_the_variance_of_a_weighted_mean_of_such_errors(lam):
+    # Monte Carlo truth as for the AR(1), for errors correlated rho at lag 1 and decaying
+    # by phi per step after it (a white part plus a slow one, as rendered pixel errors).
+    rng = np.random.default_rng(3)
+    rho, phi, n, m = 0.66, 0.93, 300, 20000
+    w = (1 - lam) * lam ** np.arange(n)
+    ratio = (_white_plus_ar1(rng, rho, phi, m, n) @ w).var() / np.sum(w ** 2)
+    assert ratio == pytest.approx(memory_correlation_factor(rho, lam, phi), rel=0.04)
+    # a slow decay is more correlation than the AR(1) of the same lag-1 correlation
+    assert memory_correlation_factor(rho, lam, phi) > 1.1 * memory_correlation_factor(rho, lam)
+    np.testing.assert_allclose(memory_correlation_factor(rho, lam, rho),
+                               memory_correlation_factor(rho, lam), rtol=1e-12)
+    assert correlation_factor(rho, phi) == pytest.approx(1 + 2 * rho / (1 - phi))
+    for bad in (0.5, 1.0, math.nan):  # below rho, at 1, not a number
+        with pytest.raises(ValueError, match="decay"):
+            memory_correlation_factor(rho, lam, bad)
+
+
+def test_gain_aware_inflation_with_a_decay_makes_a_steady_state_filter_consistent():
+    # As the AR(1) test, with errors of slowly decaying correlation: the AR(1) inflation of
+    # the same lag-1 correlation is overconfident, the one with the decay is right.
+    rng = np.random.default_rng(4)
+    rho, phi, q, r, m, n = 0.66, 0.93, 0.05, 1.0, 4000, 400
+    e = _white_plus_ar1(rng, rho, phi, m, n) * math.sqrt(r)
+    x = np.cumsum(rng.standard_normal((m, n)) * math.sqrt(q), axis=1)
+    z = x + e
+
+    def run(inflate):
+        return _steady_state_ratio(z, x, q, r, inflate)
+
+    assert run(lambda R, S: correlated_R(R, S, rho, phi)) == pytest.approx(1.0, abs=0.08)
+    assert run(lambda R, S: correlated_R(R, S, rho)) > 1.2
+    s = np.array([0.0, 0.05, 1.0, 3.0, 50.0])
+    lam = memory_lambda(rho, s, phi)
+    c = memory_correlation_factor(rho, lam, phi)
+    np.testing.assert_allclose(lam, c / (s + c), atol=1e-12)
+    assert lam[0] == 1.0 and np.all(np.diff(lam) < 0)
+    np.testing.assert_allclose(memory_lambda(rho, s, rho), memory_lambda(rho, s), rtol=1e-12)
 
 
 def test_correlated_R_inflates_each_whitened_direction_by_its_own_memory():

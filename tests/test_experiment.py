@@ -262,10 +262,14 @@ def test_rendered_small_run(rendered_small):
     assert runs["rendered_calibrated/ekf"]["sigma_u2"] == summary["calibrated_sigma_u2"]
     # the calibrated and per-detection tracks inflate R for the measured time correlation
     rho = runs["rendered_calibrated/ekf"]["pixel_corr"]
+    phi = runs["rendered_calibrated/ekf"]["pixel_decay"]
     assert 0.0 <= rho < 1.0 and runs["synthetic/ekf"]["pixel_corr"] == 0.0
+    assert phi is None or rho <= phi < 1.0
+    assert runs["synthetic/ekf"]["pixel_decay"] is None
     if "rendered_modelled/single" in runs:
         assert runs["rendered_modelled/ekf"]["sigma_u2"] is None
         assert runs["rendered_modelled/ekf"]["pixel_corr"] == rho
+        assert runs["rendered_modelled/ekf"]["pixel_decay"] == phi
         _check_run(runs["rendered_modelled/ekf"], 3)
     # the rendered EKF run fuses the single run's detections, not new ones
     assert ests[K("rendered/ekf")].obs is ests[K("rendered/single")].obs
@@ -358,6 +362,18 @@ def test_run_keys_round_trip_and_reject_strings_they_do_not_name():
             K(bad)
 
 
+def _ar1_errors(rng, rho, n_trials, n, shape):
+    """``(n_trials * n, *shape)`` unit-variance errors: an independent stationary AR(1)
+    sequence (lag-1 correlation ``rho``) per trial of ``n`` steps and element of ``shape``."""
+    out = np.empty((n_trials * n, *shape))
+    for t in range(n_trials):
+        e = out[t * n:(t + 1) * n]
+        e[0] = rng.standard_normal(shape)
+        for k in range(1, n):
+            e[k] = rho * e[k - 1] + math.sqrt(1 - rho ** 2) * rng.standard_normal(shape)
+    return out
+
+
 def test_pixel_error_correlation_recovers_the_lag1_correlation_of_ar1_errors():
     from sim.experiment.observation import Observations
     from sim.experiment.statistics import pixel_error_correlation
@@ -365,14 +381,7 @@ def test_pixel_error_correlation_recovers_the_lag1_correlation_of_ar1_errors():
     rng = np.random.default_rng(3)
     rho, n_trials, n, L = 0.6, 40, 50, 2
     N = n_trials * n
-    err = np.empty((N, L, 4))
-    for t in range(n_trials):  # an independent AR(1) error sequence per trial and landmark
-        rows = slice(t * n, (t + 1) * n)
-        e = np.empty((n, L, 4))
-        e[0] = rng.standard_normal((L, 4))
-        for k in range(1, n):
-            e[k] = rho * e[k - 1] + math.sqrt(1 - rho ** 2) * rng.standard_normal((L, 4))
-        err[rows] = e
+    err = _ar1_errors(rng, rho, n_trials, n, (L, 4))
     cov = np.array([[0.04, 0.01], [0.01, 0.09]])  # each detection's (u_l, u_r) covariance
     chol = np.linalg.cholesky(cov)
     true = rng.uniform(100, 200, (N, L, 4))
@@ -388,6 +397,44 @@ def test_pixel_error_correlation_recovers_the_lag1_correlation_of_ar1_errors():
     assert pixel_error_correlation(obs) == pytest.approx(0.0, abs=0.03)
     obs.pixels[1::2] = np.nan  # every other step unseen: no consecutive pair
     assert pixel_error_correlation(obs) is None
+
+
+def test_pixel_error_decay_recovers_how_slowly_the_correlation_falls_past_lag_1():
+    """Errors that are a white part plus an AR(1) of coefficient phi (correlation rho phi^(k-1)
+    at lag k, as rendered pixel errors: frame noise plus the view's systematic error) give
+    back phi; AR(1) errors give back about rho; white errors none."""
+    from sim.experiment.observation import Observations
+    from localization.ekf import memory_correlation_factor
+    from sim.experiment.statistics import pixel_error_correlation, pixel_error_decay
+
+    rng = np.random.default_rng(5)
+    n_trials, n, L = 60, 80, 2
+    N = n_trials * n
+
+    def obs_of(rho, phi):
+        a = rho / phi
+        slow = _ar1_errors(rng, phi, n_trials, n, (L, 2))
+        err = math.sqrt(1 - a) * rng.standard_normal((N, L, 2)) + math.sqrt(a) * slow
+        true = rng.uniform(100, 200, (N, L, 4))
+        pixels = true.copy()
+        pixels[..., [0, 2]] += 0.3 * err
+        return Observations(np.zeros((N, 3)), np.zeros(N), np.zeros(N), pixels, true,
+                            np.full((N, 2), -1), np.zeros(N, int),
+                            np.repeat(np.arange(n_trials), n), np.zeros((N, 3)),
+                            np.full((N, L, 2, 2), np.nan))
+
+    obs = obs_of(0.6, 0.9)
+    assert pixel_error_correlation(obs) == pytest.approx(0.6, abs=0.03)
+    assert pixel_error_decay(obs) == pytest.approx(0.9, abs=0.03)
+    ar1 = obs_of(0.6, 0.6)
+    assert pixel_error_decay(ar1) == pytest.approx(pixel_error_correlation(ar1), abs=0.04)
+    # white errors: the decay (if any is fitted to a rho ~ 0) leaves their noise as it is
+    ar1.pixels[..., [0, 2]] = ar1.true_pixels[..., [0, 2]] + rng.standard_normal((N, L, 2))
+    rho, phi = pixel_error_correlation(ar1), pixel_error_decay(ar1)
+    assert rho < 0.03
+    assert phi is None or memory_correlation_factor(rho, 0.9, phi) < 1.1
+    with pytest.raises(ValueError, match="max_lag"):
+        pixel_error_decay(obs, max_lag=1)
 
 
 def test_two_landmark_estimates_take_the_frame_correlation_the_sensor_reports():

@@ -154,28 +154,30 @@ def _detection_cov(c2) -> np.ndarray | None:
 
 
 def _pipeline(rig, table, *, sigma_u2, sigma_theta2, sigma_v, sigma_omega, propagation,
-              update, pixel_noise="constant", pixel_corr=0.0,
-              pixel_memory="gain") -> LocalizationPipeline:
+              update, pixel_noise="constant", pixel_corr=0.0, pixel_memory="gain",
+              pixel_decay=None) -> LocalizationPipeline:
     return LocalizationPipeline(
         rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2, propagation=propagation,
         tracker=EKFTracker(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
                            sigma_v=sigma_v, sigma_omega=sigma_omega, update=update,
                            propagation=propagation, pixel_noise=pixel_noise,
-                           pixel_corr=pixel_corr, pixel_memory=pixel_memory))
+                           pixel_corr=pixel_corr, pixel_memory=pixel_memory,
+                           pixel_decay=pixel_decay))
 
 
 def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_theta2: float,
           sigma_v: float, sigma_omega: float, dt: float,
           propagation: str = "gauss_hermite", update: str = "gauss_hermite",
           pixel_noise: str = "constant", pixel_corr: float = 0.0,
-          pixel_memory: str = "gain") -> Estimates:
+          pixel_memory: str = "gain", pixel_decay: float | None = None) -> Estimates:
     """Run the localization pipeline with an EKF through every trial of ``obs`` (method
     ``ekf``; a fresh track per trial).
 
     ``pixel_noise``: ``"constant"`` (``sigma_u2 I``) or ``"detection"`` (each detection's
     ``obs.pixel_cov``, ``sigma_u2 I`` where it has none, and for the pair fixes the frame term
-    ``obs.frame_corr``), inflated for the lag-1 correlation ``pixel_corr`` by the rule
-    ``pixel_memory`` (:class:`localization.ekf.EKFTracker`).
+    ``obs.frame_corr``), inflated for the lag-1 correlation ``pixel_corr`` (decaying by
+    ``pixel_decay`` per step after it; None: AR(1)) by the rule ``pixel_memory``
+    (:class:`localization.ekf.EKFTracker`).
 
     Each step: :meth:`LocalizationPipeline.step` with the seen landmarks' ``(u_l, u_r)``,
     ``obs.heading``, ``obs.pan`` and ``obs.odometry`` (initialisation from the global fix,
@@ -188,6 +190,7 @@ def track(obs: Observations, rig, landmarks, names, *, sigma_u2: float, sigma_th
     pipeline = _pipeline(rig, table, sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
                          sigma_v=sigma_v, sigma_omega=sigma_omega, propagation=propagation,
                          update=update, pixel_noise=pixel_noise, pixel_corr=pixel_corr,
+                         pixel_decay=pixel_decay,
                          pixel_memory=pixel_memory)
     n = len(obs.poses)
     mean = np.full((n, 3), np.nan)

@@ -40,6 +40,17 @@ def _sigma_label(sigma_u2) -> str:
     return "per detection" if sigma_u2 is None else f"{sigma_u2:.4g} px²"
 
 
+def _memory_text(runs) -> str:
+    """``(measured: rho 0.66, phi 0.92)`` of the first EKF run inflated for correlated pixel
+    errors (:func:`.statistics.pixel_error_decay`), or an empty string."""
+    for r in runs.values():
+        if r.get("pixel_corr"):
+            phi = r.get("pixel_decay")
+            return (f"(measured on the rendered single run: ρ {r['pixel_corr']:.3f}, φ "
+                    + (f"{phi:.3f})" if phi is not None else "none: AR(1))"))
+    return ""
+
+
 def ekf_section(summary: dict) -> list[str]:
     """Markdown lines: per mode and category, the EKF tracks (nearest-landmark pointing and,
     where run, ``best_pan`` pointing) against the single fixes."""
@@ -72,9 +83,11 @@ def ekf_section(summary: dict) -> list[str]:
              f"{chi2_median(3):.2f}, mean 3, 95 % gate {chi2_gate(3):.2f}; two-sided 95 % band "
              f"of the average NEES of {int(cfg.get('n_trials', 25))} runs {lo:.2f}-{hi:.2f}). "
              "rendered_calibrated/ekf assumes the calibrated σ_u², rendered_modelled/ekf each "
-             "detection's own covariance, both inflated for the lag-1 correlation ρ of the "
-             "rendered pixel errors by the AR(1) factor (1 + ρλ)/(1 - ρλ) of each update's "
-             "own memory λ = 1 - gain (`localization.ekf.correlated_R`); rendered/ekf "
+             "detection's own covariance, both inflated for the time correlation of the "
+             "rendered pixel errors, ρ at lag 1 and ρφ^(k-1) at lag k "
+             f"{_memory_text(runs)}, by the factor 1 + 2ρλ/(1 - φλ) of each update's own "
+             "memory λ = 1 - gain (`localization.ekf.correlated_R`; φ = ρ would be an AR(1), "
+             "(1 + ρλ)/(1 - ρλ)); rendered/ekf "
              f"σ_u² = {cfg['sigma_u2']} px², no inflation. NEES values of one trial are correlated in time, "
              "so a category's gate coverage from a few trials varies a lot between seeds.", "",
              "| Run | category | position RMSE (m) | single position RMSE (m) | / single "

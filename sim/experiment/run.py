@@ -10,6 +10,7 @@ from .estimation import Estimates, estimate, track, track_active
 from .keys import METHODS, RunKey
 from .observation import Observations, observe_all
 from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_correlation,
+                         pixel_error_decay,
                          heading_draws, pixel_error_stats, pixel_errors, propagation_coverage,
                          steps_to_gate,
                          summarise)
@@ -40,7 +41,8 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     runs: dict[str, dict] = {}
     ests: dict[RunKey, Estimates] = {}
 
-    def add(key: RunKey, sigma_u2: float | None, o=None, pixel_corr: float = 0.0):
+    def add(key: RunKey, sigma_u2: float | None, o=None, pixel_corr: float = 0.0,
+            pixel_decay: float | None = None):
         o = obs[key.observed_mode, key.observed_method] if o is None else o
         extra = {}
         if key.method == "ekf":
@@ -49,8 +51,10 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                       sigma_theta2=cfg.sigma_theta2, sigma_v=cfg.odometry_sigma_v,
                       sigma_omega=cfg.odometry_sigma_omega, dt=cfg.odometry_dt,
                       pixel_noise="constant" if sigma_u2 is not None else "detection",
-                      pixel_corr=pixel_corr)
-            extra = {"pixel_corr": float(pixel_corr), "steps_to_gate": steps_to_gate(e),
+                      pixel_corr=pixel_corr, pixel_decay=pixel_decay)
+            extra = {"pixel_corr": float(pixel_corr),
+                     "pixel_decay": None if pixel_decay is None else float(pixel_decay),
+                     "steps_to_gate": steps_to_gate(e),
                      "heading_draws": heading_draws(e, cfg.sigma_theta2)}
         else:
             e = estimate(o, key.method, rig, lm, sigma_u2=sigma_u2, sigma_theta2=cfg.sigma_theta2)
@@ -78,10 +82,14 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
             if cfg.tracking and s2 > 0:
                 # The calibrated and modelled tracks also account for the time correlation
                 # of the rendered pixel errors (measured on the same detections as s2).
+                # Lag 1 and the decay after it: the errors' correlation falls slowly past
+                # the first step (the view's systematic part), far slower than an AR(1).
                 rho = pixel_error_correlation(obs["rendered", "single"]) or 0.0
-                add(RunKey("rendered_calibrated", "ekf"), s2, pixel_corr=rho)
+                phi = pixel_error_decay(obs["rendered", "single"])
+                add(RunKey("rendered_calibrated", "ekf"), s2, pixel_corr=rho, pixel_decay=phi)
                 if str(RunKey("rendered_modelled", "single")) in runs:
-                    add(RunKey("rendered_modelled", "ekf"), None, pixel_corr=rho)
+                    add(RunKey("rendered_modelled", "ekf"), None, pixel_corr=rho,
+                        pixel_decay=phi)
         for cam in cfg.extra_cameras:
             sub = replace(cfg, modes=("rendered",), scene=replace(cfg.scene, camera=cam),
                           extra_cameras=())

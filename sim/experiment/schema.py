@@ -75,12 +75,14 @@ class _RunRequired(TypedDict):
 
 class Run(_RunRequired, total=False):
     """One run (``<mode>/<method>``); rendered runs carry their pixel error, EKF runs the
-    lag-1 pixel-error correlation their pixel noise is inflated for, how many steps their
+    lag-1 pixel-error correlation their pixel noise is inflated for and its decay past lag 1
+    (None: AR(1); :func:`.statistics.pixel_error_decay`), how many steps their
     trials take to bring the NEES inside its gate (:func:`.statistics.steps_to_gate`) and
     their trials' heading draws (:func:`.statistics.heading_draws`)."""
 
     pixel_error: PixelError
     pixel_corr: float
+    pixel_decay: Num
     steps_to_gate: dict[str, Num]
     heading_draws: dict[str, Any]
 

@@ -232,6 +232,32 @@ def calibrated_sigma_u2(pixel_stats: dict) -> float:
     return float(max(pixel_stats["sigma_u2"], d2 / 2))
 
 
+def _whitened_pixel_errors(obs: Observations) -> np.ndarray:
+    """``(n, L, 2)`` each detection's ``(u_l, u_r)`` error against the exact projection,
+    whitened by its own ``obs.pixel_cov`` where it has one (else taken as it is); NaN where
+    not detected."""
+    err = obs.pixels[..., [0, 2]] - obs.true_pixels[..., [0, 2]]             # (n, L, 2)
+    cov = obs.pixel_cov
+    has = np.isfinite(cov).all(axis=(-1, -2)) & np.isfinite(err).all(axis=-1)
+    if has.any():
+        white = np.linalg.solve(np.linalg.cholesky(cov[has]), err[has][..., None])[..., 0]
+        err = err.copy()
+        err[has] = white
+    return err
+
+
+def _lag_correlation(err, trial, lag: int) -> float | None:
+    """``sum(e_k . e_{k-lag}) / sqrt(sum |e_k|^2 sum |e_{k-lag}|^2)`` over the pairs of one
+    landmark's errors ``lag`` steps apart in the same trial; None without pairs."""
+    same = (trial[lag:] == trial[:-lag])[:, None]
+    a, b = err[lag:], err[:-lag]
+    ok = np.isfinite(a).all(axis=-1) & np.isfinite(b).all(axis=-1) & same
+    if not ok.any():
+        return None
+    a, b = a[ok], b[ok]
+    return float(np.sum(a * b) / math.sqrt(np.sum(a * a) * np.sum(b * b)))
+
+
 def pixel_error_correlation(obs: Observations) -> float | None:
     """Lag-1 autocorrelation of a landmark's ``(u_l, u_r)`` error between consecutive steps.
 
@@ -241,23 +267,46 @@ def pixel_error_correlation(obs: Observations) -> float | None:
     sqrt(sum |e_k|^2 sum |e_{k-1}|^2)`` over all pairs, clipped to ``[0, 0.95]``. None
     without pairs. Rendered errors come from nearly the same view in consecutive steps and
     are strongly correlated (~0.65 with the default camera); the EKF inflates its pixel
-    noise by ``(1 + rho) / (1 - rho)`` for it (:func:`localization.ekf.correlation_factor`).
+    noise for it (:func:`localization.ekf.correlated_R`, with :func:`pixel_error_decay`).
     """
-    err = obs.pixels[..., [0, 2]] - obs.true_pixels[..., [0, 2]]             # (n, L, 2)
-    cov = obs.pixel_cov
-    has = np.isfinite(cov).all(axis=(-1, -2)) & np.isfinite(err).all(axis=-1)
-    if has.any():
-        white = np.linalg.solve(np.linalg.cholesky(cov[has]), err[has][..., None])[..., 0]
-        err = err.copy()
-        err[has] = white
-    same = (obs.trial[1:] == obs.trial[:-1])[:, None]
-    a, b = err[1:], err[:-1]
-    ok = np.isfinite(a).all(axis=-1) & np.isfinite(b).all(axis=-1) & same
-    if not ok.any():
+    rho = _lag_correlation(_whitened_pixel_errors(obs), obs.trial, 1)
+    return None if rho is None else min(max(rho, 0.0), 0.95)
+
+
+def pixel_error_decay(obs: Observations, max_lag: int = 10) -> float | None:
+    """How the pixel errors' correlation decays past lag 1: ``phi`` of the model ``c(k) =
+    rho phi^(k-1)`` (``rho`` = :func:`pixel_error_correlation`) fitted by least squares to
+    the correlations at lags ``1..max_lag`` (measured as ``rho`` is), within ``[rho,
+    0.95]``; None where ``rho`` is None or 0, or no lag beyond 1 has pairs.
+
+    ``phi = rho`` is an AR(1). Rendered errors are a white part (the frame's noise) plus a
+    part that changes only as the view does (the view's systematic error), so their
+    correlation falls fast over the first step and slowly after it: robot_qvga along the
+    paper's trajectories (moved views, seeds 0 and 1) 0.66, 0.58, 0.52, 0.47 at lags 1-4 and
+    0.41 at 10, ``phi`` 0.92-0.93, where an AR(1) of 0.66 gives 0.016 at lag 10. ``max_lag``
+    of 10 steps covers the memory of the tracks' updates.
+    """
+    from scipy.optimize import minimize_scalar
+
+    if not (isinstance(max_lag, (int, np.integer)) and max_lag >= 2):
+        raise ValueError(f"max_lag must be an integer >= 2, got {max_lag!r}")
+    rho = pixel_error_correlation(obs)
+    if not rho:
         return None
-    a, b = a[ok], b[ok]
-    rho = float(np.sum(a * b) / math.sqrt(np.sum(a * a) * np.sum(b * b)))
-    return min(max(rho, 0.0), 0.95)
+    err = _whitened_pixel_errors(obs)
+    lags, corr = [], []
+    for lag in range(2, int(max_lag) + 1):
+        c = _lag_correlation(err, obs.trial, lag)
+        if c is not None:
+            lags.append(lag)
+            corr.append(c)
+    if not lags:
+        return None
+    k, c = np.array(lags, dtype=float), np.array(corr)
+    hi = max(rho, 0.95)
+    res = minimize_scalar(lambda phi: float(np.sum((c - rho * phi ** (k - 1)) ** 2)),
+                          bounds=(rho, hi), method="bounded", options={"xatol": 1e-6})
+    return float(min(max(res.x, rho), hi))
 
 
 PROPAGATIONS = ("first_order", "unscented", "monte_carlo")
