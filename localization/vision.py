@@ -85,6 +85,13 @@ _SQUARES = np.array([[0, 1, 3, 4], [1, 2, 4, 5], [3, 4, 6, 7], [4, 5, 7, 8]])
 # Which 9-bit neighbourhood patterns (bit i: neighbour i is of the class) hold one of them.
 _HAS_SQUARE = (((np.arange(512)[:, None, None] >> _SQUARES) & 1).all(axis=2).any(axis=1))
 _HAS_SQUARE.flags.writeable = False
+# The neighbourhood's offsets (multiply dy by the image width) and bit weights (_in_square).
+_NEIGHBOUR_DY = np.array([dy for dy, _ in _NEIGHBOURS], np.int32)
+_NEIGHBOUR_DX = np.array([dx for _, dx in _NEIGHBOURS], np.int32)
+_BIT9 = 1 << np.arange(9, dtype=np.intp)
+for _a in (_NEIGHBOUR_DY, _NEIGHBOUR_DX, _BIT9):
+    _a.flags.writeable = False
+del _a
 # cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners
 # (sim.camera builds its distortion map with the same criteria).
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
@@ -348,6 +355,18 @@ class Palette:
         """Bool ``(...)``: which RGB uint8 pixels ``(..., 3)`` are strong members of their
         class (see ``core``)."""
         return self.core.take(self._cells(pixels))
+
+    @cached_property
+    def _cell_weights(self) -> np.ndarray:
+        # (3,) intp: a quantised pixel's look-up index is its dot product with these.
+        w = np.array([1 << (2 * self.bits), 1 << self.bits, 1], np.intp)
+        w.flags.writeable = False
+        return w
+
+    def _cells_small(self, pixels):
+        """:meth:`_cells` (as intp) in two calls, faster on a few hundred pixels."""
+        shift = 8 - self.bits
+        return (pixels >> shift if shift else pixels) @ self._cell_weights
 
     def _cells(self, image):
         """Look-up table index ``(...)`` int32 of RGB uint8 pixels ``(..., 3)``."""
@@ -735,6 +754,13 @@ def _coarse_samples(image, palette, rows=None):
     One OpenCV call packs each sampled row to RGB565 and a 64k table marks the codes that
     may hold a class (:func:`_maybe_class_565`); only those few samples are classified
     exactly, so the classes are those of ``palette.classify`` at the samples."""
+    pts, vals, _ = _coarse_pass(image, palette, rows)
+    return pts, vals
+
+
+def _coarse_pass(image, palette, rows):
+    """:func:`_coarse_samples` and the samples' pixel indices into ``image.reshape(-1, 3)``
+    (int32 ``(N,)``; None unless ``image`` is C-contiguous), which :func:`_in_square` reuses."""
     s = _COARSE_STEP
     H, W = image.shape[:2]
     y0, y1 = (0, H) if rows is None else rows
@@ -750,18 +776,26 @@ def _coarse_samples(image, palette, rows=None):
         code = code.view(np.uint16)[:, ::s, 0]
     pts = cv2.findNonZero(palette._maybe565.take(code))
     if pts is None:
-        return None, None
+        return None, None, None
     pts = pts.reshape(-1, 2)  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
-    pts[:, 1] += y0 // s
+    if y0:
+        pts[:, 1] += y0 // s
+    at = None
     if image.flags.c_contiguous:
-        px = image.reshape(-1, 3).take(pts[:, 1] * (s * W) + pts[:, 0] * s, axis=0)
+        at = pts @ np.array([s, s * W], np.int32)  # x s + y s W: one call, not five
+        px = image.reshape(-1, 3).take(at, axis=0)
     else:
         px = image[pts[:, 1] * s, pts[:, 0] * s]
-    vals = palette.classify(px)
-    keep = vals > 0
-    if not keep.all():
+    vals = palette.lut.take(palette._cells_small(px))
+    n = np.count_nonzero(vals)
+    if n < len(vals):
+        if not n:
+            return None, None, None
+        keep = vals > 0
         pts, vals = pts[keep], vals[keep]
-    return (pts, vals) if len(vals) else (None, None)
+        if at is not None:
+            at = at[keep]
+    return pts, vals, at
 
 
 def _epipolar_rows(rois, max_dv, H):
@@ -786,25 +820,37 @@ def _coarse_rois(image, palette, only=None, rows=None):
     and would otherwise stretch the ROI over the whole image."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
-    pts, vals = _coarse_samples(image, palette, rows)
+    pts, vals, at = _coarse_pass(image, palette, rows)
     if pts is None:
         return {}
+    counts = np.bincount(vals).tolist()  # samples per class k + 1 (none of class 0)
+    present = [k1 for k1 in range(1, len(counts))
+               if counts[k1] and (only is None or k1 - 1 in only)]
     boxes, sparse = {}, []
     # Per class in a short loop: a frame holds one or two classes (a landmark, a fringe).
-    for k1 in np.flatnonzero(np.bincount(vals)).tolist():  # the classes present
-        if only is not None and k1 - 1 not in only:
-            continue
-        pk = pts[vals == k1]
+    for k1 in present:
+        pk = pts if counts[k1] == len(vals) else pts[vals == k1]
         boxes[k1] = box = cv2.boundingRect(pk)
-        if box[2] * box[3] > 4 * len(pk) + 16:  # far sparser than a disc
+        if box[2] * box[3] > 4 * counts[k1] + 16:  # far sparser than a disc
             sparse.append(k1)
     if sparse:  # one look-up for all scattered classes (most frames have one or two)
-        pick = np.isin(vals, sparse) if len(sparse) > 1 else vals == sparse[0]
-        ps, vs = pts[pick], vals[pick]
-        keep = _in_square(image, palette, vs, ps[:, 0], ps[:, 1])
+        if len(sparse) == 1 and counts[sparse[0]] == len(vals):
+            ps, vs, ats = pts, vals, at
+        else:
+            if len(sparse) == 1:
+                pick = vals == sparse[0]
+            else:  # np.isin costs ~20x more on these few samples
+                table = np.zeros(len(counts), bool)
+                table[sparse] = True
+                pick = table.take(vals)
+            ps, vs = pts[pick], vals[pick]
+            ats = None if at is None else at[pick]
+        if ats is None:  # not C-contiguous: _in_square reads a contiguous copy
+            ats = ps[:, 1] * (s * W) + ps[:, 0] * s
+        keep = _in_square(image, palette, vs, ats)
         for k1 in sparse:
-            mine = keep & (vs == k1)
-            if mine.any():
+            mine = keep if len(sparse) == 1 else keep & (vs == k1)
+            if np.count_nonzero(mine):
                 boxes[k1] = cv2.boundingRect(ps[mine])
             else:
                 del boxes[k1]
@@ -818,26 +864,33 @@ def _coarse_rois(image, palette, only=None, rows=None):
     return rois
 
 
-def _in_square(image, palette, k1, xs, ys):
-    """Which coarse samples ``(xs, ys)`` of class ``k1`` (one per sample, or one for all)
-    lie in a 2x2 full-resolution square of that class (any blob with such a square
-    contains such a sample)."""
-    H, W = image.shape[:2]
-    s = _COARSE_STEP
+def _in_square(image, palette, k1, at):
+    """Which coarse samples at pixel indices ``at`` (into ``image.reshape(-1, 3)``) of class
+    ``k1`` (one per sample) lie in a 2x2 full-resolution square of that class (any blob
+    with such a square contains such a sample)."""
+    W = image.shape[1]
     # Out-of-image neighbours read some other pixel ('clip', row wrap): that can only keep
     # a sample, never drop one whose square lies inside the image.
     flat = np.ascontiguousarray(image).reshape(-1, 3)
-    idx = (ys * (s * W) + xs * s)[:, None] + np.array([dy * W + dx for dy, dx in _NEIGHBOURS],
-                                                      dtype=ys.dtype)
-    same = palette.classify(flat.take(idx, axis=0, mode="clip")) == np.reshape(k1, (-1, 1))
-    # The nine flags as one 9-bit number per sample (little-endian bit order), then a table.
-    pattern = np.packbits(same, axis=1, bitorder="little").view("<u2")[:, 0]
-    return _HAS_SQUARE[pattern]
+    idx = at[:, None] + (_NEIGHBOUR_DY * W + _NEIGHBOUR_DX)
+    cls = palette.lut.take(palette._cells_small(flat.take(idx, axis=0, mode="clip")))
+    same = cls == k1[:, None]
+    # The nine flags as one 9-bit number per sample (bit i: neighbour i), then a table.
+    return _HAS_SQUARE.take(same.view(np.uint8) @ _BIT9)
 
 
 def _fill_holes(is_class):
     """uint8 0/1 mask of a bool mask with its enclosed holes (specular highlights) filled."""
     pad = cv2.copyMakeBorder(is_class.view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    cv2.floodFill(pad, None, (0, 0), 2)  # the outside; what it does not reach is kept
+    return (pad[1:-1, 1:-1] != 2).view(np.uint8)
+
+
+def _filled_class_mask(classes, k1):
+    """:func:`_fill_holes` of ``classes == k1``, written straight into the padded frame."""
+    h, w = classes.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    np.equal(classes, k1, out=pad[1:-1, 1:-1].view(bool))
     cv2.floodFill(pad, None, (0, 0), 2)  # the outside; what it does not reach is kept
     return (pad[1:-1, 1:-1] != 2).view(np.uint8)
 
@@ -886,16 +939,27 @@ def _blobs_in_roi(image, palette, k, roi, gate):
     H, W = image.shape[:2]
     x0, y0, x1, y1 = roi
     for attempt in range(4):
-        cells = palette._cells(image[y0:y1, x0:x1])  # kept for the core look-up below
-        mask = _fill_holes(palette.lut.take(cells) == k + 1)
+        cells = palette._cells_small(image[y0:y1, x0:x1])  # kept for the core look-up below
+        mask = _filled_class_mask(palette.lut.take(cells), k + 1)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        if not _reaches_inner_edge(stats[1:], (x0, y0, x1, y1), W, H) or attempt == 3:
+        if n <= 33:  # the usual case: Python lists beat numpy's per-call overhead
+            comps = stats.tolist()[1:]
+            inner = any((bx == 0 and x0 > 0) or (by == 0 and y0 > 0)
+                        or (bx + bw == x1 - x0 and x1 < W) or (by + bh == y1 - y0 and y1 < H)
+                        for bx, by, bw, bh, _ in comps)
+        else:
+            comps, inner = None, _reaches_inner_edge(stats[1:], (x0, y0, x1, y1), W, H)
+        if not inner or attempt == 3:
             break  # the labels below belong to this ROI
         x0, y0, x1, y1 = max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8)
+    if comps is None:  # thousands of specks (sensor noise): select them in numpy
+        big = (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= gate.min_area) + 1).tolist()
+        comps = [(i, *stats[i].tolist()) for i in big]
+    else:
+        comps = [(i, *c) for i, c in enumerate(comps, 1) if c[4] >= gate.min_area]
     core_px = None  # the ROI's core table, looked up once a blob needs it
     blobs = []
-    for i in (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= gate.min_area) + 1).tolist():
-        bx, by, bw, bh, area = stats[i].tolist()
+    for i, bx, by, bw, bh, area in comps:
         m = labels[by:by + bh, bx:bx + bw] == i
         mo = cv2.moments(m.view(np.uint8), binaryImage=True)
         cx, cy = mo["m10"] / mo["m00"], mo["m01"] / mo["m00"]
