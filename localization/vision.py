@@ -826,34 +826,39 @@ def _coarse_rois(image, palette, only=None, rows=None):
     counts = np.bincount(vals).tolist()  # samples per class k + 1 (none of class 0)
     present = [k1 for k1 in range(1, len(counts))
                if counts[k1] and (only is None or k1 - 1 in only)]
+    if len(present) > 1 or (present and counts[present[0]] < len(vals)):
+        # The samples grouped by class: each class's are then one slice (a view), not a
+        # comparison and a boolean index per class (bounding boxes ignore the order).
+        order = vals.argsort(kind="stable")
+        pts, vals = pts[order], vals[order]
+        at = None if at is None else at[order]
+    span, end = {}, 0
+    for k1, c in enumerate(counts):
+        span[k1], end = (end, end + c), end + c
     boxes, sparse = {}, []
     # Per class in a short loop: a frame holds one or two classes (a landmark, a fringe).
     for k1 in present:
-        pk = pts if counts[k1] == len(vals) else pts[vals == k1]
-        boxes[k1] = box = cv2.boundingRect(pk)
+        i0, i1 = span[k1]
+        boxes[k1] = box = cv2.boundingRect(pts[i0:i1])
         if box[2] * box[3] > 4 * counts[k1] + 16:  # far sparser than a disc
             sparse.append(k1)
     if sparse:  # one look-up for all scattered classes (most frames have one or two)
-        if len(sparse) == 1 and counts[sparse[0]] == len(vals):
-            ps, vs, ats = pts, vals, at
+        i0, i1 = span[sparse[0]][0], span[sparse[-1]][1]
+        if i1 - i0 == sum(counts[k1] for k1 in sparse):  # adjacent classes: one slice
+            sel = slice(i0, i1)
         else:
-            if len(sparse) == 1:
-                pick = vals == sparse[0]
-            else:  # np.isin costs ~20x more on these few samples
-                table = np.zeros(len(counts), bool)
-                table[sparse] = True
-                pick = table.take(vals)
-            ps, vs = pts[pick], vals[pick]
-            ats = None if at is None else at[pick]
-        if ats is None:  # not C-contiguous: _in_square reads a contiguous copy
-            ats = ps[:, 1] * (s * W) + ps[:, 0] * s
+            sel = np.concatenate([np.arange(*span[k1]) for k1 in sparse])
+        ps, vs = pts[sel], vals[sel]
+        ats = ps[:, 1] * (s * W) + ps[:, 0] * s if at is None else at[sel]
         keep = _in_square(image, palette, vs, ats)
-        for k1 in sparse:
-            mine = keep if len(sparse) == 1 else keep & (vs == k1)
+        j = 0
+        for k1 in sparse:  # each class's samples are the next counts[k1] of ps
+            mine = keep[j:j + counts[k1]]
             if np.count_nonzero(mine):
-                boxes[k1] = cv2.boundingRect(ps[mine])
+                boxes[k1] = cv2.boundingRect(ps[j:j + counts[k1]][mine])
             else:
                 del boxes[k1]
+            j += counts[k1]
     rois = {}
     for k1, (x0, y0, w, h) in boxes.items():
         x1, y1 = x0 + w - 1, y0 + h - 1
