@@ -60,6 +60,7 @@ u to the right, v down.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -1150,7 +1151,7 @@ def _soft_centroid(image, blob):
     # The background: the crop's outermost pixels (``_SOFT_PAD + 1`` px off the bounding box).
     s_all, s_in = cv2.sumElems(crop), cv2.sumElems(crop[1:-1, 1:-1])
     n = ch * cw - (ch - 2) * (cw - 2)
-    b0, b1, b2 = ((s_all[i] - s_in[i]) / n for i in range(3))
+    b0, b1, b2 = (s_all[0] - s_in[0]) / n, (s_all[1] - s_in[1]) / n, (s_all[2] - s_in[2]) / n
     cb0, cb1, cb2 = c[0] - b0, c[1] - b1, c[2] - b2
     norm = cb0 * cb0 + cb1 * cb1 + cb2 * cb2
     if norm < 1.0:  # no contrast: no coverage to measure
@@ -1179,9 +1180,22 @@ def _undistorted(pts, rig):
     dist = getattr(rig, "dist_coeffs", None)
     if dist is None or not any(c != 0.0 for c in dist) or not len(pts):
         return pts
-    K = np.array([[rig.f, 0.0, rig.ou], [0.0, rig.f, rig.ov], [0.0, 0.0, 1.0]])
-    return cv2.undistortPoints(pts.reshape(-1, 1, 2), K, np.asarray(dist, dtype=float), P=K,
+    try:
+        K, dist = _lens_arrays(rig.f, rig.ou, rig.ov, tuple(dist))
+    except TypeError:  # unhashable intrinsics: build them here
+        K, dist = _lens_arrays.__wrapped__(rig.f, rig.ou, rig.ov, dist)
+    return cv2.undistortPoints(pts.reshape(-1, 1, 2), K, dist, P=K,
                                criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
+
+
+@functools.lru_cache(maxsize=16)
+def _lens_arrays(f, ou, ov, dist):
+    """``(K, dist_coeffs)`` read-only float arrays of a camera, for cv2.undistortPoints
+    (cached: two per stereo pair otherwise)."""
+    K = np.array([[f, 0.0, ou], [0.0, f, ov], [0.0, 0.0, 1.0]])
+    dist = np.asarray(dist, dtype=float).copy()
+    K.flags.writeable = dist.flags.writeable = False
+    return K, dist
 
 
 def _centroids(left, right, rig):
