@@ -885,15 +885,9 @@ def _in_square(image, palette, k1, at):
     return _HAS_SQUARE.take(same.view(np.uint8) @ _BIT9)
 
 
-def _fill_holes(is_class):
-    """uint8 0/1 mask of a bool mask with its enclosed holes (specular highlights) filled."""
-    pad = cv2.copyMakeBorder(is_class.view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    cv2.floodFill(pad, None, (0, 0), 2)  # the outside; what it does not reach is kept
-    return (pad[1:-1, 1:-1] != 2).view(np.uint8)
-
-
 def _filled_class_mask(classes, k1):
-    """:func:`_fill_holes` of ``classes == k1``, written straight into the padded frame."""
+    """uint8 0/1 mask of ``classes == k1`` with its enclosed holes (specular highlights)
+    filled; the mask is written straight into the padded frame the flood fill needs."""
     h, w = classes.shape
     pad = np.zeros((h + 2, w + 2), np.uint8)
     np.equal(classes, k1, out=pad[1:-1, 1:-1].view(bool))
@@ -927,12 +921,13 @@ def _ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy):
 
 
 def _reaches_inner_edge(stats, roi, W, H):
-    """Whether any component (``stats`` rows of ``connectedComponentsWithStats``, ROI frame)
-    touches an edge of the ROI that is not the image border."""
+    """Whether any component (``stats`` rows of ``connectedComponentsWithStats``, ROI frame:
+    an array, or a list of row lists) touches an edge of the ROI that is not the image
+    border."""
     x0, y0, x1, y1 = roi
-    if len(stats) <= 32:  # the usual case: a Python loop beats numpy's per-call overhead
+    if isinstance(stats, list):  # a few components: a Python loop beats numpy's overhead
         return any((bx == 0 and x0 > 0) or (by == 0 and y0 > 0) or (bx + bw == x1 - x0 and x1 < W)
-                   or (by + bh == y1 - y0 and y1 < H) for bx, by, bw, bh, _ in stats.tolist())
+                   or (by + bh == y1 - y0 and y1 < H) for bx, by, bw, bh, _ in stats)
     # Vectorised: sensor noise can give thousands of one-pixel components.
     bx, by, bw, bh = (stats[:, i] for i in range(4))
     return bool((((bx == 0) & (x0 > 0)) | ((by == 0) & (y0 > 0))
@@ -948,13 +943,10 @@ def _blobs_in_roi(image, palette, k, roi, gate):
         cells = palette._cells_small(image[y0:y1, x0:x1])  # kept for the core look-up below
         mask = _filled_class_mask(palette.lut.take(cells), k + 1)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        if n <= 33:  # the usual case: Python lists beat numpy's per-call overhead
-            comps = stats.tolist()[1:]
-            inner = any((bx == 0 and x0 > 0) or (by == 0 and y0 > 0)
-                        or (bx + bw == x1 - x0 and x1 < W) or (by + bh == y1 - y0 and y1 < H)
-                        for bx, by, bw, bh, _ in comps)
-        else:
-            comps, inner = None, _reaches_inner_edge(stats[1:], (x0, y0, x1, y1), W, H)
+        # The usual few components as Python lists, which beat numpy's per-call overhead.
+        comps = stats.tolist()[1:] if n <= 33 else None
+        inner = _reaches_inner_edge(stats[1:] if comps is None else comps, (x0, y0, x1, y1),
+                                    W, H)
         if not inner or attempt == 3:
             break  # the labels below belong to this ROI
         x0, y0, x1, y1 = max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8)
@@ -1113,8 +1105,8 @@ def soft_centroid(image: np.ndarray, blob: Blob) -> tuple[float, float]:
     one pixel; ``C`` the mean there, ``B`` the mean of the one-pixel frame around that box),
     and the centroid is the ``alpha``-weighted mean position. The projection uses luma and chroma
     together (display values: the ISP's demosaic and 4:2:2 mix them there). Falls back to
-    the binary centroid for a blob without interior, or whose colour equals the
-    background's. The shift from the binary centroid is clamped to ``_SOFT_MAX_SHIFT`` (0.5
+    the binary centroid for a blob without interior, one cut by the image border, or one whose
+    colour equals the background's. The shift from the binary centroid is clamped to ``_SOFT_MAX_SHIFT`` (0.5
     px) per axis: the binary error is smaller than that, a larger shift means that another
     object of a similar colour lies within reach (seen in the robocup world: without the
     clamp the disparity error of close landmarks had outliers to 1.9 px). Pixel convention
@@ -1139,6 +1131,8 @@ def _soft_centroid(image, blob):
     """:func:`soft_centroid` without the checks (``blob.mask`` C-contiguous bool)."""
     H, W = image.shape[:2]
     x, y, w, h = blob.bbox
+    if x == 0 or y == 0 or x + w == W or y + h == H:
+        return blob.u, blob.v  # cut by the image border: its rim and background are unseen
     p = _SOFT_PAD + 1
     x0, y0, x1, y1 = max(0, x - p), max(0, y - p), min(W, x + w + p), min(H, y + h + p)
     crop = image[y0:y1, x0:x1]

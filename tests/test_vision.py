@@ -163,12 +163,15 @@ def test_soft_centroid_shift_is_bounded_next_to_a_similar_colour(palette):
 
 
 def test_soft_centroid_falls_back_to_the_binary_centroid(palette):
-    """Without an interior (a blob 2 px thin) or without contrast, the binary centroid; a
-    blob that is not of the image is an error."""
+    """Without an interior (a blob 2 px thin), cut by the image border or without contrast,
+    the binary centroid; a blob that is not of the image is an error."""
     img = np.zeros((20, 20, 3), np.uint8)
     img[5:15, 9:11] = RGB8["red"]
     blob = find_blobs(img, palette, max_elongation=10.0)["red"][0]
     assert soft_centroid(img, blob) == (blob.u, blob.v)
+    cut = coverage_disc(2.0, 24.3, 4.0, RGB8["red"])  # a disc cut by the left border
+    blob = max(find_blobs(cut, palette)["red"], key=lambda b: b.area)
+    assert blob.bbox[0] == 0 and soft_centroid(cut, blob) == (blob.u, blob.v)
     flat = np.full((20, 20, 3), RGB8["red"], np.uint8)
     blob = find_blobs(flat, palette)["red"][0]  # the whole image: the frame is the colour
     assert soft_centroid(flat, blob) == (blob.u, blob.v)
