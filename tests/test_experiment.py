@@ -437,6 +437,20 @@ def test_pixel_error_decay_recovers_how_slowly_the_correlation_falls_past_lag_1(
         pixel_error_decay(obs, max_lag=1)
 
 
+def _two_landmarks_ahead(rig, lm):
+    """Three steps at pose (0.2, 0, 0), pan 0, seeing exactly the two landmarks ahead (x =
+    +1.15) at their exact pixels with one (u_l, u_r) covariance each: ``(pixels (3, L, 4),
+    cov (3, L, 2, 2), the Observations fields but frame_corr)``."""
+    pose, pan = np.array([[0.2, 0.0, 0.0]] * 3), np.zeros(3)
+    true = rig.project_world(pose[:, None, :], lm[None], pan[:, None])  # (3, L, 4)
+    pixels = true.copy()
+    pixels[:, :2] = np.nan
+    cov = np.broadcast_to(np.array([[0.04, 0.01], [0.01, 0.06]]), true.shape[:2] + (2, 2))
+    base = (pose, pan, np.zeros(3), pixels, true, np.full((3, 2), -1), np.zeros(3, int),
+            np.zeros(3, int), np.zeros((3, 3)), cov.copy())
+    return pixels, cov, base
+
+
 def test_two_landmark_estimates_take_the_frame_correlation_the_sensor_reports():
     """``obs.frame_corr`` (the sensor's frame term) becomes the two-landmark estimator's
     cross-covariance of the two detections' (u_l, u_r) with the per-detection covariances;
@@ -449,13 +463,7 @@ def test_two_landmark_estimates_take_the_frame_correlation_the_sensor_reports():
 
     cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
     rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
-    pose, pan = np.array([[0.2, 0.0, 0.0]] * 3), np.zeros(3)
-    true = rig.project_world(pose[:, None, :], lm[None], pan[:, None])  # (3, L, 4)
-    pixels = true.copy()
-    pixels[:, :2] = np.nan  # only the two landmarks ahead (x = +1.15) are seen
-    cov = np.broadcast_to(np.array([[0.04, 0.01], [0.01, 0.06]]), true.shape[:2] + (2, 2))
-    base = (pose, pan, np.zeros(3), pixels, true, np.full((3, 2), -1), np.zeros(3, int),
-            np.zeros(3, int), np.zeros((3, 3)), cov.copy())
+    pixels, cov, base = _two_landmarks_ahead(rig, lm)
     with_k = estimate(Observations(*base, np.full(3, 0.4)), "two", rig, lm, sigma_u2=None,
                       sigma_theta2=cfg.sigma_theta2)
     without = estimate(Observations(*base), "two", rig, lm, sigma_u2=None,
@@ -489,13 +497,7 @@ def test_ekf_tracks_hand_the_sensors_frame_correlation_to_their_pair_fixes():
     cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
     rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
     names = [m.name for m in cfg.scene.landmarks]
-    pose, pan = np.array([[0.2, 0.0, 0.0]] * 3), np.zeros(3)
-    true = rig.project_world(pose[:, None, :], lm[None], pan[:, None])  # (3, L, 4)
-    pixels = true.copy()
-    pixels[:, :2] = np.nan  # only the two landmarks ahead (x = +1.15) are seen
-    cov = np.broadcast_to(np.array([[0.04, 0.01], [0.01, 0.06]]), true.shape[:2] + (2, 2))
-    base = (pose, pan, np.zeros(3), pixels, true, np.full((3, 2), -1), np.zeros(3, int),
-            np.zeros(3, int), np.zeros((3, 3)), cov.copy())
+    _, _, base = _two_landmarks_ahead(rig, lm)
     kw = dict(sigma_u2=0.9, sigma_theta2=cfg.sigma_theta2, sigma_v=0.05, sigma_omega=0.1,
               dt=0.1)
     runs = {(mode, k): track(Observations(*base, None if k == 0 else np.full(3, k)), rig, lm,
