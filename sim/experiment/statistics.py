@@ -269,15 +269,20 @@ def pixel_error_correlation(obs: Observations) -> float | None:
     are strongly correlated (~0.65 with the default camera); the EKF inflates its pixel
     noise for it (:func:`localization.ekf.correlated_R`, with :func:`pixel_error_decay`).
     """
-    rho = _lag_correlation(_whitened_pixel_errors(obs), obs.trial, 1)
+    return _lag1(_whitened_pixel_errors(obs), obs.trial)
+
+
+def _lag1(err, trial) -> float | None:
+    """:func:`pixel_error_correlation` of the whitened errors ``err``."""
+    rho = _lag_correlation(err, trial, 1)
     return None if rho is None else min(max(rho, 0.0), 0.95)
 
 
 def pixel_error_decay(obs: Observations, max_lag: int = 10) -> float | None:
     """How the pixel errors' correlation decays past lag 1: ``phi`` of the model ``c(k) =
-    rho phi^(k-1)`` (``rho`` = :func:`pixel_error_correlation`) fitted by least squares to
-    the correlations at lags ``1..max_lag`` (measured as ``rho`` is), within ``[rho,
-    0.95]``; None where ``rho`` is None or 0, or no lag beyond 1 has pairs.
+    rho phi^(k-1)`` (``rho`` = :func:`pixel_error_correlation`, lag 1) fitted by least
+    squares to the correlations at lags ``2..max_lag`` (measured as ``rho`` is), within
+    ``[rho, 0.95]``; None where ``rho`` is None or 0, or no lag beyond 1 has pairs.
 
     ``phi = rho`` is an AR(1). Rendered errors are a white part (the frame's noise) plus a
     part that changes only as the view does (the view's systematic error), so their
@@ -290,10 +295,10 @@ def pixel_error_decay(obs: Observations, max_lag: int = 10) -> float | None:
 
     if not (isinstance(max_lag, (int, np.integer)) and max_lag >= 2):
         raise ValueError(f"max_lag must be an integer >= 2, got {max_lag!r}")
-    rho = pixel_error_correlation(obs)
+    err = _whitened_pixel_errors(obs)
+    rho = _lag1(err, obs.trial)
     if not rho:
         return None
-    err = _whitened_pixel_errors(obs)
     lags, corr = [], []
     for lag in range(2, int(max_lag) + 1):
         c = _lag_correlation(err, obs.trial, lag)
