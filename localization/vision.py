@@ -369,6 +369,10 @@ class Palette:
         shift = 8 - self.bits
         return (pixels >> shift if shift else pixels) @ self._cell_weights
 
+    def _classify_small(self, pixels):
+        """:meth:`classify` through :meth:`_cells_small` (for a few hundred pixels)."""
+        return self.lut.take(self._cells_small(pixels))
+
     def _cells(self, image):
         """Look-up table index ``(...)`` int32 of RGB uint8 pixels ``(..., 3)``."""
         shift = 8 - self.bits
@@ -761,7 +765,8 @@ def _coarse_samples(image, palette, rows=None):
 
 def _coarse_pass(image, palette, rows):
     """:func:`_coarse_samples` and the samples' pixel indices into ``image.reshape(-1, 3)``
-    (int32 ``(N,)``; None unless ``image`` is C-contiguous), which :func:`_in_square` reuses."""
+    (of its C-contiguous copy where it is not one; int32 ``(N,)``), which :func:`_in_square`
+    reuses."""
     s = _COARSE_STEP
     H, W = image.shape[:2]
     y0, y1 = (0, H) if rows is None else rows
@@ -781,21 +786,18 @@ def _coarse_pass(image, palette, rows):
     pts = pts.reshape(-1, 2)  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
     if y0:
         pts[:, 1] += y0 // s
-    at = None
+    at = pts @ np.array([s, s * W], np.int32)  # x s + y s W: one call, not five
     if image.flags.c_contiguous:
-        at = pts @ np.array([s, s * W], np.int32)  # x s + y s W: one call, not five
         px = image.reshape(-1, 3).take(at, axis=0)
     else:
         px = image[pts[:, 1] * s, pts[:, 0] * s]
-    vals = palette.lut.take(palette._cells_small(px))
+    vals = palette._classify_small(px)
     n = np.count_nonzero(vals)
     if n < len(vals):
         if not n:
             return None, None, None
         keep = vals > 0
-        pts, vals = pts[keep], vals[keep]
-        if at is not None:
-            at = at[keep]
+        pts, vals, at = pts[keep], vals[keep], at[keep]
     return pts, vals, at
 
 
@@ -831,8 +833,7 @@ def _coarse_rois(image, palette, only=None, rows=None):
         # The samples grouped by class: each class's are then one slice (a view), not a
         # comparison and a boolean index per class (bounding boxes ignore the order).
         order = vals.argsort(kind="stable")
-        pts, vals = pts[order], vals[order]
-        at = None if at is None else at[order]
+        pts, vals, at = pts[order], vals[order], at[order]
     span, end = {}, 0
     for k1, c in enumerate(counts):
         span[k1], end = (end, end + c), end + c
@@ -850,8 +851,7 @@ def _coarse_rois(image, palette, only=None, rows=None):
         else:
             sel = np.concatenate([np.arange(*span[k1]) for k1 in sparse])
         ps, vs = pts[sel], vals[sel]
-        ats = ps[:, 1] * (s * W) + ps[:, 0] * s if at is None else at[sel]
-        keep = _in_square(image, palette, vs, ats)
+        keep = _in_square(image, palette, vs, at[sel])
         j = 0
         for k1 in sparse:  # each class's samples are the next counts[k1] of ps
             mine = keep[j:j + counts[k1]]
@@ -879,7 +879,7 @@ def _in_square(image, palette, k1, at):
     # a sample, never drop one whose square lies inside the image.
     flat = np.ascontiguousarray(image).reshape(-1, 3)
     idx = at[:, None] + (_NEIGHBOUR_DY * W + _NEIGHBOUR_DX)
-    cls = palette.lut.take(palette._cells_small(flat.take(idx, axis=0, mode="clip")))
+    cls = palette._classify_small(flat.take(idx, axis=0, mode="clip"))
     same = cls == k1[:, None]
     # The nine flags as one 9-bit number per sample (bit i: neighbour i), then a table.
     return _HAS_SQUARE.take(same.view(np.uint8) @ _BIT9)
