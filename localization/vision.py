@@ -8,13 +8,12 @@ Pipeline, per image (robot-soccer style colour segmentation):
 2. A *coarse pass* classifies every 2nd pixel of every 2nd row and gives one
    region of interest (ROI) per colour; only ROIs are classified at full
    resolution. Any blob containing a 2x2 pixel square is seen by the coarse
-   pass, so nothing the shape gate would accept is missed. (Cost: the sampled rows
-   are packed to RGB565 by OpenCV and a 64k table derived from the palette marks the
-   codes that may hold a class; only those samples are classified exactly. The right
-   image is searched only in the rows where a blob that can pair with a left one lies.)
+   pass, so nothing the shape gate would accept is missed. (Cost: one compiled loop,
+   :mod:`localization._vision_kernels`; the right image is searched only in the rows where
+   a blob that can pair with a left one lies.)
 3. *Clean* each class mask: holes (specular highlights) are filled, specks
-   below ``min_area`` are dropped; then connected components
-   (``cv2.connectedComponentsWithStats``, 8-connected).
+   below ``min_area`` are dropped; then 8-connected components (numbered, and measured, as
+   ``cv2.connectedComponentsWithStats`` and ``cv2.moments`` would; one compiled loop).
 4. *Shape gate* (the landmark is a sphere, so its blob is an ellipse close to
    a disc): elongation ``sqrt(lambda_max / lambda_min)`` of the second
    moments at most ``max_elongation`` and, for blobs of at least
@@ -63,14 +62,13 @@ from __future__ import annotations
 import functools
 import json
 import math
-import sys
 from dataclasses import asdict, dataclass
-from functools import cached_property
 from typing import Mapping, NamedTuple, Sequence
 
 import cv2
 import numpy as np
 
+from ._vision_kernels import class_components, coarse_boxes, ellipse_iou
 from .pixelnoise import PixelNoiseModel
 
 __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "PhysicalGate",
@@ -79,20 +77,12 @@ __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "Phys
            "sphere_centre", "detect_landmarks"]
 
 _COARSE_STEP = 2
-# A coarse sample's 3x3 full-resolution neighbourhood (row, column offsets, flattened) and
-# the four 2x2 squares of it that contain its centre (indices into the nine).
-_NEIGHBOURS = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+# The four 2x2 squares of a coarse sample's 3x3 full-resolution neighbourhood (row-major
+# indices into the nine) that contain its centre, and which 9-bit neighbourhood patterns
+# (bit i: neighbour i is of the class) hold one of them.
 _SQUARES = np.array([[0, 1, 3, 4], [1, 2, 4, 5], [3, 4, 6, 7], [4, 5, 7, 8]])
-# Which 9-bit neighbourhood patterns (bit i: neighbour i is of the class) hold one of them.
 _HAS_SQUARE = (((np.arange(512)[:, None, None] >> _SQUARES) & 1).all(axis=2).any(axis=1))
 _HAS_SQUARE.flags.writeable = False
-# The neighbourhood's offsets (multiply dy by the image width) and bit weights (_in_square).
-_NEIGHBOUR_DY = np.array([dy for dy, _ in _NEIGHBOURS], np.int32)
-_NEIGHBOUR_DX = np.array([dx for _, dx in _NEIGHBOURS], np.int32)
-_BIT9 = 1 << np.arange(9, dtype=np.intp)
-for _a in (_NEIGHBOUR_DY, _NEIGHBOUR_DX, _BIT9):
-    _a.flags.writeable = False
-del _a
 # cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners
 # (sim.camera builds its distortion map with the same criteria).
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
@@ -191,12 +181,6 @@ class Palette:
         elif (not isinstance(self.core, np.ndarray) or self.core.dtype != bool
               or self.core.shape != lut.shape):
             raise ValueError(f"Palette.core must be a bool array of shape {lut.shape}")
-
-    @cached_property
-    def _maybe565(self) -> np.ndarray:
-        # Derived from lut on first use (a pickled palette carries it once built): which
-        # RGB565 codes may hold a class, the coarse pass's pre-filter (_coarse_samples).
-        return _maybe_class_565(self.lut, self.bits)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -357,22 +341,6 @@ class Palette:
         class (see ``core``)."""
         return self.core.take(self._cells(pixels))
 
-    @cached_property
-    def _cell_weights(self) -> np.ndarray:
-        # (3,) intp: a quantised pixel's look-up index is its dot product with these.
-        w = np.array([1 << (2 * self.bits), 1 << self.bits, 1], np.intp)
-        w.flags.writeable = False
-        return w
-
-    def _cells_small(self, pixels):
-        """:meth:`_cells` (as intp) in two calls, faster on a few hundred pixels."""
-        shift = 8 - self.bits
-        return (pixels >> shift if shift else pixels) @ self._cell_weights
-
-    def _classify_small(self, pixels):
-        """:meth:`classify` through :meth:`_cells_small` (for a few hundred pixels)."""
-        return self.lut.take(self._cells_small(pixels))
-
     def _cells(self, image):
         """Look-up table index ``(...)`` int32 of RGB uint8 pixels ``(..., 3)``."""
         shift = 8 - self.bits
@@ -383,27 +351,6 @@ class Palette:
         idx <<= self.bits
         idx |= q[..., 2]
         return idx
-
-
-def _maybe_class_565(lut, bits):
-    """``(65536,)`` uint8, read-only: 1 where some RGB colour with that RGB565 code
-    (``cv2.COLOR_RGB2BGR565``: R in bits 11-15, G in 5-10, B in 0-4) falls in a
-    ``bits``-bit cell of ``lut`` of a landmark class, else 0. A superset of the classes'
-    colours, used only to pre-select pixels that are then classified exactly."""
-    n, s = 1 << bits, 8 - bits
-
-    def cells(code_bits):  # (levels, m): the lut cells each code level covers
-        levels, drop = np.arange(1 << code_bits), 8 - code_bits  # bits the code drops
-        if s >= drop:
-            return (levels >> (s - drop))[:, None]
-        return (levels[:, None] << (drop - s)) + np.arange(1 << (drop - s))
-
-    r, g, b = cells(5), cells(6), cells(5)
-    sub = lut.reshape(n, n, n)[r[:, None, None, :, None, None], g[None, :, None, None, :, None],
-                               b[None, None, :, None, None, :]]
-    out = (sub.reshape(1 << 16, -1) > 0).any(axis=1).astype(np.uint8)
-    out.flags.writeable = False
-    return out
 
 
 def _dilate3(a):
@@ -750,57 +697,6 @@ def classify(image: np.ndarray, palette: Palette) -> np.ndarray:
     return palette.classify(image)
 
 
-def _coarse_samples(image, palette, rows=None):
-    """The coarse pass's samples (every 2nd pixel of every 2nd row) of a landmark class:
-    ``(pts (N, 2) int32 coarse (x, y), classes (N,) uint8 k + 1)``, both None if there are
-    none; ``rows = (y0, y1)`` (y0 even) restricts it to those image rows (coarse y still
-    counts from row 0).
-
-    One OpenCV call packs each sampled row to RGB565 and a 64k table marks the codes that
-    may hold a class (:func:`_maybe_class_565`); only those few samples are classified
-    exactly, so the classes are those of ``palette.classify`` at the samples."""
-    pts, vals, _ = _coarse_pass(image, palette, rows)
-    return pts, vals
-
-
-def _coarse_pass(image, palette, rows):
-    """:func:`_coarse_samples` and the samples' pixel indices into ``image.reshape(-1, 3)``
-    (of its C-contiguous copy where it is not one; int32 ``(N,)``), which :func:`_in_square`
-    reuses."""
-    s = _COARSE_STEP
-    H, W = image.shape[:2]
-    y0, y1 = (0, H) if rows is None else rows
-    band = image[y0:y1:s]
-    if band.strides[1:] != (3, 1):  # OpenCV needs contiguous pixels within a row
-        band = np.ascontiguousarray(band)
-    code = cv2.cvtColor(band, cv2.COLOR_RGB2BGR565)  # (h, W, 2) bytes of native uint16
-    if W % 2 == 0 and sys.byteorder == "little":
-        # Each pixel pair as one uint32 whose low half is the even pixel: a contiguous
-        # index array for the look-up, ~3x faster than a strided one.
-        code = code.reshape(len(code), -1).view(np.uint32) & 0xFFFF
-    else:
-        code = code.view(np.uint16)[:, ::s, 0]
-    pts = cv2.findNonZero(palette._maybe565.take(code))
-    if pts is None:
-        return None, None, None
-    pts = pts.reshape(-1, 2)  # (x, y) points; OpenCV 4 gives (N, 1, 2), 5 (N, 2)
-    if y0:
-        pts[:, 1] += y0 // s
-    at = pts @ np.array([s, s * W], np.int32)  # x s + y s W: one call, not five
-    if image.flags.c_contiguous:
-        px = image.reshape(-1, 3).take(at, axis=0)
-    else:
-        px = image[pts[:, 1] * s, pts[:, 0] * s]
-    vals = palette._classify_small(px)
-    n = np.count_nonzero(vals)
-    if n < len(vals):
-        if not n:
-            return None, None, None
-        keep = vals > 0
-        pts, vals, at = pts[keep], vals[keep], at[keep]
-    return pts, vals, at
-
-
 def _epipolar_rows(rois, max_dv, H):
     """``(y0, y1)``, y0 even: the rows of the right image where a blob that can pair with
     one in the left ``rois`` lies. Rectified images share rows up to ``max_dv``; a paired
@@ -814,85 +710,32 @@ def _epipolar_rows(rois, max_dv, H):
 
 def _coarse_rois(image, palette, only=None, rows=None):
     """``{class index k: (x0, y0, x1, y1)}`` full-resolution ROIs (exclusive ends)
-    around every coarse pixel of class k (of the classes in ``only``, if given; within
-    ``rows``, see :func:`_coarse_samples`).
+    around every coarse sample (every 2nd pixel of every 2nd row) of class k (of the classes
+    in ``only``, if given; ``rows = (y0, y1)``, y0 even, restricts the samples to those image
+    rows).
 
     Where a class's coarse pixels are scattered (sensor noise, demosaicing fringes along
     lines), only those that lie in a 2x2 full-resolution square of their class count:
     isolated pixels and one-pixel lines cannot belong to a blob the shape gate accepts,
-    and would otherwise stretch the ROI over the whole image."""
+    and would otherwise stretch the ROI over the whole image (:func:`.coarse_boxes`)."""
     H, W = image.shape[:2]
     s = _COARSE_STEP
-    pts, vals, at = _coarse_pass(image, palette, rows)
-    if pts is None:
-        return {}
-    counts = np.bincount(vals).tolist()  # samples per class k + 1 (none of class 0)
-    present = [k1 for k1 in range(1, len(counts))
-               if counts[k1] and (only is None or k1 - 1 in only)]
-    if len(present) > 1 or (present and counts[present[0]] < len(vals)):
-        # The samples grouped by class: each class's are then one slice (a view), not a
-        # comparison and a boolean index per class (bounding boxes ignore the order).
-        order = vals.argsort(kind="stable")
-        pts, vals, at = pts[order], vals[order], at[order]
-    span, end = {}, 0
-    for k1, c in enumerate(counts):
-        span[k1], end = (end, end + c), end + c
-    boxes, sparse = {}, []
-    # Per class in a short loop: a frame holds one or two classes (a landmark, a fringe).
-    for k1 in present:
-        i0, i1 = span[k1]
-        boxes[k1] = box = cv2.boundingRect(pts[i0:i1])
-        if box[2] * box[3] > 4 * counts[k1] + 16:  # far sparser than a disc
-            sparse.append(k1)
-    if sparse:  # one look-up for all scattered classes (most frames have one or two)
-        i0, i1 = span[sparse[0]][0], span[sparse[-1]][1]
-        if i1 - i0 == sum(counts[k1] for k1 in sparse):  # adjacent classes: one slice
-            sel = slice(i0, i1)
-        else:
-            sel = np.concatenate([np.arange(*span[k1]) for k1 in sparse])
-        ps, vs = pts[sel], vals[sel]
-        keep = _in_square(image, palette, vs, at[sel])
-        j = 0
-        for k1 in sparse:  # each class's samples are the next counts[k1] of ps
-            mine = keep[j:j + counts[k1]]
-            if np.count_nonzero(mine):
-                boxes[k1] = cv2.boundingRect(ps[j:j + counts[k1]][mine])
-            else:
-                del boxes[k1]
-            j += counts[k1]
+    y0, y1 = (0, H) if rows is None else rows
+    want = np.ones(len(palette.classes) + 1, bool)
+    if only is not None:
+        want[:] = False
+        want[[k + 1 for k in only]] = True
+    boxes = coarse_boxes(np.ascontiguousarray(image), palette.lut, palette.bits, y0, y1, want,
+                         _HAS_SQUARE).tolist()
     rois = {}
-    for k1, (x0, y0, w, h) in boxes.items():
-        x1, y1 = x0 + w - 1, y0 + h - 1
-        # A blob pixel lies within s - 1 pixels of a sampled pixel of its blob
-        # (for blobs of convex-ish shape); one more for safety.
-        rois[k1 - 1] = (max(0, x0 * s - s), max(0, y0 * s - s),
-                        min(W, x1 * s + 2 * s), min(H, y1 * s + 2 * s))
+    for k1 in range(1, len(boxes)):
+        x0, y0, x1, y1 = boxes[k1]
+        if x0 >= 0:
+            # A blob pixel lies within s - 1 pixels of a sampled pixel of its blob
+            # (for blobs of convex-ish shape); one more for safety.
+            rois[k1 - 1] = (max(0, x0 * s - s), max(0, y0 * s - s),
+                            min(W, x1 * s + 2 * s), min(H, y1 * s + 2 * s))
     return rois
-
-
-def _in_square(image, palette, k1, at):
-    """Which coarse samples at pixel indices ``at`` (into ``image.reshape(-1, 3)``) of class
-    ``k1`` (one per sample) lie in a 2x2 full-resolution square of that class (any blob
-    with such a square contains such a sample)."""
-    W = image.shape[1]
-    # Out-of-image neighbours read some other pixel ('clip', row wrap): that can only keep
-    # a sample, never drop one whose square lies inside the image.
-    flat = np.ascontiguousarray(image).reshape(-1, 3)
-    idx = at[:, None] + (_NEIGHBOUR_DY * W + _NEIGHBOUR_DX)
-    cls = palette._classify_small(flat.take(idx, axis=0, mode="clip"))
-    same = cls == k1[:, None]
-    # The nine flags as one 9-bit number per sample (bit i: neighbour i), then a table.
-    return _HAS_SQUARE.take(same.view(np.uint8) @ _BIT9)
-
-
-def _filled_class_mask(classes, k1):
-    """uint8 0/1 mask of ``classes == k1`` with its enclosed holes (specular highlights)
-    filled; the mask is written straight into the padded frame the flood fill needs."""
-    h, w = classes.shape
-    pad = np.zeros((h + 2, w + 2), np.uint8)
-    np.equal(classes, k1, out=pad[1:-1, 1:-1].view(bool))
-    cv2.floodFill(pad, None, (0, 0), 2)  # the outside; what it does not reach is kept
-    return (pad[1:-1, 1:-1] != 2).view(np.uint8)
 
 
 def _eig2(cxx, cxy, cyy):
@@ -905,23 +748,13 @@ def _eig2(cxx, cxy, cyy):
 def _ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy):
     """IoU of a blob mask (in its bbox frame; ``area`` pixels) with the ellipse of its
     moments (the set ``(p - c)^T C^-1 (p - c) <= 4``, which has the same area as a
-    filled ellipse with covariance ``C``)."""
-    h, w = mask.shape
+    filled ellipse with covariance ``C``; :func:`.ellipse_iou`)."""
     r = 2.0 * math.sqrt(_eig2(cxx, cxy, cyy)[1]) + 1.0
-    x0, y0 = min(int(math.floor(cx - r)), 0), min(int(math.floor(cy - r)), 0)
-    x1, y1 = max(int(math.ceil(cx + r)) + 1, w), max(int(math.ceil(cy + r)) + 1, h)
-    dx = np.arange(x0, x1) - cx
-    dy = (np.arange(y0, y1) - cy)[:, None]
-    det = cxx * cyy - cxy * cxy
-    ell = (cyy * dx * dx - 2 * cxy * dx * dy + cxx * dy * dy) <= 4.0 * det
-    # The mask lies inside the grid: |A u B| = |A| + |B| - |A n B|, A n B within its bbox.
-    inter = np.count_nonzero(ell[-y0:-y0 + h, -x0:-x0 + w] & mask)
-    union = np.count_nonzero(ell) + area - inter
-    return float(inter / union) if union else 0.0
+    return ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy, r)
 
 
 def _reaches_inner_edge(stats, roi, W, H):
-    """Whether any component (``stats`` rows of ``connectedComponentsWithStats``, ROI frame:
+    """Whether any component (``stats`` rows ``(x, y, width, height, area)``, ROI frame:
     an array, or a list of row lists) touches an edge of the ROI that is not the image
     border."""
     x0, y0, x1, y1 = roi
@@ -940,30 +773,29 @@ def _blobs_in_roi(image, palette, k, roi, gate):
     H, W = image.shape[:2]
     x0, y0, x1, y1 = roi
     for attempt in range(4):
-        cells = palette._cells_small(image[y0:y1, x0:x1])  # kept for the core look-up below
-        mask = _filled_class_mask(palette.lut.take(cells), k + 1)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        # Class mask, holes filled, components, their moments and strong pixels: one loop.
+        labels, stats, moments, strong = class_components(
+            image[y0:y1, x0:x1], palette.lut, palette.core, palette.bits, k + 1)
         # The usual few components as Python lists, which beat numpy's per-call overhead.
-        comps = stats.tolist()[1:] if n <= 33 else None
-        inner = _reaches_inner_edge(stats[1:] if comps is None else comps, (x0, y0, x1, y1),
-                                    W, H)
+        comps = stats.tolist() if len(stats) <= 32 else None
+        inner = _reaches_inner_edge(stats if comps is None else comps, (x0, y0, x1, y1), W, H)
         if not inner or attempt == 3:
             break  # the labels below belong to this ROI
         x0, y0, x1, y1 = max(0, x0 - 8), max(0, y0 - 8), min(W, x1 + 8), min(H, y1 + 8)
     if comps is None:  # thousands of specks (sensor noise): select them in numpy
-        big = (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= gate.min_area) + 1).tolist()
-        comps = [(i, *stats[i].tolist()) for i in big]
+        big = np.flatnonzero(stats[:, 4] >= gate.min_area).tolist()
+        comps = [stats[i].tolist() for i in big]
     else:
-        comps = [(i, *c) for i, c in enumerate(comps, 1) if c[4] >= gate.min_area]
-    core_px = None  # the ROI's core table, looked up once a blob needs it
+        big = [i for i, c in enumerate(comps) if c[4] >= gate.min_area]
+        comps = [comps[i] for i in big]
     blobs = []
-    for i, bx, by, bw, bh, area in comps:
-        m = labels[by:by + bh, bx:bx + bw] == i
-        mo = cv2.moments(m.view(np.uint8), binaryImage=True)
-        cx, cy = mo["m10"] / mo["m00"], mo["m01"] / mo["m00"]
+    for i, (bx, by, bw, bh, area) in zip(big, comps):
+        m = labels[by:by + bh, bx:bx + bw] == i + 1
+        m00, m10, m01, mu20, mu11, mu02 = moments[i].tolist()
+        cx, cy = m10 / m00, m01 / m00
         # Central second moments; +1/12 per axis is the variance of a unit pixel
         # (keeps one-pixel-thick lines from being singular).
-        mxx, mxy, myy = mo["mu20"] / area, mo["mu11"] / area, mo["mu02"] / area
+        mxx, mxy, myy = mu20 / area, mu11 / area, mu02 / area
         cxx, cxy, cyy = mxx + 1 / 12, mxy, myy + 1 / 12
         lo, hi = _eig2(cxx, cxy, cyy)
         elong = math.sqrt(hi / lo)
@@ -972,12 +804,10 @@ def _blobs_in_roi(image, palette, k, roi, gate):
         gx, gy = x0 + bx, y0 + by
         at_border = gx == 0 or gy == 0 or gx + bw == W or gy + bh == H
         shape_ok = elong <= gate.max_elongation and not (e_iou < gate.min_ellipse_iou)
-        core = math.nan  # only judged where it decides the verdict (it costs a look-up)
+        core = math.nan  # only judged where it decides the verdict
         if shape_ok and not at_border:
-            if core_px is None:
-                core_px = palette.core.take(cells)
             # Filled holes (highlights) count as not core: a few percent of a landmark's blob.
-            core = np.count_nonzero(core_px[by:by + bh, bx:bx + bw] & m) / area
+            core = int(strong[i]) / area
             shape_ok = core >= gate.min_core_fraction
         blobs.append(Blob(float(gx + cx), float(gy + cy), area, (gx, gy, bw, bh), elong, e_iou,
                           at_border,

@@ -674,39 +674,126 @@ def test_motion_blur_is_not_mistaken_for_occlusion():
 
 
 # --------------------------------------------------------------------------- coarse pass
-def test_rgb565_prefilter_marks_every_colour_of_a_class(palette):
-    """The coarse pass pre-selects pixels by OpenCV's RGB565 packing of them and a table
-    (Palette._maybe565): every one of the 2^24 colours the palette classes as a landmark
-    must have its code marked, or a landmark of that colour could be missed."""
-    allrgb = np.arange(1 << 24, dtype=np.uint32).view(np.uint8).reshape(4096, 4096, 4)[..., :3]
-    allrgb = np.ascontiguousarray(allrgb)
-    code = cv2.cvtColor(allrgb, cv2.COLOR_RGB2BGR565).view(np.uint16)[..., 0]
-    marked = palette._maybe565.take(code).astype(bool)
-    is_class = palette.classify(allrgb) > 0
-    assert is_class.any() and not (is_class & ~marked).any()
-    assert marked.mean() < 3 * is_class.mean()  # a pre-filter, not "everything"
+def _coarse_rois_by_definition(img, palette, rows=None):
+    """The coarse pass's ROIs from their definition, in numpy: per class, the bounding box of
+    its samples (every 2nd pixel of every 2nd row, within ``rows``); where the box is far
+    sparser than a disc (area > 4 samples + 16), of the samples alone that lie in a 2x2
+    full-resolution square of their class; then 2 px more on the low side and 4 on the high
+    (clipped). Also returns the classes that were sparse. The image must have a background
+    frame 1 px wide (no neighbour outside it is read)."""
+    H, W = img.shape[:2]
+    y0, y1 = rows or (0, H)
+    full = palette.classify(img)
+    sq = np.zeros((H + 1, W + 1), np.int16)  # class of the 2x2 square anchored at (y, x), -1 mixed
+    a, b, c, d = full[:-1, :-1], full[:-1, 1:], full[1:, :-1], full[1:, 1:]
+    sq[1:H, 1:W] = np.where((a == b) & (a == c) & (a == d), a, -1)
+    rois, sparse = {}, set()
+    for k1 in range(1, len(palette.classes) + 1):
+        ys, xs = np.nonzero(full[y0:y1:2, ::2] == k1)
+        ys = ys + y0 // 2
+        if not len(ys):
+            continue
+        if (np.ptp(xs) + 1) * (np.ptp(ys) + 1) > 4 * len(xs) + 16:
+            sparse.add(k1)
+            fy, fx = 2 * ys, 2 * xs  # the four squares that hold the sample (shifted by one)
+            keep = ((sq[fy, fx] == k1) | (sq[fy, fx + 1] == k1) | (sq[fy + 1, fx] == k1)
+                    | (sq[fy + 1, fx + 1] == k1))
+            ys, xs = ys[keep], xs[keep]
+            if not len(ys):
+                continue
+        rois[k1 - 1] = (max(0, 2 * int(xs.min()) - 2), max(0, 2 * int(ys.min()) - 2),
+                        min(W, 2 * int(xs.max()) + 4), min(H, 2 * int(ys.max()) + 4))
+    return rois, sparse
 
 
-def test_coarse_samples_are_the_exact_classes_of_every_second_pixel(palette):
-    """Against the definition: the palette's classes at every 2nd pixel of every 2nd row
-    (and only those rows with ``rows=``), on an image with landmarks, field, lines and noise."""
-    from localization.vision import _coarse_samples
+def test_coarse_rois_follow_their_definition(palette):
+    """Against the definition (in numpy, above): discs of three sizes, a one-pixel line and a
+    scatter of one-pixel specks of landmark colours (the sparse case) on a noisy field, in
+    the whole image, in row bands and for some classes only, contiguous or not."""
+    from localization.vision import _coarse_rois
 
     left, _ = stereo_discs([("red", 100.3, 80.6, 7), ("blue", 200.8, 150.2, 4),
                             ("yellow", 40.1, 30.9, 2.5)])
-    noise = np.random.default_rng(9).normal(0, 12, left.shape)
-    img = np.clip(left + noise, 0, 255).astype(np.uint8)
-    for rows in (None, (60, 171), (0, 240)):
-        y0, y1 = rows or (0, 240)
-        truth = np.zeros((120, 160), np.uint8)
-        truth[y0 // 2:(y1 + 1) // 2] = palette.classify(img[::2, ::2])[y0 // 2:(y1 + 1) // 2]
-        pts, vals = _coarse_samples(img, palette, rows)
-        got = np.zeros_like(truth)
-        got[pts[:, 1], pts[:, 0]] = vals
-        assert (truth > 0).sum() > 50 and np.array_equal(got, truth)
-    strided = np.ascontiguousarray(img[:, ::-1])[:, ::-1]  # negative strides: the slow path
-    pts, vals = _coarse_samples(strided, palette)
-    assert len(vals) == np.count_nonzero(palette.classify(strided[::2, ::2]))
+    rng = np.random.default_rng(9)
+    img = np.clip(left + rng.normal(0, 12, left.shape), 0, 255).astype(np.uint8)
+    cv2.line(img, (20, 220), (300, 205), RGB8["magenta"], 1)
+    ys, xs = rng.integers(1, 239, 60), rng.integers(1, 319, 60)
+    img[ys, xs] = RGB8["yellow"]
+    img[[0, -1]] = img[:, [0, -1]] = FIELD  # the background frame the definition needs
+    sparse_seen = set()
+    for rows in (None, (60, 171), (0, 240), (200, 230)):
+        want, sparse = _coarse_rois_by_definition(img, palette, rows)
+        sparse_seen |= sparse
+        assert _coarse_rois(img, palette, rows=rows) == want
+        assert _coarse_rois(img, palette, only={0, 3}, rows=rows) == {
+            k: v for k, v in want.items() if k in (0, 3)}
+    full, _ = _coarse_rois_by_definition(img, palette)
+    assert _coarse_rois(np.ascontiguousarray(img[:, ::-1])[:, ::-1], palette) == full
+    # Every branch was taken: compact classes (red, blue), scattered ones kept for the squares
+    # in them (yellow: specks and a small disc) or dropped (magenta: a one-pixel line).
+    assert set(full) == {0, 1, 2} and {2, 4} <= sparse_seen
+    assert _coarse_rois(np.full((240, 320, 3), FIELD, np.uint8), palette) == {}
+
+
+def test_class_components_match_opencv_on_random_masks():
+    """The compiled blob pass against OpenCV on random images (any strides): the class mask
+    with holes filled (cv2.floodFill from outside), its 8-connected components, labels and
+    stats (cv2.connectedComponentsWithStats, same numbering), each component's moments
+    (cv2.moments, to the bit) and its strong pixels."""
+    from localization._vision_kernels import class_components
+
+    bits, rng = 6, np.random.default_rng(1)
+    cells = np.arange(1 << 18)
+    lut = np.where(cells >> 12 >= 32, 1, 0).astype(np.uint8)  # class 1: red channel >= 128
+    core = cells >> 12 >= 48
+    for trial in range(300):
+        h, w = rng.integers(3, 60, 2)
+        img = np.zeros((h, w, 3), np.uint8)
+        if trial % 3 == 0:  # speckle: many components
+            img[..., 0] = rng.integers(0, 256, (h, w))
+        else:  # discs with holes
+            yy, xx = np.mgrid[:h, :w]
+            for _ in range(rng.integers(1, 5)):
+                cy, cx, r = rng.uniform(0, h), rng.uniform(0, w), rng.uniform(1, 20)
+                img[(yy - cy) ** 2 + (xx - cx) ** 2 < r * r, 0] = rng.integers(128, 256)
+            img[rng.random((h, w)) < (0.05 if trial % 3 == 1 else 0.3), 0] = 0
+        crop = img if trial % 2 else img[:, ::-1]
+        labels, stats, moments, strong = class_components(crop, lut, core, bits, 1)
+        idx = ((crop[..., 0] >> 2).astype(int) << 12) | ((crop[..., 1] >> 2).astype(int) << 6) \
+            | (crop[..., 2] >> 2)
+        pad = np.zeros((h + 2, w + 2), np.uint8)
+        pad[1:-1, 1:-1] = lut[idx] == 1
+        cv2.floodFill(pad, None, (0, 0), 2)
+        n, ref_labels, ref_stats, _ = cv2.connectedComponentsWithStats(
+            (pad[1:-1, 1:-1] != 2).view(np.uint8), connectivity=8)
+        assert np.array_equal(labels, ref_labels) and np.array_equal(stats, ref_stats[1:])
+        for i, (bx, by, bw, bh, _) in enumerate(ref_stats[1:]):
+            m = ref_labels[by:by + bh, bx:bx + bw] == i + 1
+            mo = cv2.moments(m.view(np.uint8), binaryImage=True)
+            assert moments[i].tolist() == [mo[k] for k in ("m00", "m10", "m01", "mu20", "mu11",
+                                                           "mu02")]
+            assert strong[i] == np.count_nonzero(core[idx][by:by + bh, bx:bx + bw] & m)
+
+
+def test_ellipse_iou_of_its_own_ellipse_and_of_parts_of_it():
+    """The blob gate's IoU against its definition: the mask of pixel centres inside the
+    moments' ellipse ``(p - c)^T C^-1 (p - c) <= 4`` has IoU 1; with k of its pixels removed,
+    (A - k) / A; a disjoint blob beside it, 0."""
+    from localization.vision import _ellipse_iou
+
+    cx, cy, cxx, cxy, cyy = 9.3, 7.8, 9.0, 2.5, 5.0
+    yy, xx = np.mgrid[:20, :22]
+    dx, dy = xx - cx, yy - cy
+    det = cxx * cyy - cxy * cxy
+    ell = (cyy * dx * dx - 2 * cxy * dx * dy + cxx * dy * dy) <= 4 * det
+    area = int(ell.sum())
+    assert area > 60 and _ellipse_iou(ell, area, cx, cy, cxx, cxy, cyy) == 1.0
+    part = ell.copy()
+    part[np.nonzero(ell)[0][:7], np.nonzero(ell)[1][:7]] = False
+    assert _ellipse_iou(part, area - 7, cx, cy, cxx, cxy, cyy) == pytest.approx((area - 7) / area)
+    # The ellipse in a grid offset from the mask's (it reaches beyond the mask's frame).
+    small = np.ones((3, 3), bool)
+    assert _ellipse_iou(small, 9, 30.0, 30.0, cxx, cxy, cyy) == 0.0
 
 
 def test_right_image_rows_hold_every_pairable_blob():
