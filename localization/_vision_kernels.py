@@ -16,17 +16,24 @@ import math
 import numba
 import numpy as np
 
-_JIT = dict(cache=True, nogil=True)
+
+def _jit(fn):
+    """``numba.njit``, cached on disk where Numba can write a cache for the module (not when
+    it is imported from a zip, e.g. a wheel on ``sys.path``: then compiled in each process)."""
+    try:
+        return numba.njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(nogil=True)(fn)
 
 
-@numba.njit(**_JIT)
+@_jit
 def _cell(img, y, x, bits, shift):
     """Look-up table index of pixel ``(y, x)``: ``(r >> s) << 2b | (g >> s) << b | b >> s``."""
     return (((np.int64(img[y, x, 0]) >> shift) << (2 * bits))
             | ((np.int64(img[y, x, 1]) >> shift) << bits) | (np.int64(img[y, x, 2]) >> shift))
 
 
-@numba.njit(**_JIT)
+@_jit
 def coarse_boxes(img, lut, bits, y0, y1, want, has_square):
     """Per class, the bounding box in coarse coordinates (every 2nd pixel of every 2nd row
     from row ``y0`` to ``y1``, exclusive; coarse ``y`` counts from row 0) of the samples of
@@ -103,7 +110,7 @@ def coarse_boxes(img, lut, bits, y0, y1, want, has_square):
     return box
 
 
-@numba.njit(**_JIT)
+@_jit
 def _root(parent, a):
     while parent[a] != a:
         parent[a] = parent[parent[a]]  # path halving
@@ -111,7 +118,7 @@ def _root(parent, a):
     return a
 
 
-@numba.njit(**_JIT)
+@_jit
 def class_components(crop, lut, core, bits, k1):
     """The blobs of class ``k1`` in an RGB uint8 ``crop (h, w, 3)`` (any strides): its pixels of
     that class with their enclosed holes filled (specular highlights: the background pixels
@@ -254,7 +261,7 @@ def class_components(crop, lut, core, bits, k1):
     return labels, stats, moments, strong
 
 
-@numba.njit(**_JIT)
+@_jit
 def ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy, r):
     """IoU of a blob's bool ``mask (h, w)`` (``area`` pixels) with the ellipse of its
     moments, ``{p: (p - c)^T C^-1 (p - c) <= 4}`` (centre ``(cx, cy)`` in the mask's frame,
