@@ -53,21 +53,30 @@ def visible_landmarks(rig: StereoRig, x, landmarks_world, pan=0.0,
                    border_margin_px)
 
 
-def _posterior_covariances(x, P, rig: StereoRig, lms, pans, sigma_u2, border_margin_px):
-    """Predicted posterior ``(k, 3, 3)`` at each of ``pans (k,)``, batched over the pans.
-
-    Information form, ``(P^-1 + sum_j H_j^T H_j / sigma_u2)^-1`` over the landmarks visible
-    at each pan: the same matrix as sequential Joseph updates with the linearised ``H_j``
-    (which do not depend on the measured values), one 3x3 inverse per pan (no validation).
+def _posterior_information(x, P, rig: StereoRig, lms, pans, sigma_u2, border_margin_px):
+    """Predicted posterior information matrix ``(k, 3, 3)`` at each of ``pans (k,)``, batched
+    over the pans: ``P^-1 + sum_j H_j^T H_j / sigma_u2`` over the landmarks visible at each
+    pan, the inverse of the matrix sequential Joseph updates with the linearised ``H_j``
+    give (they do not depend on the measured values; no validation).
     """
     pans = np.asarray(pans, dtype=float)
     z, H = stereo_h_batch(x, rig, lms, pans[:, None])                # (k, L, 2), (k, L, 2, 3)
     # v of both images from the disparity (d = f b / depth): no second projection.
     v = rig.ov - (lms[:, 2] - rig.cam_height) * (z[..., 0] - z[..., 1]) / rig.baseline
     seen = visible(rig, np.stack([z[..., 0], v, z[..., 1], v], axis=-1), border_margin_px)
-    H = np.where(seen[..., None, None], H, 0.0)                               # NaN-free too
-    info = np.linalg.inv(P) + np.einsum("klmi,klmj->kij", H, H) / sigma_u2
-    return np.linalg.inv(info)
+    H = np.where(seen[..., None, None], H, 0.0).reshape(len(pans), -1, 3)  # NaN-free too
+    return np.linalg.inv(P) + (np.swapaxes(H, 1, 2) @ H) / sigma_u2
+
+
+def _position_block_of_inverse(A):
+    """``(inv00, inv01, inv11)``, each ``(k,)``: the position block of ``A^-1`` for symmetric
+    ``A (k, 3, 3)``, from the cofactors (cheaper than k 3x3 inverses, and all that is
+    scored)."""
+    a00, a01, a02 = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    a11, a12, a22 = A[:, 1, 1], A[:, 1, 2], A[:, 2, 2]
+    c00, c01, c11 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a00 * a22 - a02 * a02
+    det = a00 * c00 + a01 * c01 + a02 * (a01 * a12 - a11 * a02)
+    return c00 / det, c01 / det, c11 / det
 
 
 def posterior_covariance(x, P, rig: StereoRig, landmarks_world, pan=0.0, *,
@@ -103,11 +112,11 @@ def pan_scores(x, P, rig: StereoRig, landmarks_world, candidates, *,
         raise ValueError("candidates must be a non-empty 1-D array of finite pan angles")
     lms = _landmark_array(landmarks_world)
     x, P = _finite_state(x, P)
-    pos = _posterior_covariances(x, P, rig, lms, cands, float(sigma_u2),
-                                 border_margin_px)[:, :2, :2]
+    p00, p01, p11 = _position_block_of_inverse(
+        _posterior_information(x, P, rig, lms, cands, float(sigma_u2), border_margin_px))
     if criterion == "trace":
-        return pos[:, 0, 0] + pos[:, 1, 1]
-    return pos[:, 0, 0] * pos[:, 1, 1] - pos[:, 0, 1] * pos[:, 1, 0]
+        return p00 + p11
+    return p00 * p11 - p01 * p01
 
 
 def best_pan(x, P, rig: StereoRig, landmarks_world, current_pan, pan_limits, candidates=None,
