@@ -284,3 +284,61 @@ def ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy, r):
                     inter += 1
     union = inside + area - inter
     return inter / union if union else 0.0
+
+
+@_jit
+def coverage_frame(image, x, y, w, h, mask, x0, y0, x1, y1):
+    """What :func:`.soft_centroid` needs of a blob before its coverage image: ``(inner, n,
+    C, B)``, the interior ``inner (h, w)`` bool (the blob ``mask (h, w)`` at ``(x, y)`` eroded
+    by 3x3, zeros outside: ``cv2.erode``) and its pixel count, its mean colour ``C (3,)``
+    (``cv2.mean``: integer sums times ``1 / count``) and the background ``B (3,)``, the mean of
+    the outermost pixels of the crop ``image[y0:y1, x0:x1]`` (``cv2.sumElems`` of the crop
+    less its inner part, over their count)."""
+    inner = np.zeros((h, w), np.bool_)
+    n_in = 0
+    c = np.zeros(3)
+    b = np.zeros(3)
+    s = np.zeros(3, np.int64)
+    for i in range(1, h - 1):
+        for j in range(1, w - 1):
+            if (mask[i - 1, j - 1] and mask[i - 1, j] and mask[i - 1, j + 1] and mask[i, j - 1]
+                    and mask[i, j] and mask[i, j + 1] and mask[i + 1, j - 1]
+                    and mask[i + 1, j] and mask[i + 1, j + 1]):
+                inner[i, j] = True
+                n_in += 1
+                for q in range(3):
+                    s[q] += image[y + i, x + j, q]
+    if n_in:
+        inv = 1.0 / n_in
+        for q in range(3):
+            c[q] = s[q] * inv
+    ch, cw = y1 - y0, x1 - x0
+    if ch >= 3 and cw >= 3:
+        frame = np.zeros(3, np.int64)
+        for i in range(y0, y1):
+            edge_row = i == y0 or i == y1 - 1
+            for j in range(x0, x1):
+                if edge_row or j == x0 or j == x1 - 1:
+                    for q in range(3):
+                        frame[q] += image[i, j, q]
+        n = ch * cw - (ch - 2) * (cw - 2)
+        for q in range(3):
+            b[q] = frame[q] / n
+    return inner, n_in, c, b
+
+
+@_jit
+def coverage_moments(alpha, inner, iy, ix):
+    """``(m00, m10, m01)`` of the uint8 coverage image ``alpha`` with the blob's interior
+    ``inner`` (at row ``iy``, column ``ix`` of it) counted as 255, as ``cv2.moments`` gives
+    them (integer sums)."""
+    h, w = inner.shape
+    m00 = m10 = m01 = 0
+    for i in range(alpha.shape[0]):
+        for j in range(alpha.shape[1]):
+            mi, mj = i - iy, j - ix
+            a = 255 if 0 <= mi < h and 0 <= mj < w and inner[mi, mj] else np.int64(alpha[i, j])
+            m00 += a
+            m10 += j * a
+            m01 += i * a
+    return float(m00), float(m10), float(m01)

@@ -68,7 +68,8 @@ from typing import Mapping, NamedTuple, Sequence
 import cv2
 import numpy as np
 
-from ._vision_kernels import class_components, coarse_boxes, ellipse_iou
+from ._vision_kernels import (class_components, coarse_boxes, coverage_frame,
+                              coverage_moments, ellipse_iou)
 from .pixelnoise import PixelNoiseModel
 
 __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "PhysicalGate",
@@ -916,7 +917,6 @@ def blob_noise(image: np.ndarray, blob: Blob) -> float:
     return float(math.sqrt(float(np.mean(diff * diff)) / 2.0))
 
 
-_SQUARE3 = np.ones((3, 3), np.uint8)
 _SOFT_PAD = 2  # px around the mask where the rim's partial pixels lie (PSF, demosaic, 4:2:2)
 _SOFT_MAX_SHIFT = 0.5  # px: the most soft_centroid moves a centroid from the binary one, per axis
 
@@ -965,18 +965,13 @@ def _soft_centroid(image, blob):
         return blob.u, blob.v  # cut by the image border: its rim and background are unseen
     p = _SOFT_PAD + 1
     x0, y0, x1, y1 = max(0, x - p), max(0, y - p), min(W, x + w + p), min(H, y + h + p)
-    crop = image[y0:y1, x0:x1]
-    inner = cv2.erode(blob.mask.view(np.uint8), _SQUARE3, borderType=cv2.BORDER_CONSTANT,
-                      borderValue=0)
-    ch, cw = crop.shape[:2]
-    if not cv2.countNonZero(inner) or ch < 3 or cw < 3:
+    inner, n_inner, c, b = coverage_frame(image, x, y, w, h, blob.mask, x0, y0, x1, y1)
+    if not n_inner or y1 - y0 < 3 or x1 - x0 < 3:
         return blob.u, blob.v  # no interior to take the landmark's colour from
-    c = cv2.mean(image[y:y + h, x:x + w], inner)
-    # The background: the crop's outermost pixels (``_SOFT_PAD + 1`` px off the bounding box).
-    s_all, s_in = cv2.sumElems(crop), cv2.sumElems(crop[1:-1, 1:-1])
-    n = ch * cw - (ch - 2) * (cw - 2)
-    b0, b1, b2 = (s_all[0] - s_in[0]) / n, (s_all[1] - s_in[1]) / n, (s_all[2] - s_in[2]) / n
-    cb0, cb1, cb2 = c[0] - b0, c[1] - b1, c[2] - b2
+    # The background B: the crop's outermost pixels (``_SOFT_PAD + 1`` px off the bounding box).
+    b0, b1, b2 = b.tolist()
+    c0, c1, c2 = c.tolist()
+    cb0, cb1, cb2 = c0 - b0, c1 - b1, c2 - b2
     norm = cb0 * cb0 + cb1 * cb1 + cb2 * cb2
     if norm < 1.0:  # no contrast: no coverage to measure
         return blob.u, blob.v
@@ -985,14 +980,12 @@ def _soft_centroid(image, blob):
     # 255 in the interior.
     g = 255.0 / norm
     k = np.array([[cb0 * g, cb1 * g, cb2 * g, -(b0 * cb0 + b1 * cb1 + b2 * cb2) * g]])
-    alpha = cv2.transform(crop[1:-1, 1:-1], k)
-    iy, ix = y - y0 - 1, x - x0 - 1
-    alpha[iy:iy + h, ix:ix + w][inner.view(bool)] = 255
-    mo = cv2.moments(alpha)
+    alpha = cv2.transform(image[y0 + 1:y1 - 1, x0 + 1:x1 - 1], k)
+    m00, m10, m01 = coverage_moments(alpha, inner, y - y0 - 1, x - x0 - 1)
     # The binary centroid errs by at most ~0.35 px (4:2:2 on a small disc); a larger shift is
     # another object of similar colour within _SOFT_PAD px (a goal, a marker): clamp it.
-    du = x0 + 1 + mo["m10"] / mo["m00"] - blob.u
-    dv = y0 + 1 + mo["m01"] / mo["m00"] - blob.v
+    du = x0 + 1 + m10 / m00 - blob.u
+    dv = y0 + 1 + m01 / m00 - blob.v
     lim = _SOFT_MAX_SHIFT
     return blob.u + min(lim, max(-lim, du)), blob.v + min(lim, max(-lim, dv))
 

@@ -34,7 +34,8 @@ GOALS = {"env_over_render": (">=", 0.75), "camera_process_pair_ms": ("<=", 1.0),
          "batch_estimates_per_s": (">=", 1e6), "batch_over_loop": (">=", 100.0),
          "native_vector_steps_per_s": (">=", 2e5), "native_vector_over_single": (">=", 40.0),
          "vector_env_speedup": (">=", 1.6), "sweep_speedup": (">=", 1.6),
-         "best_pan_ms": ("<=", 1.0), "robocup_over_plain_render": ("<=", 1.5)}
+         "best_pan_ms": ("<=", 1.0), "robocup_over_plain_render": ("<=", 1.5),
+         "detect_pair_ms": ("<=", 1.0)}
 
 
 def rate(fn, n, repeats):
@@ -191,7 +192,8 @@ def bench_render(scene, n, repeats, seed=0):
         left, right = pairs[next(it) % len(pairs)]
         detect_landmarks(left, right, pal, rig=rig)
 
-    out["detect_pair_ms"] = 1e3 / rate(detect, 4 * n, repeats)
+    wall, cpu = rate_both(detect, 4 * n, repeats)
+    out["detect_pair_ms"], out["detect_pair_cpu_ms"] = 1e3 / wall, 1e3 / cpu
     out["landmarks_per_pair"] = float(np.mean([len(detect_landmarks(lp, rp, pal, rig=rig))
                                                for lp, rp in pairs]))
     return out

@@ -775,6 +775,44 @@ def test_class_components_match_opencv_on_random_masks():
             assert strong[i] == np.count_nonzero(core[idx][by:by + bh, bx:bx + bw] & m)
 
 
+def test_coverage_kernels_match_the_opencv_computation():
+    """The compiled parts of soft_centroid against the OpenCV calls that define them, to the
+    bit, on random blobs in random images (discs on a smooth background, and pure noise):
+    the interior (cv2.erode), its mean colour (cv2.mean), the background frame's mean
+    (cv2.sumElems) and the moments of the coverage image with the interior at 255
+    (cv2.moments)."""
+    from localization._vision_kernels import coverage_frame, coverage_moments
+
+    rng = np.random.default_rng(4)
+    for trial in range(200):
+        H, W = 60, 80
+        img = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+        if trial % 2:
+            img = cv2.GaussianBlur(img, (9, 9), 3)
+            draw_disc(img, rng.uniform(15, 65), rng.uniform(15, 45), rng.uniform(2, 9),
+                      tuple(int(c) for c in rng.integers(0, 256, 3)))
+        h, w = (int(v) for v in rng.integers(2, 20, 2))
+        x, y = int(rng.integers(1, W - w)), int(rng.integers(1, H - h))
+        mask = rng.random((h, w)) < 0.9
+        x0, y0, x1, y1 = max(0, x - 3), max(0, y - 3), min(W, x + w + 3), min(H, y + h + 3)
+        inner, n, c, b = coverage_frame(img, x, y, w, h, mask, x0, y0, x1, y1)
+        ref_inner = cv2.erode(mask.view(np.uint8), np.ones((3, 3), np.uint8),
+                              borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        assert np.array_equal(inner, ref_inner.view(bool)) and n == cv2.countNonZero(ref_inner)
+        crop = img[y0:y1, x0:x1]
+        s_all, s_in = cv2.sumElems(crop), cv2.sumElems(crop[1:-1, 1:-1])
+        frame = crop.shape[0] * crop.shape[1] - (crop.shape[0] - 2) * (crop.shape[1] - 2)
+        assert b.tolist() == [(s_all[i] - s_in[i]) / frame for i in range(3)]
+        if n:
+            assert c.tolist() == list(cv2.mean(img[y:y + h, x:x + w], ref_inner)[:3])
+        alpha = rng.integers(0, 256, (y1 - y0 - 2, x1 - x0 - 2), dtype=np.uint8)
+        ref = alpha.copy()
+        iy, ix = y - y0 - 1, x - x0 - 1
+        ref[iy:iy + h, ix:ix + w][inner] = 255
+        mo = cv2.moments(ref)
+        assert coverage_moments(alpha, inner, iy, ix) == (mo["m00"], mo["m10"], mo["m01"])
+
+
 def test_ellipse_iou_of_its_own_ellipse_and_of_parts_of_it():
     """The blob gate's IoU against its definition: the mask of pixel centres inside the
     moments' ellipse ``(p - c)^T C^-1 (p - c) <= 4`` has IoU 1; with k of its pixels removed,
