@@ -34,6 +34,18 @@ def _cell(img, y, x, bits, shift):
 
 
 @_jit
+def _extend(box, k, cx, cy):
+    """Grow class ``k``'s box (``-1`` while empty) to the sample ``(cx, cy)``; samples come
+    row by row, so the first has the smallest y and the latest the largest."""
+    if box[k, 0] < 0:
+        box[k, 0], box[k, 1], box[k, 2], box[k, 3] = cx, cy, cx, cy
+    else:
+        box[k, 0] = min(box[k, 0], cx)
+        box[k, 2] = max(box[k, 2], cx)
+        box[k, 3] = cy
+
+
+@_jit
 def coarse_boxes(img, lut, bits, y0, y1, want, has_square):
     """Per class, the bounding box in coarse coordinates (every 2nd pixel of every 2nd row
     from row ``y0`` to ``y1``, exclusive; coarse ``y`` counts from row 0) of the samples of
@@ -69,12 +81,7 @@ def coarse_boxes(img, lut, bits, y0, y1, want, has_square):
             if k == 0 or k >= k_n or not want[k]:
                 continue
             cx, cy = x // 2, y // 2
-            if count[k] == 0:
-                box[k, 0], box[k, 1], box[k, 2], box[k, 3] = cx, cy, cx, cy
-            else:  # rows come in order: the first sample has the smallest y
-                box[k, 0] = min(box[k, 0], cx)
-                box[k, 2] = max(box[k, 2], cx)
-                box[k, 3] = cy
+            _extend(box, k, cx, cy)
             count[k] += 1
             sx[n], sy[n], sk[n] = cx, cy, k
             n += 1
@@ -100,13 +107,7 @@ def coarse_boxes(img, lut, bits, y0, y1, want, has_square):
                     pattern |= 1 << bit
                 bit += 1
         if has_square[pattern]:
-            cx, cy = sx[i], sy[i]
-            if box[k, 0] < 0:
-                box[k, 0], box[k, 1], box[k, 2], box[k, 3] = cx, cy, cx, cy
-            else:
-                box[k, 0] = min(box[k, 0], cx)
-                box[k, 2] = max(box[k, 2], cx)
-                box[k, 3] = cy
+            _extend(box, k, sx[i], sy[i])
     return box
 
 
