@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from .geometry import angle_residual
 
@@ -72,11 +72,17 @@ def nis(measured, predicted, S, angle_dims=()):
     return mahalanobis2(_residual(measured, predicted, tuple(angle_dims)), S)
 
 
+def _chi2_ppf(prob, dof):
+    """``scipy.stats.chi2.ppf(prob, dof)`` by the formula it evaluates, ``2 gammaincinv(dof / 2,
+    prob)`` (the same numbers): importing scipy.stats costs 1-2 s in every process."""
+    return 2 * gammaincinv(np.asarray(dof, dtype=float) / 2, prob)
+
+
 def chi2_gate(dof, prob=0.95):
     """The chi-square gate: ``chi2.ppf(prob, dof)`` (7.81 for dof 3, prob 0.95)."""
     _check_prob(prob)
     _check_dof(dof)
-    return float(chi2.ppf(prob, dof))
+    return float(_chi2_ppf(prob, dof))
 
 
 def chi2_median(dof):
@@ -92,7 +98,7 @@ def average_nees_band(n_runs, dof, prob=0.95):
     _check_dof(dof)
     if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
         raise ValueError(f"n_runs must be a positive integer, got {n_runs!r}")
-    q = chi2.ppf([(1 - prob) / 2, (1 + prob) / 2], n_runs * dof) / n_runs
+    q = _chi2_ppf(np.array([(1 - prob) / 2, (1 + prob) / 2]), n_runs * dof) / n_runs
     return float(q[0]), float(q[1])
 
 
@@ -125,7 +131,7 @@ def _check_prob(prob):
 
 
 def _check_dof(dof):
-    # chi2.ppf returns NaN (no error) for dof <= 0: a gate of NaN rejects everything silently.
+    # The quantile is NaN (no error) for dof <= 0: a gate of NaN rejects everything silently.
     if not (isinstance(dof, (int, float, np.integer, np.floating)) and math.isfinite(dof)
             and dof > 0):
         raise ValueError(f"dof must be a finite number > 0, got {dof!r}")
