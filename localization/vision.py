@@ -68,8 +68,6 @@ from typing import Mapping, NamedTuple, Sequence
 import cv2
 import numpy as np
 
-from ._vision_kernels import (class_components, coarse_boxes, coverage_frame,
-                              coverage_moments, ellipse_iou)
 from .pixelnoise import PixelNoiseModel
 
 __all__ = ["ColourClass", "Palette", "Detection", "Blob", "LandmarkShape", "PhysicalGate",
@@ -84,6 +82,15 @@ _COARSE_STEP = 2
 _SQUARES = np.array([[0, 1, 3, 4], [1, 2, 4, 5], [3, 4, 6, 7], [4, 5, 7, 8]])
 _HAS_SQUARE = (((np.arange(512)[:, None, None] >> _SQUARES) & 1).all(axis=2).any(axis=1))
 _HAS_SQUARE.flags.writeable = False
+
+
+def _kernels():
+    """The compiled loops (:mod:`localization._vision_kernels`), imported on first use: Numba's
+    import (~0.5 s) is paid only by a process that detects something."""
+    from . import _vision_kernels
+    return _vision_kernels
+
+
 # cv2.undistortPoints runs 5 fixed iterations by default, too few for k1 ~ -0.2 at the corners
 # (sim.camera builds its distortion map with the same criteria).
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
@@ -726,7 +733,7 @@ def _coarse_rois(image, palette, only=None, rows=None):
     if only is not None:
         want[:] = False
         want[[k + 1 for k in only]] = True
-    boxes = coarse_boxes(np.ascontiguousarray(image), palette.lut, palette.bits, y0, y1, want,
+    boxes = _kernels().coarse_boxes(np.ascontiguousarray(image), palette.lut, palette.bits, y0, y1, want,
                          _HAS_SQUARE).tolist()
     rois = {}
     for k1 in range(1, len(boxes)):
@@ -751,7 +758,7 @@ def _ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy):
     moments (the set ``(p - c)^T C^-1 (p - c) <= 4``, which has the same area as a
     filled ellipse with covariance ``C``; :func:`.ellipse_iou`)."""
     r = 2.0 * math.sqrt(_eig2(cxx, cxy, cyy)[1]) + 1.0
-    return ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy, r)
+    return _kernels().ellipse_iou(mask, area, cx, cy, cxx, cxy, cyy, r)
 
 
 def _reaches_inner_edge(stats, roi, W, H):
@@ -775,7 +782,7 @@ def _blobs_in_roi(image, palette, k, roi, gate):
     x0, y0, x1, y1 = roi
     for attempt in range(4):
         # Class mask, holes filled, components, their moments and strong pixels: one loop.
-        labels, stats, moments, strong = class_components(
+        labels, stats, moments, strong = _kernels().class_components(
             image[y0:y1, x0:x1], palette.lut, palette.core, palette.bits, k + 1)
         # The usual few components as Python lists, which beat numpy's per-call overhead.
         comps = stats.tolist() if len(stats) <= 32 else None
@@ -965,7 +972,8 @@ def _soft_centroid(image, blob):
         return blob.u, blob.v  # cut by the image border: its rim and background are unseen
     p = _SOFT_PAD + 1
     x0, y0, x1, y1 = max(0, x - p), max(0, y - p), min(W, x + w + p), min(H, y + h + p)
-    inner, n_inner, c, b = coverage_frame(image, x, y, w, h, blob.mask, x0, y0, x1, y1)
+    kern = _kernels()
+    inner, n_inner, c, b = kern.coverage_frame(image, x, y, w, h, blob.mask, x0, y0, x1, y1)
     if not n_inner or y1 - y0 < 3 or x1 - x0 < 3:
         return blob.u, blob.v  # no interior to take the landmark's colour from
     # The background B: the crop's outermost pixels (``_SOFT_PAD + 1`` px off the bounding box).
@@ -981,7 +989,7 @@ def _soft_centroid(image, blob):
     g = 255.0 / norm
     k = np.array([[cb0 * g, cb1 * g, cb2 * g, -(b0 * cb0 + b1 * cb1 + b2 * cb2) * g]])
     alpha = cv2.transform(image[y0 + 1:y1 - 1, x0 + 1:x1 - 1], k)
-    m00, m10, m01 = coverage_moments(alpha, inner, y - y0 - 1, x - x0 - 1)
+    m00, m10, m01 = kern.coverage_moments(alpha, inner, y - y0 - 1, x - x0 - 1)
     # The binary centroid errs by at most ~0.35 px (4:2:2 on a small disc); a larger shift is
     # another object of similar colour within _SOFT_PAD px (a goal, a marker): clamp it.
     du = x0 + 1 + m10 / m00 - blob.u
