@@ -733,8 +733,8 @@ def _coarse_rois(image, palette, only=None, rows=None):
     if only is not None:
         want[:] = False
         want[[k + 1 for k in only]] = True
-    boxes = _kernels().coarse_boxes(np.ascontiguousarray(image), palette.lut, palette.bits, y0, y1, want,
-                         _HAS_SQUARE).tolist()
+    boxes = _kernels().coarse_boxes(np.ascontiguousarray(image), palette.lut, palette.bits,
+                                    y0, y1, want, _HAS_SQUARE).tolist()
     rois = {}
     for k1 in range(1, len(boxes)):
         x0, y0, x1, y1 = boxes[k1]
