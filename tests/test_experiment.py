@@ -271,6 +271,19 @@ def test_rendered_small_run(rendered_small):
         assert runs["rendered_modelled/ekf"]["pixel_corr"] == rho
         assert runs["rendered_modelled/ekf"]["pixel_decay"] == phi
         _check_run(runs["rendered_modelled/ekf"], 3)
+        # the perfect-pixel-model reference: its draws, per bin of the run's estimates
+        from sim.experiment.report import reference_section
+        from sim.experiment.run import REFERENCE_DRAWS
+        ref = summary["reference"]
+        assert set(ref) == {"rendered_modelled/single", "rendered_modelled/two"}
+        for name, r in ref.items():
+            assert r["draws"] == REFERENCE_DRAWS
+            for lab, c in r["by_range"].items():
+                assert len(c["within_1sigma"]) == len(c["gate"]) == REFERENCE_DRAWS
+                est = runs[name]["all"]["by_range"][lab]["estimates"]
+                assert abs(c["n"] - est) <= max(2, 0.02 * est)  # the same steps, redrawn
+        text = "\n".join(reference_section(summary))
+        assert "perfect pixel-noise model" in text and "rendered_modelled/single" in text
     # the rendered EKF run fuses the single run's detections, not new ones
     assert ests[K("rendered/ekf")].obs is ests[K("rendered/single")].obs
     for m in ("single", "two"):
@@ -688,3 +701,69 @@ def test_heading_draws_measure_each_trials_mean_heading_error():
     assert heading_draws(est, sigma ** 2 / 2)["mean_z2"] > 1.6
     with pytest.raises(ValueError, match="sigma_theta2"):
         heading_draws(est, 0.0)
+
+
+def test_reference_pixels_draw_the_reported_covariance_with_the_frame_term():
+    """A perfect pixel-noise model's pixels: the (u_l, u_r) errors of the two detections of
+    a step have the reported blocks as covariance and frame_cross_cov's cross-covariance
+    (Monte Carlo over 4000 steps), v is the truth's, unseen landmarks stay NaN, and the same
+    generator state gives the same pixels."""
+    from localization.pixelnoise import frame_cross_cov
+    from sim.experiment.observation import Observations
+    from sim.experiment.statistics import reference_pixels
+
+    cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
+    rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
+    _, _, base = _two_landmarks_ahead(rig, lm)
+    n = 4000
+    fields = [np.repeat(f[:1], n, axis=0) for f in base]
+    obs = Observations(*fields, np.full(n, 0.4))
+    ref = reference_pixels(obs, np.random.default_rng(3))
+    seen = np.flatnonzero(np.isfinite(obs.pixels[0, :, 0]))
+    assert len(seen) == 2
+    assert np.isnan(ref.pixels[:, np.setdiff1d(np.arange(len(lm)), seen)]).all()
+    np.testing.assert_array_equal(ref.pixels[:, seen][..., [1, 3]],
+                                  obs.true_pixels[:, seen][..., [1, 3]])
+    e = (ref.pixels - obs.true_pixels)[:, seen][..., [0, 2]].reshape(n, 4)
+    a, b = obs.pixel_cov[0, seen[0]], obs.pixel_cov[0, seen[1]]
+    want = np.zeros((4, 4))
+    want[:2, :2], want[2:, 2:] = a, b
+    want[:2, 2:] = frame_cross_cov(a, b, 0.4)
+    want[2:, :2] = want[:2, 2:].T
+    got = np.cov(e.T)
+    # Standard error of a sample covariance entry: sqrt((S_ii S_jj + S_ij^2) / n).
+    se = np.sqrt((np.outer(np.diag(want), np.diag(want)) + want ** 2) / n)
+    assert np.all(np.abs(got - want) < 4 * se), (got, want)
+    assert abs(np.corrcoef(e[:, 0] - e[:, 1], e[:, 2] - e[:, 3])[0, 1] - 0.4) < 0.06
+    again = reference_pixels(obs, np.random.default_rng(3))
+    np.testing.assert_array_equal(np.nan_to_num(again.pixels), np.nan_to_num(ref.pixels))
+    with pytest.raises(ValueError, match="Generator"):
+        reference_pixels(obs, 3)
+
+
+def test_reference_coverage_of_exact_gaussian_pixels_is_nominal():
+    """On the synthetic sensor's observations (pixels exactly Gaussian with the reported
+    covariance; sigma_u2 as small as a rendered detection's, where the estimators are close
+    to linear) the perfect-model reference scores what a consistent estimator scores:
+    pooled over its draws and bins, within 1 sigma ~68.3 % and 2 sigma ~95.4 % per axis."""
+    from sim.experiment.statistics import reference_coverage
+
+    cfg = ExperimentConfig(modes=("synthetic",), trials_scale=0.4, active=False,
+                           sigma_u2=0.01)
+    obs = observe_all(cfg, progress=False)
+    rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
+    for method in ("single", "two"):
+        o = obs["synthetic", method]
+        r = reference_coverage(o, method, rig, lm, sigma_theta2=cfg.sigma_theta2,
+                               rng=np.random.default_rng(0), edges=cfg.range_edges, n_draws=6)
+        assert r["draws"] == 6
+        cells = [c for c in r["by_range"].values() if c["n"] >= 50]
+        assert cells and all(len(c["gate"]) == 6 for c in cells)
+        w = np.array([c["n"] for c in cells], float)
+        one = np.average([np.mean(c["within_1sigma"], axis=0) for c in cells], axis=0, weights=w)
+        two = np.average([np.mean(c["within_2sigma"], axis=0) for c in cells], axis=0, weights=w)
+        assert np.all(np.abs(one - 0.683) < 0.03), (method, one)
+        assert np.all(np.abs(two - 0.954) < 0.02), (method, two)
+    with pytest.raises(ValueError, match="n_draws"):
+        reference_coverage(o, "two", rig, lm, sigma_theta2=cfg.sigma_theta2,
+                           rng=np.random.default_rng(0), edges=cfg.range_edges, n_draws=0)

@@ -10,6 +10,8 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from localization.constants import SIGMA_U2_PAPER
 from localization.metrics import average_nees_band, chi2_gate, chi2_median
 
@@ -238,6 +240,73 @@ def noise_model_section(summary: dict) -> list[str]:
     return lines
 
 
+def reference_section(summary: dict) -> list[str]:
+    """Markdown lines: per range bin, rendered_modelled's position coverage beside what a
+    perfect pixel-noise model scores at the same views (``summary["reference"]``,
+    :func:`sim.experiment.statistics.reference_coverage`): its median and 5-95 % range over
+    the draws, and how often it lands in the issue's bands."""
+    ref = summary.get("reference")
+    if not ref:
+        return []
+    runs = summary["runs"]
+    b = SEED_STUDY_BANDS
+    n_draws = next(iter(ref.values()))["draws"]
+    lines = ["", "## What a perfect pixel-noise model would score", "",
+             "rendered_modelled's coverage beside the same estimators fed pixels drawn from "
+             "the covariances the vision reported (each detection's true projection plus a "
+             "Gaussian draw of its `Detection.cov`, the two detections of a frame correlated "
+             f"by the frame term), at the same views, headings and odometry: {n_draws} draws. "
+             "The draws' median tells the estimator and its first-order propagation apart "
+             "from the pixel model (where it is off nominal, the estimator is); their 5-95 % "
+             "range is the bin's sampling noise (where the measured figure lies outside it, "
+             "the pixel model is off); *pass* is the share of draws inside the issue's band "
+             f"(x and y within 1σ {b['within_1sigma'][0]}-{b['within_1sigma'][1]} %, within "
+             f"2σ {b['within_2sigma'][0]}-{b['within_2sigma'][1]} %, gate "
+             f"{b['gate'][0]}-{b['gate'][1]} %): what a perfect model can promise there.", "",
+             "| run | range (m) | estimates | measured: x, y within 1σ / 2σ; gate | "
+             "perfect model: median [5-95 %] | pass 1σ / 2σ / gate | measured outside the "
+             "5-95 % range |", "|---|---|---|---|---|---|---|"]
+
+    def span(draws, k=None):
+        a = 100 * np.asarray(draws, dtype=float)
+        a = a if k is None else a[:, k]
+        lo, mid, hi = np.percentile(a, [5, 50, 95])
+        return f"{mid:.1f} [{lo:.1f}-{hi:.1f}]"
+
+    def outside(measured, draws, k=None):
+        a = 100 * np.asarray(draws, dtype=float)
+        a = a if k is None else a[:, k]
+        lo, hi = np.percentile(a, [5, 95])
+        return measured is not None and not lo <= 100 * measured <= hi
+
+    def inside(draws, band):
+        a = 100 * np.asarray(draws, dtype=float)
+        ok = (a >= band[0]) & (a <= band[1])
+        return 100 * float(np.mean(ok.all(axis=1) if ok.ndim > 1 else ok))
+
+    for name, r in ref.items():
+        st = runs[name]["all"]["by_range"]
+        for lab, c in r["by_range"].items():
+            if c["n"] < MIN_BIN or lab not in st:
+                continue
+            m = st[lab]
+            gate = m.get("nees_xy_within_95", m["nees_within_95"])
+            one, two = c["within_1sigma"], c["within_2sigma"]
+            off = [f"{ax} {lab_}" for lab_, meas, draws in (("1σ", m["within_1sigma"], one),
+                                                           ("2σ", m["within_2sigma"], two))
+                   for k, ax in enumerate("xy") if outside(meas[k], draws, k)]
+            if outside(gate, c["gate"]):
+                off.append("gate")
+            lines.append(
+                f"| {name} | {lab} | {c['n']} | {_fmt(m['within_1sigma'][:2], True)} / "
+                f"{_fmt(m['within_2sigma'][:2], True)}; {_fmt(gate, True)} | "
+                f"x {span(one, 0)}, y {span(one, 1)} / x {span(two, 0)}, y {span(two, 1)}; "
+                f"gate {span(c['gate'])} | {inside(one, b['within_1sigma']):.0f} / "
+                f"{inside(two, b['within_2sigma']):.0f} / {inside(c['gate'], b['gate']):.0f} % | "
+                f"{', '.join(off) or 'none'} |")
+    return lines
+
+
 def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = None,
                     command: str | None = None, fig_prefix: str = "") -> str:
     """The report: figures, and a table of the paper's claims beside this run's numbers."""
@@ -342,6 +411,7 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
     lines += camera_section(summary)
     lines += worlds_section(summary)
     lines += noise_model_section(summary)
+    lines += reference_section(summary)
     lines += ekf_section(summary)
     lines += seed_study_section(summary)
     lines += ["", "## Per run (all steps)", "",

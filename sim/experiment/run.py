@@ -12,8 +12,12 @@ from .observation import Observations, observe_all
 from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_correlation,
                          pixel_error_decay,
                          heading_draws, pixel_error_stats, pixel_errors, propagation_coverage,
-                         steps_to_gate,
+                         reference_coverage, steps_to_gate,
                          summarise)
+
+
+#: Draws of the perfect-pixel-model reference (``summary["reference"]``).
+REFERENCE_DRAWS = 40
 
 
 def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = True,
@@ -117,6 +121,15 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     if cfg.world_views:
         from .worlds import world_study
         summary["worlds"] = world_study(cfg, progress=progress)
+    if "rendered" in cfg.modes and str(RunKey("rendered_modelled", "single")) in runs:
+        # A perfect pixel-noise model at the same views: the reference for the coverage of
+        # each detection's own covariance (its own seed stream).
+        ref_seeds = np.random.SeedSequence([cfg.seed, 3]).spawn(2)
+        summary["reference"] = {
+            str(RunKey("rendered_modelled", m)): reference_coverage(
+                obs["rendered", m], m, rig, lm, sigma_theta2=cfg.sigma_theta2,
+                rng=np.random.default_rng(s), edges=cfg.range_edges, n_draws=REFERENCE_DRAWS)
+            for m, s in zip(("single", "two"), ref_seeds)}
     if propagation:
         # The scene camera's snapshot runs only: the camera study's extra cameras have no
         # propagation. rendered_modelled propagates each detection's own pixel covariance.

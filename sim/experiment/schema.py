@@ -170,6 +170,7 @@ class Summary(_SummaryRequired, total=False):
     wall_time_s: float
     worlds: dict[str, dict[str, Any]]
     seed_study: dict[str, Any]
+    reference: dict[str, dict[str, Any]]
 
 
 def validate(value, schema=Summary, where: str = "summary") -> None:

@@ -8,6 +8,7 @@ for ``ekf``). The shapes of what these functions return are declared in :mod:`.s
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -370,3 +371,76 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
     return out
 
 
+
+
+def reference_pixels(obs: Observations, rng: np.random.Generator) -> Observations:
+    """``obs`` with every detection's ``(u_l, u_r)`` replaced by its true projection plus a
+    Gaussian draw from the covariance the sensor reported for it (``pixel_cov``), the
+    detections of one step correlated as the sensor's frame term says (``frame_corr``,
+    :func:`localization.pixelnoise.frame_cross_cov`): the pixels of a perfect pixel-noise
+    model at the same views, steps, headings and odometry. ``v`` is the truth's. Detections
+    without a finite covariance keep their measured pixels."""
+    from localization.pixelnoise import frame_cross_cov
+
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    n, L = obs.pixels.shape[:2]
+    C = np.asarray(obs.pixel_cov, dtype=float)
+    seen = (np.isfinite(obs.pixels[..., 0]) & np.isfinite(obs.true_pixels[..., 0])
+            & np.isfinite(C).all(axis=(-2, -1)))
+    eye = np.broadcast_to(np.eye(2), (n, L, 2, 2))
+    blocks = np.where(seen[..., None, None], np.nan_to_num(C), eye)
+    kappa = np.broadcast_to(np.asarray(obs.frame_corr, dtype=float), (n,))
+    full = np.zeros((n, 2 * L, 2 * L))
+    for a in range(L):
+        full[:, 2 * a:2 * a + 2, 2 * a:2 * a + 2] = blocks[:, a]
+        for b in range(a + 1, L):
+            both = seen[:, a] & seen[:, b]
+            x = frame_cross_cov(blocks[:, a], blocks[:, b], np.where(both, kappa, 0.0))
+            x = np.where(both[:, None, None], x, 0.0)
+            full[:, 2 * a:2 * a + 2, 2 * b:2 * b + 2] = x
+            full[:, 2 * b:2 * b + 2, 2 * a:2 * a + 2] = np.swapaxes(x, -1, -2)
+    # Symmetric square roots (eigh): exact for PSD blocks, and a rank-deficient one is fine.
+    w, V = np.linalg.eigh(full)
+    root = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]
+    z = np.einsum("nij,nj->ni", root, rng.standard_normal((n, 2 * L))).reshape(n, L, 2)
+    px = obs.pixels.copy()
+    truth = obs.true_pixels
+    for k, col in enumerate((0, 2)):
+        px[..., col] = np.where(seen, truth[..., col] + z[..., k], obs.pixels[..., col])
+    for col in (1, 3):
+        px[..., col] = np.where(seen, truth[..., col], obs.pixels[..., col])
+    return replace(obs, pixels=px)
+
+
+def reference_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_theta2,
+                       rng: np.random.Generator, edges, n_draws: int = 40) -> dict:
+    """What a perfect pixel-noise model would score: the position coverage of ``method``
+    (per-detection covariances) on ``n_draws`` sets of :func:`reference_pixels`, per range
+    bin. Separates the three things a coverage figure mixes: the pixel model (the measured
+    figure against these), the estimator and its propagation (these against the nominal
+    68.3 / 95.4 / 95 %), and the sampling noise of a bin (these draws' spread).
+
+    Returns ``{"draws": n, "by_range": {label: {"within_1sigma": [[x, y] per draw],
+    "within_2sigma": [...], "gate": [frac per draw], "n": the first draw's estimates}}}``
+    (bins with no estimates absent)."""
+    if not (isinstance(n_draws, (int, np.integer)) and n_draws >= 1):
+        raise ValueError(f"n_draws must be an integer >= 1, got {n_draws!r}")
+    labels = range_labels(edges)
+    out = {"draws": int(n_draws), "by_range": {}}
+    for _ in range(int(n_draws)):
+        e = estimate(reference_pixels(obs, rng), method, rig, landmarks, sigma_u2=None,
+                     sigma_theta2=sigma_theta2)
+        bins = _by_range(e.range, edges)
+        for i, lab in enumerate(labels):
+            m = e.valid & (bins == i)
+            if not m.any():
+                continue
+            err, cov = e.err[m][:, :2], e.err_cov[m][:, :2, :2]
+            sig = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+            cell = out["by_range"].setdefault(lab, {"within_1sigma": [], "within_2sigma": [],
+                                                    "gate": [], "n": int(m.sum())})
+            cell["within_1sigma"].append(np.mean(np.abs(err) <= sig, axis=0).tolist())
+            cell["within_2sigma"].append(np.mean(np.abs(err) <= 2 * sig, axis=0).tolist())
+            cell["gate"].append(float(np.mean(mahalanobis2(err, cov) <= chi2_gate(2))))
+    return out
