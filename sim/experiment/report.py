@@ -267,20 +267,20 @@ def reference_section(summary: dict) -> list[str]:
              "perfect model: median [5-95 %] | pass 1σ / 2σ / gate | measured outside the "
              "5-95 % range |", "|---|---|---|---|---|---|---|"]
 
-    def span(draws, k=None):
+    def pct(draws, k=None):  # the draws in %, of axis k where they are per axis
         a = 100 * np.asarray(draws, dtype=float)
-        a = a if k is None else a[:, k]
-        lo, mid, hi = np.percentile(a, [5, 50, 95])
+        return a if k is None else a[:, k]
+
+    def span(draws, k=None):
+        lo, mid, hi = np.percentile(pct(draws, k), [5, 50, 95])
         return f"{mid:.1f} [{lo:.1f}-{hi:.1f}]"
 
     def outside(measured, draws, k=None):
-        a = 100 * np.asarray(draws, dtype=float)
-        a = a if k is None else a[:, k]
-        lo, hi = np.percentile(a, [5, 95])
+        lo, hi = np.percentile(pct(draws, k), [5, 95])
         return measured is not None and not lo <= 100 * measured <= hi
 
-    def inside(draws, band):
-        a = 100 * np.asarray(draws, dtype=float)
+    def inside(draws, band):  # share of draws in the band (every axis of a draw at once)
+        a = pct(draws)
         ok = (a >= band[0]) & (a <= band[1])
         return 100 * float(np.mean(ok.all(axis=1) if ok.ndim > 1 else ok))
 

@@ -371,8 +371,6 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
     return out
 
 
-
-
 def reference_pixels(obs: Observations, rng: np.random.Generator) -> Observations:
     """``obs`` with every detection's ``(u_l, u_r)`` replaced by its true projection plus a
     Gaussian draw from the covariance the sensor reported for it (``pixel_cov``), the
@@ -436,11 +434,11 @@ def reference_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_
             m = e.valid & (bins == i)
             if not m.any():
                 continue
-            err, cov = e.err[m][:, :2], e.err_cov[m][:, :2, :2]
-            sig = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+            # The position's figures as the run's own (error_stats on x, y: a 2-dof gate).
+            st = error_stats(e.err[m][:, :2], e.err_cov[m][:, :2, :2], e.valid[m])
             cell = out["by_range"].setdefault(lab, {"within_1sigma": [], "within_2sigma": [],
-                                                    "gate": [], "n": int(m.sum())})
-            cell["within_1sigma"].append(np.mean(np.abs(err) <= sig, axis=0).tolist())
-            cell["within_2sigma"].append(np.mean(np.abs(err) <= 2 * sig, axis=0).tolist())
-            cell["gate"].append(float(np.mean(mahalanobis2(err, cov) <= chi2_gate(2))))
+                                                    "gate": [], "n": st["estimates"]})
+            cell["within_1sigma"].append(st["within_1sigma"])
+            cell["within_2sigma"].append(st["within_2sigma"])
+            cell["gate"].append(st["nees_within_95"])
     return out
