@@ -393,9 +393,9 @@ def reference_pixels(obs: Observations, rng: np.random.Generator) -> Observation
     for a in range(L):
         full[:, 2 * a:2 * a + 2, 2 * a:2 * a + 2] = blocks[:, a]
         for b in range(a + 1, L):
+            # kappa 0 where either is unseen: frame_cross_cov gives zeros there.
             both = seen[:, a] & seen[:, b]
             x = frame_cross_cov(blocks[:, a], blocks[:, b], np.where(both, kappa, 0.0))
-            x = np.where(both[:, None, None], x, 0.0)
             full[:, 2 * a:2 * a + 2, 2 * b:2 * b + 2] = x
             full[:, 2 * b:2 * b + 2, 2 * a:2 * a + 2] = np.swapaxes(x, -1, -2)
     # Symmetric square roots (eigh): exact for PSD blocks, and a rank-deficient one is fine.
