@@ -274,6 +274,7 @@ def test_rendered_small_run(rendered_small):
         # the perfect-pixel-model reference: its draws, per bin of the run's estimates
         from sim.experiment.report import reference_section
         from sim.experiment.run import REFERENCE_DRAWS
+        from sim.experiment.statistics import pixel_error_correlation, pixel_error_decay
         ref = summary["reference"]
         assert set(ref) == {"rendered_modelled/single", "rendered_modelled/two"}
         for name, r in ref.items():
@@ -282,6 +283,10 @@ def test_rendered_small_run(rendered_small):
                 assert len(c["within_1sigma"]) == len(c["gate"]) == REFERENCE_DRAWS
                 est = runs[name]["all"]["by_range"][lab]["estimates"]
                 assert abs(c["n"] - est) <= max(2, 0.02 * est)  # the same steps, redrawn
+            # the draws are as correlated in time as the measured errors of the same steps
+            o = ests[RunKey.parse(name)].obs
+            assert r["rho"] == (pixel_error_correlation(o) or 0.0) and r["rho"] > 0.3
+            assert r["phi"] == pixel_error_decay(o)
         text = "\n".join(reference_section(summary))
         assert "perfect pixel-noise model" in text and "rendered_modelled/single" in text
     # the rendered EKF run fuses the single run's detections, not new ones
@@ -739,6 +744,73 @@ def test_reference_pixels_draw_the_reported_covariance_with_the_frame_term():
     np.testing.assert_array_equal(np.nan_to_num(again.pixels), np.nan_to_num(ref.pixels))
     with pytest.raises(ValueError, match="Generator"):
         reference_pixels(obs, 3)
+
+
+def _lag_corr(x, trial, lag):
+    """Correlation of the rows of ``x (n, k)`` ``lag`` apart within one trial (an independent
+    count, not the project's ``_lag_correlation``)."""
+    same = trial[lag:] == trial[:-lag]
+    a, b = x[lag:][same].ravel(), x[:-lag][same].ravel()
+    return np.mean(a * b) / np.sqrt(np.mean(a * a) * np.mean(b * b))
+
+
+def test_correlated_normals_have_the_stated_time_correlation():
+    """Unit normals whose rows lag steps apart in one trial correlate at rho phi^(lag - 1),
+    across trials and across columns not at all; rho 0 is white; a correlation that does
+    not decay, or a seed that is not a Generator, is refused."""
+    from sim.experiment.statistics import correlated_normals
+
+    rng = np.random.default_rng(5)
+    trial = np.repeat(np.arange(300), 100)
+    x = correlated_normals(trial, 3, rng, rho=0.6, phi=0.9)
+    assert x.shape == (30000, 3)
+    assert np.all(np.abs(x.var(axis=0) - 1.0) < 0.08)
+    for lag in (1, 2, 5, 10):
+        assert abs(_lag_corr(x, trial, lag) - 0.6 * 0.9 ** (lag - 1)) < 0.05, lag
+    assert np.all(np.abs(np.corrcoef(x.T)[np.triu_indices(3, 1)]) < 0.05)  # columns apart
+    pairs = np.repeat(np.arange(8000), 2)  # two-step trials: only the first pair is within
+    y = correlated_normals(pairs, 2, rng, rho=0.6, phi=0.9)
+    assert abs(_lag_corr(y, pairs, 1) - 0.6) < 0.03
+    a, b = y[2::2].ravel(), y[1:-1:2].ravel()  # each trial's first row after the last one's
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.03
+    assert abs(_lag_corr(correlated_normals(trial, 3, rng), trial, 1)) < 0.03
+    ar1 = correlated_normals(trial, 3, rng, rho=0.5)  # phi None: an AR(1)
+    assert abs(_lag_corr(ar1, trial, 3) - 0.125) < 0.04
+    for bad in ({"rho": 0.6, "phi": 0.5}, {"rho": 1.0}, {"rho": -0.1}):
+        with pytest.raises(ValueError, match="rho"):
+            correlated_normals(trial, 3, rng, **bad)
+    with pytest.raises(ValueError, match="Generator"):
+        correlated_normals(trial, 3, 5)
+
+
+def test_reference_pixels_carry_the_time_correlation():
+    """With rho and phi, a landmark's whitened (u_l, u_r) draws lag steps apart in a trial
+    correlate at rho phi^(lag - 1), also where the reported covariance changes from step to
+    step (its correlation from -0.5 to +0.5 over each trial), and their covariance is still
+    the reported block."""
+    from sim.experiment.observation import Observations
+    from sim.experiment.statistics import reference_pixels
+
+    cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
+    rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
+    _, _, base = _two_landmarks_ahead(rig, lm)
+    n = 6000
+    fields = [np.repeat(f[:1], n, axis=0) for f in base]
+    trial = np.repeat(np.arange(n // 60), 60)
+    fields[7] = trial
+    cov = fields[9].copy()
+    cov[..., 0, 1] = cov[..., 1, 0] = (np.tile(np.linspace(-0.5, 0.5, 60), n // 60)[:, None]
+                                       * np.sqrt(0.04 * 0.06))
+    fields[9] = cov
+    obs = Observations(*fields, np.full(n, 0.4))
+    ref = reference_pixels(obs, np.random.default_rng(4), rho=0.7, phi=0.9)
+    seen = np.flatnonzero(np.isfinite(obs.pixels[0, :, 0]))
+    for j in seen:
+        e = (ref.pixels - obs.true_pixels)[:, j][:, [0, 2]]
+        np.testing.assert_allclose(np.cov(e.T), cov[:, j].mean(axis=0), rtol=0.12, atol=0.004)
+        white = np.linalg.solve(np.linalg.cholesky(cov[:, j]), e[..., None])[..., 0]
+        for lag in (1, 4):
+            assert abs(_lag_corr(white, trial, lag) - 0.7 * 0.9 ** (lag - 1)) < 0.06, lag
 
 
 def test_reference_coverage_of_exact_gaussian_pixels_is_nominal():

@@ -251,11 +251,21 @@ def reference_section(summary: dict) -> list[str]:
     runs = summary["runs"]
     b = SEED_STUDY_BANDS
     n_draws = next(iter(ref.values()))["draws"]
+
+    def corr_of(r):  # the draws' time correlation rho phi^(lag - 1), as run.py measured it
+        rho, phi = r.get("rho", 0.0), r.get("phi")
+        if not rho:
+            return "none"
+        return f"lag 1 {rho:.2f}" + ("" if phi is None else f", decay {phi:.2f} a step after it")
+
+    corr = "; ".join(f"{name.split('/')[-1]} {corr_of(r)}" for name, r in ref.items())
     lines = ["", "## What a perfect pixel-noise model would score", "",
              "rendered_modelled's coverage beside the same estimators fed pixels drawn from "
              "the covariances the vision reported (each detection's true projection plus a "
              "Gaussian draw of its `Detection.cov`, the two detections of a frame correlated "
-             f"by the frame term), at the same views, headings and odometry: {n_draws} draws. "
+             "by the frame term, a landmark's draws in one trial correlated in time as the "
+             f"measured errors are: {corr}), at the same views, headings and odometry: "
+             f"{n_draws} draws. "
              "The draws' median tells the estimator and its first-order propagation apart "
              "from the pixel model (where it is off nominal, the estimator is); their 5-95 % "
              "range is the bin's sampling noise (where the measured figure lies outside it, "

@@ -123,13 +123,19 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
         summary["worlds"] = world_study(cfg, progress=progress)
     if "rendered" in cfg.modes and str(RunKey("rendered_modelled", "single")) in runs:
         # A perfect pixel-noise model at the same views: the reference for the coverage of
-        # each detection's own covariance (its own seed stream).
+        # each detection's own covariance (its own seed stream), its draws as correlated in
+        # time as the measured errors of the same observations.
         ref_seeds = np.random.SeedSequence([cfg.seed, 3]).spawn(2)
-        summary["reference"] = {
-            str(RunKey("rendered_modelled", m)): reference_coverage(
-                obs["rendered", m], m, rig, lm, sigma_theta2=cfg.sigma_theta2,
-                rng=np.random.default_rng(s), edges=cfg.range_edges, n_draws=REFERENCE_DRAWS)
-            for m, s in zip(("single", "two"), ref_seeds)}
+        summary["reference"] = {}
+        for m, s in zip(("single", "two"), ref_seeds):
+            o = obs["rendered", m]
+            rho = pixel_error_correlation(o) or 0.0
+            phi = pixel_error_decay(o) if rho else None
+            summary["reference"][str(RunKey("rendered_modelled", m))] = {
+                **reference_coverage(o, m, rig, lm, sigma_theta2=cfg.sigma_theta2,
+                                     rng=np.random.default_rng(s), edges=cfg.range_edges,
+                                     n_draws=REFERENCE_DRAWS, rho=rho, phi=phi),
+                "rho": float(rho), "phi": None if phi is None else float(phi)}
     if propagation:
         # The scene camera's snapshot runs only: the camera study's extra cameras have no
         # propagation. rendered_modelled propagates each detection's own pixel covariance.

@@ -371,13 +371,56 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
     return out
 
 
-def reference_pixels(obs: Observations, rng: np.random.Generator) -> Observations:
+def correlated_normals(trial, k: int, rng: np.random.Generator, rho: float = 0.0,
+                       phi: float | None = None) -> np.ndarray:
+    """``(n, k)`` standard normals, independent across the ``k`` columns, whose rows ``i`` and
+    ``i - lag`` of the same ``trial`` correlate at ``rho phi^(lag - 1)`` (the pixel errors'
+    time correlation: :func:`pixel_error_correlation`, :func:`pixel_error_decay`) and rows
+    of different trials not at all (rows in step order, a trial's rows consecutive).
+
+    A white part plus an AR(1) of coefficient ``phi`` with weights ``1 - w`` and ``w = rho /
+    phi``: correlation ``w phi^lag``. ``phi`` None: ``rho`` (an AR(1)); ``rho`` 0: white."""
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    phi = rho if phi is None else phi
+    try:
+        ok = 0.0 <= float(rho) < 1.0 and float(rho) <= float(phi) < 1.0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"need 0 <= rho <= phi < 1 (a correlation rho phi^(lag-1) that "
+                         f"decays), got rho={rho!r}, phi={phi!r}")
+    trial = np.asarray(trial)
+    n = len(trial)
+    white = rng.standard_normal((n, k))
+    if rho == 0.0:
+        return white
+    w = rho / phi
+    innov = rng.standard_normal((n, k))
+    ar = np.empty((n, k))
+    new = np.ones(n, dtype=bool)
+    new[1:] = trial[1:] != trial[:-1]
+    g = math.sqrt(1.0 - phi * phi)
+    for i in range(n):  # a trial's first row starts the stationary AR(1) afresh
+        ar[i] = innov[i] if new[i] else phi * ar[i - 1] + g * innov[i]
+    return math.sqrt(1.0 - w) * white + math.sqrt(w) * ar
+
+
+def reference_pixels(obs: Observations, rng: np.random.Generator, *, rho: float = 0.0,
+                     phi: float | None = None) -> Observations:
     """``obs`` with every detection's ``(u_l, u_r)`` replaced by its true projection plus a
     Gaussian draw from the covariance the sensor reported for it (``pixel_cov``), the
     detections of one step correlated as the sensor's frame term says (``frame_corr``,
     :func:`localization.pixelnoise.frame_cross_cov`): the pixels of a perfect pixel-noise
     model at the same views, steps, headings and odometry. ``v`` is the truth's. Detections
-    without a finite covariance keep their measured pixels."""
+    without a finite covariance keep their measured pixels.
+
+    ``rho``, ``phi``: the draws' time correlation, ``rho phi^(lag - 1)`` between a landmark's
+    whitened errors ``lag`` steps apart in one trial (:func:`correlated_normals`; the
+    measured errors' :func:`pixel_error_correlation` and :func:`pixel_error_decay`): a
+    view's systematic error stays while the view does, so a bin's estimates are far fewer
+    independent samples than their count, and the reference's spread must say so. 0: each
+    step drawn afresh."""
     from localization.pixelnoise import frame_cross_cov
 
     if not isinstance(rng, np.random.Generator):
@@ -398,10 +441,15 @@ def reference_pixels(obs: Observations, rng: np.random.Generator) -> Observation
             x = frame_cross_cov(blocks[:, a], blocks[:, b], np.where(both, kappa, 0.0))
             full[:, 2 * a:2 * a + 2, 2 * b:2 * b + 2] = x
             full[:, 2 * b:2 * b + 2, 2 * a:2 * a + 2] = np.swapaxes(x, -1, -2)
-    # Symmetric square roots (eigh): exact for PSD blocks, and a rank-deficient one is fine.
+    # Cholesky roots: they change smoothly with the covariance from step to step, so the
+    # time correlation of the normals carries over to the pixels (symmetric roots from eigh
+    # can flip sign or rotate between steps). Eigh roots only where a block is singular.
     w, V = np.linalg.eigh(full)
     root = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]
-    z = np.einsum("nij,nj->ni", root, rng.standard_normal((n, 2 * L))).reshape(n, L, 2)
+    pd = w.min(axis=-1) > 1e-12 * np.maximum(w.max(axis=-1), 1e-300)
+    root[pd] = np.linalg.cholesky(full[pd])
+    normals = correlated_normals(obs.trial, 2 * L, rng, rho, phi)
+    z = np.einsum("nij,nj->ni", root, normals).reshape(n, L, 2)
     px = obs.pixels.copy()
     truth = obs.true_pixels
     for k, col in enumerate((0, 2)):
@@ -412,12 +460,15 @@ def reference_pixels(obs: Observations, rng: np.random.Generator) -> Observation
 
 
 def reference_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_theta2,
-                       rng: np.random.Generator, edges, n_draws: int = 40) -> dict:
+                       rng: np.random.Generator, edges, n_draws: int = 40, rho: float = 0.0,
+                       phi: float | None = None) -> dict:
     """What a perfect pixel-noise model would score: the position coverage of ``method``
     (per-detection covariances) on ``n_draws`` sets of :func:`reference_pixels`, per range
     bin. Separates the three things a coverage figure mixes: the pixel model (the measured
     figure against these), the estimator and its propagation (these against the nominal
-    68.3 / 95.4 / 95 %), and the sampling noise of a bin (these draws' spread).
+    68.3 / 95.4 / 95 %), and the sampling noise of a bin (these draws' spread). ``rho``,
+    ``phi``: the draws' time correlation (:func:`reference_pixels`); the spread is the
+    bin's sampling noise only where they are the measured errors'.
 
     Returns ``{"draws": n, "by_range": {label: {"within_1sigma": [[x, y] per draw],
     "within_2sigma": [...], "gate": [frac per draw], "n": the first draw's estimates}}}``
@@ -427,8 +478,8 @@ def reference_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_
     labels = range_labels(edges)
     out = {"draws": int(n_draws), "by_range": {}}
     for _ in range(int(n_draws)):
-        e = estimate(reference_pixels(obs, rng), method, rig, landmarks, sigma_u2=None,
-                     sigma_theta2=sigma_theta2)
+        e = estimate(reference_pixels(obs, rng, rho=rho, phi=phi), method, rig, landmarks,
+                     sigma_u2=None, sigma_theta2=sigma_theta2)
         bins = _by_range(e.range, edges)
         for i, lab in enumerate(labels):
             m = e.valid & (bins == i)
