@@ -3,8 +3,10 @@
 the vision) for several root seeds, each seed's and the pooled figures of the EKF tracks
 (rendered_calibrated/ekf, rendered_modelled/ekf: full-pose NEES gate share per category) and
 of the per-detection snapshot fixes (rendered_modelled/single, /two: coverage per range bin),
-marked against the issues' bands. Writes OUT (markdown) and, with --json, the numbers. About
-3-4 minutes per seed with 2 workers on a 2-core machine.
+marked against the issues' bands, with what a perfect pixel-noise model scores there pooled
+over the same seeds. Writes OUT (markdown) and, with --json, the numbers (--from-json rebuilds
+OUT from them without rendering). About 3-4 minutes per seed with 2 workers on a 2-core
+machine.
 """
 from __future__ import annotations
 
@@ -72,7 +74,25 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="trials in parallel processes")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--from-json", type=Path, default=None, metavar="FILE",
+                    help="rebuild OUT from a study written with --json (no rendering: the "
+                         "page of the saved numbers, with the saved command)")
     args = ap.parse_args(argv)
+    if args.from_json is not None:
+        try:
+            saved = json.loads(args.from_json.read_text())
+            command = saved.pop("command")
+            page = rendered_seed_study_markdown(
+                saved, camera=saved.get("camera", args.camera),
+                world=saved.get("world", args.world),
+                n_trials=saved.get("n_trials") or len(ExperimentConfig(
+                    trials_scale=args.trials_scale).trials()), command=command)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            ap.error(f"--from-json {args.from_json}: not a saved seed study ({err!r})")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(page)
+        print(f"wrote {args.out}")
+        return 0
     if not 0 < args.trials_scale <= 1:
         ap.error(f"--trials-scale must be in (0, 1], got {args.trials_scale}")
     if args.workers < 1:
@@ -99,7 +119,9 @@ def main(argv=None) -> int:
         study, camera=args.camera, world=args.world, n_trials=len(cfg.trials()),
         command=command))
     if args.json is not None:
-        args.json.write_text(json.dumps({"command": command, **study}, indent=1) + "\n")
+        args.json.write_text(json.dumps({"command": command, "camera": args.camera,
+                                         "world": args.world, "n_trials": len(cfg.trials()),
+                                         **study}, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
 

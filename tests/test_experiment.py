@@ -567,8 +567,17 @@ def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_esti
     assert study["seeds"] == [0, 1]
     assert set(study["tracks"]) == set(RENDERED_TRACKS)
     assert set(study["snapshots"]) == set(RENDERED_SNAPSHOTS)
-    runs = run_experiment(replace(cfg, modes=("rendered",), seed=1), progress=False,
-                          propagation=False)[0]["runs"]
+    one = run_experiment(replace(cfg, modes=("rendered",), seed=1), progress=False,
+                         propagation=False)[0]
+    runs = one["runs"]
+    # the perfect-model reference of the snapshot runs, pooled over the seeds
+    from sim.experiment.run import REFERENCE_DRAWS
+    assert set(study["reference"]) == set(RENDERED_SNAPSHOTS)
+    for name, r in study["reference"].items():
+        assert r["draws"] == REFERENCE_DRAWS
+        for label, c in one["reference"][name]["by_range"].items():
+            assert r["by_range"][label]["n"] >= c["n"]  # seed 1's estimates and seed 0's
+            assert len(r["by_range"][label]["within_1sigma"]) == REFERENCE_DRAWS
     for name in RENDERED_TRACKS:
         for group in ("all", *CATEGORIES):
             want = runs[name]["all"] if group == "all" else runs[name]["categories"][group]
@@ -596,6 +605,48 @@ def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_esti
             sum(p["nees_within_95"] * p["estimates"] for p in per) / n)
     with pytest.raises(ValueError, match="seed"):
         rendered_seed_study(cfg, [], progress=False)
+
+
+def test_pool_reference_weighs_each_draw_by_the_seeds_estimates():
+    """Draw j of the pooled reference is the estimate-weighted mean of the seeds' draws j; a
+    bin only one seed has is that seed's; the draws are as many as the fewest seed's; the
+    seed study's page shows the pooled range and marks a pooled figure outside it."""
+    from sim.experiment.report import rendered_seed_study_markdown
+    from sim.experiment.seeds import pool_reference
+
+    a = {"draws": 3, "by_range": {
+        "1.0-1.5": {"n": 100, "within_1sigma": [[0.6, 0.7], [0.7, 0.7], [0.8, 0.6]],
+                    "within_2sigma": [[0.9, 0.9]] * 3, "gate": [0.9, 0.95, 1.0]},
+        "1.5-2.0": {"n": 10, "within_1sigma": [[0.5, 0.5]] * 3,
+                    "within_2sigma": [[0.9, 0.9]] * 3, "gate": [0.9] * 3}}}
+    b = {"draws": 2, "by_range": {
+        "1.0-1.5": {"n": 300, "within_1sigma": [[0.7, 0.6], [0.6, 0.7]],
+                    "within_2sigma": [[1.0, 0.9]] * 2, "gate": [0.95, 0.9]}}}
+    p = pool_reference([a, b])
+    assert p["draws"] == 2
+    c = p["by_range"]["1.0-1.5"]
+    assert c["n"] == 400
+    np.testing.assert_allclose(c["within_1sigma"], [[0.675, 0.625], [0.625, 0.7]])
+    np.testing.assert_allclose(c["within_2sigma"], [[0.975, 0.9]] * 2)
+    np.testing.assert_allclose(c["gate"], [0.9375, 0.9125])
+    assert p["by_range"]["1.5-2.0"]["n"] == 10
+    np.testing.assert_allclose(p["by_range"]["1.5-2.0"]["gate"], [0.9, 0.9])
+    with pytest.raises(ValueError, match="at least one"):
+        pool_reference([])
+    cell = {"estimates": 400, "within_1sigma": [0.55, 0.66], "within_2sigma": [0.95, 0.9],
+            "gate": 0.92}
+    study = {"seeds": [0, 1], "trial_jitter": [0.1, 0.1, 0.2], "tracks": {},
+             "snapshots": {"rendered_modelled/two": {"per_seed": {0: {"1.0-1.5": cell}},
+                                                     "pooled": {"1.0-1.5": cell}}},
+             "reference": {"rendered_modelled/two": p}}
+    page = rendered_seed_study_markdown(study, camera="robot_qvga", world="plain", n_trials=25)
+    row = next(line for line in page.splitlines() if line.startswith("| **pooled**"))
+    assert "55.00 % ✗†" in row and "66.00 % ✓ /" in row  # x outside [62.5-67.5], y inside
+    assert "| *perfect model, pooled* |" in page and "gate 92.5 [91.4-93.6]" in page
+    # the same views in every seed: the range is shown, nothing is marked against it
+    fixed = rendered_seed_study_markdown({**study, "trial_jitter": [0, 0, 0]},
+                                         camera="robot_qvga", world="plain", n_trials=25)
+    assert "†" not in fixed.split("## ")[1] and "gate 92.5 [91.4-93.6]" in fixed
 
 
 def test_trial_jitter_moves_each_trial_by_its_own_offset_drawn_from_the_seed():

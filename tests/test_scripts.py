@@ -32,3 +32,22 @@ def test_seed_study_refuses_a_bad_trial_jitter_before_rendering(tmp_path, jitter
                         "--trial-jitter", jitter], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert not out.exists()
+
+
+def test_seed_study_rebuilds_the_committed_page_from_its_saved_numbers(tmp_path):
+    """--from-json writes the page of a saved study without rendering: the committed
+    docs/seed_study_moved.json gives the committed page back; a file that is not a saved
+    study is a usage error."""
+    script = SCRIPTS[0].parent / "seed_study.py"
+    docs = script.parents[1] / "docs"
+    out = tmp_path / "s.md"
+    r = subprocess.run([sys.executable, str(script), "--out", str(out), "--from-json",
+                        str(docs / "seed_study_moved.json")], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert out.read_text() == (docs / "seed_study_moved.md").read_text()
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    r = subprocess.run([sys.executable, str(script), "--out", str(out), "--from-json",
+                        str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "not a saved seed study" in r.stderr, r.stderr

@@ -240,6 +240,24 @@ def noise_model_section(summary: dict) -> list[str]:
     return lines
 
 
+def _draws_pct(draws, k=None):
+    """A reference's draws of a share in %, of axis ``k`` where they are per axis."""
+    a = 100 * np.asarray(draws, dtype=float)
+    return a if k is None else a[:, k]
+
+
+def _draws_span(draws, k=None) -> str:
+    """``median [5-95 %]`` of a reference's draws, in %."""
+    lo, mid, hi = np.percentile(_draws_pct(draws, k), [5, 50, 95])
+    return f"{mid:.1f} [{lo:.1f}-{hi:.1f}]"
+
+
+def _draws_outside(measured, draws, k=None) -> bool:
+    """Whether a measured share lies outside the 5-95 % range of a reference's draws."""
+    lo, hi = np.percentile(_draws_pct(draws, k), [5, 95])
+    return measured is not None and not lo <= 100 * measured <= hi
+
+
 def reference_section(summary: dict) -> list[str]:
     """Markdown lines: per range bin, rendered_modelled's position coverage beside what a
     perfect pixel-noise model scores at the same views (``summary["reference"]``,
@@ -277,17 +295,7 @@ def reference_section(summary: dict) -> list[str]:
              "perfect model: median [5-95 %] | pass 1σ / 2σ / gate | measured outside the "
              "5-95 % range |", "|---|---|---|---|---|---|---|"]
 
-    def pct(draws, k=None):  # the draws in %, of axis k where they are per axis
-        a = 100 * np.asarray(draws, dtype=float)
-        return a if k is None else a[:, k]
-
-    def span(draws, k=None):
-        lo, mid, hi = np.percentile(pct(draws, k), [5, 50, 95])
-        return f"{mid:.1f} [{lo:.1f}-{hi:.1f}]"
-
-    def outside(measured, draws, k=None):
-        lo, hi = np.percentile(pct(draws, k), [5, 95])
-        return measured is not None and not lo <= 100 * measured <= hi
+    pct, span, outside = _draws_pct, _draws_span, _draws_outside
 
     def inside(draws, band):  # share of draws in the band (every axis of a draw at once)
         a = pct(draws)
@@ -573,8 +581,27 @@ def rendered_seed_study_markdown(study: dict, *, camera: str, world: str, n_tria
                     if pooled else ""
                 cells.append(f"{_pct(v, pooled)}{mark} / {_fmt(g[k]['mean_nees'])}")
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    refs = study.get("reference") or {}
+    if refs:
+        lines += ["", "Under each snapshot table, *perfect model, pooled*: the same pooled "
+                  "cells with pixels drawn from the covariances the vision reported "
+                  "(`summary[\"reference\"]` of each seed's run, draw by draw weighted by the "
+                  "seeds' estimates: median [5-95 %] of "
+                  f"{next(iter(refs.values()))['draws']} draws). The draws keep each run's "
+                  "heading readings, so where the heading rules an axis (y of the "
+                  "single-landmark fixes) their range is narrow: it is the pixels' share of "
+                  "the sampling noise."]
+        if any(jitter):
+            lines[-1] += (" A pooled figure marked † lies outside that range: over views of "
+                          "the seeds' own, there the pixel model, not the sample, is off.")
+        else:
+            lines[-1] += (" No figure is marked against it here: every seed repeats the same "
+                          "views and so the same systematic pixel errors, which the draws "
+                          "draw afresh per seed, so the real pooled figures scatter more than "
+                          "the range says (the moved study, `--trial-jitter`, is the test).")
     for name, run in study["snapshots"].items():
         bins = [k for k in run["pooled"] if float(k.split("-")[1]) <= max_range]
+        ref = refs.get(name, {}).get("by_range", {})
         lines += ["", f"## {name}: x, y within 1σ / within 2σ; position gate (estimates)", "",
                   "| seed | " + " | ".join(f"{k} m" for k in bins) + " |",
                   "|---" * (len(bins) + 1) + "|"]
@@ -586,13 +613,34 @@ def rendered_seed_study_markdown(study: dict, *, camera: str, world: str, n_tria
                 if not c["estimates"]:
                     cells.append("-")
                     continue
+                r = ref.get(k) if pooled and any(jitter) else None
+
+                def dagger(v, key, ax=None):  # outside the perfect model's pooled range
+                    return "†" if r is not None and _draws_outside(v, r[key], ax) else ""
+
                 one = ", ".join(f"{_pct(v, pooled)}"
                                 f"{_mark(v, b['within_1sigma']) if pooled else ''}"
-                                for v in c["within_1sigma"])
+                                f"{dagger(v, 'within_1sigma', ax)}"
+                                for ax, v in enumerate(c["within_1sigma"]))
                 two = ", ".join(f"{_pct(v, pooled)}"
                                 f"{_mark(v, b['within_2sigma']) if pooled else ''}"
-                                for v in c["within_2sigma"])
-                gate = f"{_pct(c['gate'], pooled)}{_mark(c['gate'], b['gate']) if pooled else ''}"
+                                f"{dagger(v, 'within_2sigma', ax)}"
+                                for ax, v in enumerate(c["within_2sigma"]))
+                gate = (f"{_pct(c['gate'], pooled)}"
+                        f"{_mark(c['gate'], b['gate']) if pooled else ''}"
+                        f"{dagger(c['gate'], 'gate')}")
                 cells.append(f"{one} / {two}; gate {gate} ({c['estimates']})")
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        if ref:
+            cells = []
+            for k in bins:
+                r = ref.get(k)
+                if r is None:
+                    cells.append("-")
+                    continue
+                one, two = r["within_1sigma"], r["within_2sigma"]
+                cells.append(f"x {_draws_span(one, 0)}, y {_draws_span(one, 1)} / x "
+                             f"{_draws_span(two, 0)}, y {_draws_span(two, 1)}; gate "
+                             f"{_draws_span(r['gate'])}")
+            lines.append("| *perfect model, pooled* | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

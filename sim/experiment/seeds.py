@@ -78,13 +78,15 @@ def rendered_seed_study(cfg: ExperimentConfig, seeds, *, workers: int = 1,
 
     Returns ``{"seeds": [...], "trial_jitter": [dx, dy, dtheta], "tracks": {run:
     {"per_seed": {seed: {group: G}}, "pooled": {group: G}}}, "snapshots": {run: {"per_seed":
-    {seed: {bin: B}}, "pooled": {bin: B}}}}``
+    {seed: {bin: B}}, "pooled": {bin: B}}}, "reference": {run: R}}``
     for the runs of :data:`RENDERED_TRACKS` (groups ``all`` and each category; ``G`` as
     :func:`synthetic_seed_study`'s) and :data:`RENDERED_SNAPSHOTS` (range bins of
     ``cfg.range_edges``, ``B = {"estimates", "within_1sigma", "within_2sigma", "gate"}``:
     per axis of the position, and the position chi-square gate (2 dof) share). Pooled: over
-    all seeds' estimates together. A run the seeds did not produce (no rendered detections
-    with covariances) is absent.
+    all seeds' estimates together. ``R``: the perfect-pixel-model reference of the snapshot
+    runs pooled over the seeds (:func:`pool_reference`), what their pooled cells would be
+    with pixels exactly as the vision reports them. A run the seeds did not produce (no
+    rendered detections with covariances) is absent.
     """
     from tqdm import tqdm
 
@@ -96,9 +98,12 @@ def rendered_seed_study(cfg: ExperimentConfig, seeds, *, workers: int = 1,
     base = replace(cfg, modes=("rendered",), active=False, extra_cameras=(), seed_study=0,
                    world_views=0)
     parts = {name: [] for name in RENDERED_TRACKS + RENDERED_SNAPSHOTS}
+    refs: dict[str, list] = {}
     for seed in tqdm(seeds, desc="seeds", unit="seed", disable=not progress):
-        _, ests = run_experiment(replace(base, seed=seed), workers=workers, progress=False,
-                                 propagation=False)
+        summary, ests = run_experiment(replace(base, seed=seed), workers=workers,
+                                       progress=False, propagation=False)
+        for name, r in summary.get("reference", {}).items():
+            refs.setdefault(name, []).append(r)
         by_name = {str(k): e for k, e in ests.items()}
         for name in parts:
             if name in by_name:
@@ -115,6 +120,34 @@ def rendered_seed_study(cfg: ExperimentConfig, seeds, *, workers: int = 1,
         per = {seed: fn(*arrays) for seed, *arrays in got}
         pooled = fn(*(np.concatenate(a) for a in zip(*(g[1:] for g in got))))
         out["tracks" if track_run else "snapshots"][name] = {"per_seed": per, "pooled": pooled}
+    if refs:
+        out["reference"] = {name: pool_reference(rs) for name, rs in refs.items()}
+    return out
+
+
+def pool_reference(refs) -> dict:
+    """The perfect-pixel-model reference (:func:`.statistics.reference_coverage`, one per
+    seed, as ``summary["reference"]`` holds it) pooled over seeds: draw ``j`` of the pool is
+    the estimate-weighted mean of every seed's draw ``j`` (the seeds' draws are independent),
+    so its spread is the pooled figure's sampling noise. Same shape as one seed's: ``{"draws",
+    "by_range": {bin: {"within_1sigma": [[x, y] per draw], "within_2sigma", "gate", "n"}}}``
+    (``n``: the seeds' estimates together)."""
+    refs = list(refs)
+    if not refs:
+        raise ValueError("pool_reference needs at least one seed's reference")
+    draws = min(int(r["draws"]) for r in refs)
+    out = {"draws": draws, "by_range": {}}
+    labels = dict.fromkeys(lab for r in refs for lab in r["by_range"])
+    for lab in labels:
+        cells = [r["by_range"][lab] for r in refs if lab in r["by_range"]]
+        w = np.array([c["n"] for c in cells], dtype=float)
+        if not w.sum():
+            continue
+        pooled = {"n": int(w.sum())}
+        for key in ("within_1sigma", "within_2sigma", "gate"):
+            a = np.array([np.asarray(c[key], dtype=float)[:draws] for c in cells])
+            pooled[key] = np.tensordot(w / w.sum(), a, axes=1).tolist()
+        out["by_range"][lab] = pooled
     return out
 
 
