@@ -862,6 +862,13 @@ def test_reference_pixels_carry_the_time_correlation():
         white = np.linalg.solve(np.linalg.cholesky(cov[:, j]), e[..., None])[..., 0]
         for lag in (1, 4):
             assert abs(_lag_corr(white, trial, lag) - 0.7 * 0.9 ** (lag - 1)) < 0.06, lag
+    # a singular block (u_l and u_r errors equal: no disparity error) is drawn as it says
+    cov[:, seen[0]] = 0.04
+    ref = reference_pixels(Observations(*fields[:9], cov, np.zeros(n)),
+                           np.random.default_rng(4), rho=0.7, phi=0.9)
+    e = (ref.pixels - obs.true_pixels)[:, seen[0]]
+    np.testing.assert_allclose(e[:, 0], e[:, 2], atol=1e-9)
+    assert abs(np.var(e[:, 0]) / 0.04 - 1.0) < 0.25
 
 
 def test_reference_coverage_of_exact_gaussian_pixels_is_nominal():

@@ -130,7 +130,7 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
         for m, s in zip(("single", "two"), ref_seeds):
             o = obs["rendered", m]
             rho = pixel_error_correlation(o) or 0.0
-            phi = pixel_error_decay(o) if rho else None
+            phi = pixel_error_decay(o)  # None where rho is 0
             summary["reference"][str(RunKey("rendered_modelled", m))] = {
                 **reference_coverage(o, m, rig, lm, sigma_theta2=cfg.sigma_theta2,
                                      rng=np.random.default_rng(s), edges=cfg.range_edges,

@@ -444,10 +444,13 @@ def reference_pixels(obs: Observations, rng: np.random.Generator, *, rho: float 
     # Cholesky roots: they change smoothly with the covariance from step to step, so the
     # time correlation of the normals carries over to the pixels (symmetric roots from eigh
     # can flip sign or rotate between steps). Eigh roots only where a block is singular.
-    w, V = np.linalg.eigh(full)
-    root = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]
+    w = np.linalg.eigvalsh(full)
     pd = w.min(axis=-1) > 1e-12 * np.maximum(w.max(axis=-1), 1e-300)
+    root = np.empty_like(full)
     root[pd] = np.linalg.cholesky(full[pd])
+    if not pd.all():
+        ws, V = np.linalg.eigh(full[~pd])
+        root[~pd] = V * np.sqrt(np.maximum(ws, 0.0))[:, None, :]
     normals = correlated_normals(obs.trial, 2 * L, rng, rho, phi)
     z = np.einsum("nij,nj->ni", root, normals).reshape(n, L, 2)
     px = obs.pixels.copy()
