@@ -1,64 +1,13 @@
 #!/usr/bin/env python
-"""Record a headless video of the StereoSoccer-v0 env: top-down view with the true pose,
-the estimate and its 2-sigma ellipse, and the left/right images with detections.
+"""``stereo-soccer video`` from a checkout.
 
-    python scripts/make_video.py --out video.mp4 --policy rect --steps 300
-    python scripts/make_video.py --out robocup.mp4 --world robocup --steps 100
-
-Works with no display and no variables set (MuJoCo renders through EGL).
+The code is :mod:`sim.cli.video`; ``--help`` is its manual.
 """
-from __future__ import annotations
-
-import argparse
 import sys
+from pathlib import Path
 
-import sim  # noqa: F401  (GL backend choice before mujoco is imported)
-import gymnasium as gym
-
-from sim.config import WORLDS
-from sim.lighting import LightingRandomization
-from sim.policies import POLICIES, make_policy
-from sim.video import record
-
-
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", required=True, help="output file, .mp4 or .gif")
-    ap.add_argument("--steps", type=int, default=300, help="env steps to record (default 300)")
-    ap.add_argument("--seed", type=int, default=0, help="env and policy seed (default 0)")
-    ap.add_argument("--policy", default="track", choices=POLICIES,
-                    help="what drives the robot (default: track = wander, head on the nearest "
-                         "landmark; active = wander, head where the EKF track gains most)")
-    ap.add_argument("--tracking", action="store_true",
-                    help="run the EKF tracker and draw its track (implied by --policy active)")
-    ap.add_argument("--trial", type=int, default=0,
-                    help="which of the paper's trials a trajectory policy follows")
-    ap.add_argument("--fps", type=float, default=None, help="frames per second "
-                    "(default: the env's control rate)")
-    ap.add_argument("--sensor", default="rendered", choices=("rendered", "synthetic"))
-    ap.add_argument("--world", default="plain", choices=WORLDS,
-                    help="plain, or robocup (moving robots and ball; default: plain)")
-    ap.add_argument("--random-lighting", action="store_true",
-                    help="draw the hall lights per episode (LightingRandomization defaults)")
-    args = ap.parse_args(argv)
-    if args.steps < 1:
-        ap.error("--steps must be >= 1")
-
-    env = gym.make("sim:StereoSoccer-v0", render_mode="rgb_array", sensor=args.sensor,
-                   tracking=args.tracking or args.policy == "active", world=args.world,
-                   lighting_randomization=LightingRandomization() if args.random_lighting
-                   else None,
-                   max_episode_steps=max(args.steps, 2))
-    try:
-        policy = make_policy(args.policy, seed=args.seed, trial=args.trial)
-        path = record(env, policy, args.steps, args.out, fps=args.fps, seed=args.seed,
-                      progress=True)
-    finally:
-        env.close()
-    print(path)
-    return 0
-
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout too
+from sim.cli.video import main  # noqa: E402
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="make_video.py"))

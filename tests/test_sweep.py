@@ -2,7 +2,7 @@
 for the module; tiny synthetic cells. Ray is the ``sweep`` extra, which CI installs: without
 it these tests fail (they never skip)."""
 import csv
-import importlib.util
+import importlib
 import json
 import math
 import subprocess
@@ -31,10 +31,9 @@ GRID = {"baseline": [0.03, 0.06]}
 
 
 def load_script(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """The command module behind ``scripts/<name>.py`` (the scripts are thin wrappers)."""
+    return importlib.import_module({"reproduce_paper": "sim.cli.reproduce"}.get(
+        name, f"sim.cli.{name}"))
 
 
 @pytest.fixture(scope="module")
