@@ -10,7 +10,7 @@ from .lighting import Lighting, LightingRandomization  # noqa: E402
 
 if "StereoSoccer-v0" not in _gym.registry:
     # Episode length is gymnasium's TimeLimit (gym.make(..., max_episode_steps=N) overrides).
-    _gym.register(id="StereoSoccer-v0", entry_point="sim.env:StereoSoccerEnv",
+    _gym.register(id="StereoSoccer-v0", entry_point="sim.env:make_env",
                   vector_entry_point="sim.vector:StereoSoccerVectorEnv",
                   max_episode_steps=200)
 

@@ -12,7 +12,7 @@ in which a person marks the landmarks. Here MuJoCo's segmentation is that person
    included, is background, except a two-pixel ring around each sphere (ambiguous).
 3. :func:`calibrate_palette` fits :meth:`localization.vision.Palette.fit` with those labels:
    HSV classes from the landmark pixels, widened to contain the nominal colours' classes
-   (``prior=scene.palette``), then each look-up-table cell where the background is more
+   (``prior=scene.nominal_palette``), then each look-up-table cell where the background is more
    likely than the class is cleared and the core table is learnt from the landmark pixels
    (``background=``).
 
@@ -179,7 +179,8 @@ def calibrate_palette(scene, n_frames: int, rng: np.random.Generator, *,
         raise ValueError(f"no labelled pixels of {missing} in {len(views)} frames: use more "
                          "frames")
     fit_kw.setdefault("background", background)
-    fit_kw.setdefault("prior", scene.palette)  # the nominal colours' boxes, widened by the data
+    # the nominal colours' boxes, widened by the data
+    fit_kw.setdefault("prior", scene.nominal_palette)
     # A rim pixel blends landmark and background: refuse a cell only where the background
     # is twice as likely (measured: ratio 1 notches far blobs into failing the shape gate).
     fit_kw.setdefault("max_background_ratio", 2.0)

@@ -25,6 +25,7 @@ from localization.pipeline import Fix, LocalizationPipeline
 from . import overlay
 from .actors import ActorState, RandomWalkActors
 from .config import SceneConfig
+from .detectors import load_detector
 from .lighting import LightingRandomization
 from .robot import KinematicRobot, RobotState
 from .sensors import (HeadingSensor, LazyScene, OdometrySensor, RenderedStereoSensor,
@@ -90,6 +91,13 @@ class EnvConfig:
             default range is intensity x0.7-1.3, 3500-6500 K, key light tilted up to 30
             deg), or ``None`` (default): the scene's ``lighting`` throughout. Rendered
             images only (the synthetic sensor sees no light).
+        detect: the rendered sensor's landmark detector: None (default) or ``"builtin"``,
+            the scene's own (:attr:`sim.scene.SoccerScene.detector`), or a user's callable
+            ``detect(left, right) -> {name: record with ul, vl, ur, vr[, cov]}`` or its
+            ``"package.module:function"`` (:mod:`sim.detectors`: records checked; one
+            without ``cov`` gets the scene's pixel-noise model's). Its detections drive the
+            global fix, the track, the observation, ``info`` and the reward. A string
+            pickles into vector-env workers; a callable must be picklable to go there.
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -110,6 +118,7 @@ class EnvConfig:
     propagation: str = "gauss_hermite"
     pixel_noise: str = "detection"
     lighting_randomization: LightingRandomization | None = None
+    detect: object = None
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -139,6 +148,9 @@ class EnvConfig:
             raise ValueError("lighting_randomization must be a sim.lighting."
                              "LightingRandomization or None, got "
                              f"{type(self.lighting_randomization).__name__}")
+        if load_detector(self.detect) is not None and self.sensor == "synthetic":
+            raise ValueError("detect= runs on rendered images; the synthetic sensor has "
+                             "none: use sensor='rendered'")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -300,9 +312,7 @@ class StereoSoccerEnv(gym.Env):
         config = config.updated(**overrides)
         if config.sensor == "custom" and sensor_object is None:
             raise ValueError("sensor='custom' needs a sensor object: pass sensor=<StereoSensor>")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of "
-                             f"{self.metadata['render_modes']}, got {render_mode!r}")
+        _check_render_mode(render_mode, self.metadata["render_modes"])
         if task is None:
             task = ActiveLocalizationTask()
         if not isinstance(task, Task):
@@ -323,7 +333,7 @@ class StereoSoccerEnv(gym.Env):
         if sensor_object is not None:
             self.sensor = sensor_object
         elif config.sensor == "rendered":
-            self.sensor = RenderedStereoSensor(self._scene)
+            self.sensor = RenderedStereoSensor(self._scene, config.detect)
         else:
             self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.sigma_u2,
                                                 config.border_margin_px)
@@ -539,6 +549,26 @@ class StereoSoccerEnv(gym.Env):
     def close(self):
         self._scene.close()
         super().close()
+
+
+def _check_render_mode(render_mode, modes) -> None:
+    if render_mode == "human":
+        raise ValueError("render_mode='human' is not supported: the env renders headless "
+                         "and opens no window. Use render_mode='rgb_array' (env.render() "
+                         "returns the frame) or write a video with 'stereo-soccer video'")
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be None or one of {list(modes)}, got "
+                         f"{render_mode!r}")
+
+
+def make_env(render_mode: str | None = None, **kwargs) -> StereoSoccerEnv:
+    """``StereoSoccer-v0``'s registered entry point: :class:`StereoSoccerEnv` itself.
+
+    A function rather than the class, so that ``gym.make(..., render_mode="human")`` reaches
+    the env, which refuses it with what to use instead; given the class, gymnasium would
+    wrap an ``"rgb_array"`` env in ``HumanRendering``, which fails only at the first frame
+    (it needs pygame and a display)."""
+    return StereoSoccerEnv(render_mode, **kwargs)
 
 
 def _position_error(fix: Fix, state: RobotState) -> float:

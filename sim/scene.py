@@ -321,6 +321,8 @@ class SoccerScene:
         self._renderer = None
         self._top = None  # (model, data, renderer) of the overhead view, made on demand
         self._palette = None
+        self._nominal_palette = None
+        self._detector = None
         register_gl_owner(self)  # close() before a fork: see sim._gl.ForkGuard
 
     # --- pickling: drop GL resources and MjData, rebuild from the config ---------
@@ -354,12 +356,36 @@ class SoccerScene:
 
     # --- properties -----------------------------------------------------------
     @property
-    def palette(self):
-        """``localization.vision.Palette`` of the landmark colours (for detect_landmarks)."""
-        if self._palette is None:
+    def nominal_palette(self):
+        """``localization.vision.Palette`` of the landmarks' nominal colours (their MJCF
+        rgba): the prior a world's colour calibration starts from."""
+        if self._nominal_palette is None:
             from localization.vision import Palette  # lazy: vision may be absent
-            self._palette = Palette.from_rgb({n: lm.rgba[:3] for n, lm in self.landmarks.items()})
+            self._nominal_palette = Palette.from_rgb(
+                {n: lm.rgba[:3] for n, lm in self.landmarks.items()})
+        return self._nominal_palette
+
+    @property
+    def palette(self):
+        """The palette :attr:`detector` uses: in the plain world the nominal colours
+        (:attr:`nominal_palette`), in another world the colour table calibrated for it and
+        shipped (:func:`sim.vision_presets.scene_palette`), which refuses its distractors."""
+        if self._palette is None:
+            from .vision_presets import scene_palette
+            self._palette = scene_palette(self)
         return self._palette
+
+    @property
+    def detector(self):
+        """The scene's own landmark detector, ``detect(left, right) -> {name: Detection}``
+        (:func:`sim.vision_presets.scene_detector`): :attr:`palette`, the rig's distortion
+        (undistorted, ideal-pinhole pixels), the physical gates, the world's shape gates and
+        the pixel-noise model shipped for the camera preset, so each detection carries its
+        ``(4, 4)`` covariance ``cov``. Made once, on first use."""
+        if self._detector is None:
+            from .vision_presets import scene_detector
+            self._detector = scene_detector(self)
+        return self._detector
 
     @property
     def landmark_names(self) -> tuple[str, ...]:

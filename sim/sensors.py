@@ -282,23 +282,44 @@ class RenderedStereoSensor:
 
     Args:
         scene: a :class:`LazyScene` (or a ``SoccerScene``, used as it is).
+        detect: the detector: None (default) or ``"builtin"``, the scene's own
+            (:attr:`sim.scene.SoccerScene.detector`); a user's callable ``detect(left,
+            right) -> {name: record}`` or its ``"package.module:function"``, run through
+            :class:`sim.detectors.CheckedDetector` (names and records checked, a missing
+            ``cov`` predicted by the scene's noise model). ValueError here for a string
+            that names nothing or a non-callable.
     """
 
     renders = True
 
-    def __init__(self, scene):
+    def __init__(self, scene, detect=None):
+        from .detectors import load_detector
+
+        load_detector(detect)  # a bad spec fails here, not at the first render
         self.scene = scene if isinstance(scene, LazyScene) else _Given(scene)
+        self.detect = detect
         self._detect = None  # made with the scene: it needs the scene's camera and landmarks
 
     def __getstate__(self):
-        return {"scene": self.scene, "_detect": None}
+        return {"scene": self.scene, "detect": self.detect, "_detect": None}
+
+    def _detector(self, scene):
+        if self._detect is None:
+            from .detectors import CheckedDetector, load_detector
+            self._detect = (scene.detector if load_detector(self.detect) is None
+                            else CheckedDetector(self.detect, scene))
+        return self._detect
 
     @property
     def frame_corr(self) -> float:
         """The correlation of two landmarks' disparity errors in one frame that the
-        detector's noise model reports (its frame term; 0 without a model). Before the
-        detector exists: the model shipped for the scene's camera and world, which the
-        detector will use (no scene, and no GL context, is made for it)."""
+        detector's noise model reports (its frame term; 0 without a model, and for a user's
+        detector). Before the detector exists: the model shipped for the scene's camera and
+        world, which the detector will use (no scene, and no GL context, is made for it)."""
+        from .detectors import load_detector
+
+        if load_detector(self.detect) is not None:
+            return 0.0
         if self._detect is not None:
             model = getattr(self._detect, "noise_model", None)
         else:
@@ -311,15 +332,13 @@ class RenderedStereoSensor:
                 motion=None, *, robots=None, ball=None) -> SensorReading:
         """Render at ``pose (3,)``/``pan`` (mid-exposure, moving by ``motion``; the robocup
         world's actors at ``robots``/``ball``, None: home) with the camera noise drawn from
-        ``rng``, and segment with the scene's detector
-        (:func:`sim.vision_presets.scene_detector`: physical gates, per-detection ``cov``)."""
+        ``rng``, and detect with the sensor's detector (the scene's own by default:
+        :attr:`sim.scene.SoccerScene.detector`, physical gates, per-detection ``cov``)."""
         scene = self.scene.get()
-        if self._detect is None:
-            from .vision_presets import scene_detector  # lazy: OpenCV
-            self._detect = scene_detector(scene)
+        detect = self._detector(scene)
         left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion),
                                           robots=robots, ball=ball)
-        return SensorReading(self._detect(left, right), left, right)
+        return SensorReading(detect(left, right), left, right)
 
     def observe(self, poses, pans, rng: np.random.Generator | None = None, motions=None, *,
                 return_cov: bool = False, robots=None, ball=None):

@@ -128,13 +128,13 @@ def scene_palette(scene):
     """The palette the scene's detector uses: in a world other than ``plain`` the palette
     calibrated for that world and shipped (:func:`sim.calibration.shipped_palette`: fitted
     over the default lighting randomisation, with the world's distractors as background),
-    else (or where none is shipped) the nominal ``scene.palette``."""
+    else (or where none is shipped) the nominal ``scene.nominal_palette``."""
     world = getattr(scene.config, "world", "plain")
     if world != "plain":
         from .calibration import palette_path, shipped_palette
         if palette_path(world).is_file():
             return shipped_palette(world)
-    return scene.palette
+    return scene.nominal_palette
 
 
 def scene_detector(scene, noise_model=None):

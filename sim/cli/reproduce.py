@@ -67,6 +67,11 @@ def main(argv=None, prog=None):
                     help="skip the unscented / Monte Carlo comparison")
     ap.add_argument("--docs", type=Path, default=None,
                     help="also copy the figures to DOCS/figures/ and write DOCS/report.md")
+    ap.add_argument("--detector", default="builtin", metavar="MODULE:FUNCTION",
+                    help="the rendered modes' landmark detector: 'builtin' (the scene's own) "
+                         "or a function detect(left, right) -> {name: record with ul, vl, ur, "
+                         "vr[, cov]} importable as package.module:function (a record without "
+                         "cov gets the scene's pixel-noise model's)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
@@ -89,7 +94,8 @@ def main(argv=None, prog=None):
                                seed_study=args.seed_study,
                                extra_cameras=tuple(cams[1:]),
                                seed=args.seed, trials_scale=args.trials_scale,
-                               n_steps=args.steps, modes=modes)
+                               n_steps=args.steps, modes=modes,
+                               detect=None if args.detector == "builtin" else args.detector)
         cfg.trials()
     except ValueError as err:
         ap.error(str(err))

@@ -66,6 +66,9 @@ class ExperimentConfig:
             3])``), so that each seed sees its own set of views (a view's systematic pixel
             error is fixed for the view: with the paper's trials every seed repeats it). Zero
             (the default): the paper's trials as they are.
+        detect: the rendered mode's landmark detector: None (the scene's own), a user's
+            callable or its ``"package.module:function"`` (:mod:`sim.detectors`; a string
+            pickles into the workers, a callable must be picklable for ``workers > 1``).
     """
 
     sigma_u2: float = SIGMA_U2_PAPER
@@ -88,8 +91,12 @@ class ExperimentConfig:
     world_views: int = 0
     seed_study: int = 0
     trial_jitter: tuple = (0.0, 0.0, 0.0)
+    detect: object = None
 
     def __post_init__(self):
+        from ..detectors import load_detector
+
+        load_detector(self.detect)  # ValueError now for a detector that names nothing
         for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega",
                      "border_margin_px", "max_pan_rate"):
             v = getattr(self, name)
@@ -171,7 +178,7 @@ class ExperimentConfig:
 
     def to_json(self) -> dict:
         """The config as it is written into ``summary.json`` (``config``)."""
-        d = asdict(self)
+        d = asdict(replace(self, detect=None))  # asdict would deep-copy a callable
         d["scene"] = {k: v for k, v in d["scene"].items() if k != "landmarks"}
         d["landmarks"] = {lm.name: list(lm.position) for lm in self.scene.landmarks}
         d["sigma_theta2_deg2"] = rad2_to_deg2(self.sigma_theta2)
@@ -179,4 +186,6 @@ class ExperimentConfig:
         d["modes"] = list(self.modes)
         d["extra_cameras"] = [c.name for c in self.extra_cameras]
         d["methods"] = list(METHODS)
+        from ..detectors import detector_name
+        d["detect"] = detector_name(self.detect)  # a callable is written as module:name
         return json.loads(json.dumps(d, allow_nan=False))  # JSON types only (tuples -> lists)

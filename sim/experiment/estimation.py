@@ -245,7 +245,7 @@ def _active_trial(args) -> dict:
     if own_scene:
         from ..scene import SoccerScene
         scene = SoccerScene(cfg.scene)
-    sensor = (RenderedStereoSensor(scene) if mode == "rendered"
+    sensor = (RenderedStereoSensor(scene, cfg.detect) if mode == "rendered"
               else SyntheticStereoSensor(rig, specs, cfg.sigma_u2, cfg.border_margin_px))
     pipeline = _pipeline(rig, dict(zip(names, lm)), sigma_u2=sigma_u2,
                          sigma_theta2=cfg.sigma_theta2, sigma_v=cfg.odometry_sigma_v,

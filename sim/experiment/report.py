@@ -340,6 +340,9 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
             f" (experiment {wall_time_s:.1f} s wall time, {summary['config'].get('workers', 1)} "
             "worker(s); figures and interpreter start-up come on top)."
             if wall_time_s is not None else "."))
+    if cfg.get("detect", "builtin") != "builtin":
+        lines.append(f"Rendered modes detect with the user's detector `{cfg['detect']}` "
+                     "(its detections drive every rendered fix, track and figure).")
     lines += ["", "Head pointing: for the single-landmark method the head pans to the nearest "
               "landmark whose bearing is within the pan limits "
               f"(±{cfg['scene']['pan_limit_deg']:.0f}°); for the two-landmark method to the "
