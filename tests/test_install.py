@@ -23,8 +23,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-#: What the distribution is built from (pyproject.toml's packages, package-dir, readme).
-DIST_SOURCES = ("pyproject.toml", "README.md", "assets", "localization", "sim")
+#: What the distribution is built from (pyproject.toml, setup.py's packages, the readme).
+DIST_SOURCES = ("pyproject.toml", "setup.py", "README.md", "assets", "localization", "sim")
 
 
 def _setuptools_builds_wheels() -> bool:
@@ -198,3 +198,63 @@ def test_zipped_wheel_extracts_the_assets_for_mujoco(wheel, fresh_venv):
     assert {"cam_left", "cam_right"} <= set(r["cameras"])
     assert r["files"] == sorted(p.name for p in (REPO / "assets").iterdir())
     assert r["gone"], "the extracted copy outlives its with-block"
+
+
+_EVERY_MODULE = textwrap.dedent("""
+    import json, pkgutil, importlib
+    import sim, localization
+    names = []
+    for pkg in (sim, localization):
+        names.append(pkg.__name__)
+        for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+            if info.name == "sim.__main__":
+                continue  # runs the command line; the tests below run it as a command
+            importlib.import_module(info.name)
+            names.append(info.name)
+    print(json.dumps({"modules": names, "files": {n: importlib.import_module(n).__file__
+                                                  for n in names}}))
+""")
+
+
+def _source_modules() -> set[str]:
+    """Every module of the checkout's sim and localization, from the files themselves."""
+    out = set()
+    for pkg in ("sim", "localization"):
+        for path in (REPO / pkg).rglob("*.py"):
+            parts = list(path.relative_to(REPO).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            out.add(".".join(parts))
+    return out - {"sim.__main__"}
+
+
+def test_installed_wheel_imports_every_module(fresh_venv):
+    """Every module of sim and localization (walked, not listed) imports from the wheel,
+    and they are exactly the checkout's modules: no subpackage is left out."""
+    out = _run([fresh_venv / "bin" / "python", "-c", _EVERY_MODULE], cwd=fresh_venv.parent,
+               env=_clean_env(), timeout=300)
+    r = json.loads(out.strip().splitlines()[-1])
+    assert set(r["modules"]) == _source_modules()
+    assert {"sim.experiment.run", "sim.cli.reproduce", "sim.detectors"} <= set(r["modules"])
+    for name, file in r["files"].items():
+        assert Path(file).resolve().is_relative_to(fresh_venv.resolve()), (name, file)
+
+
+def test_installed_command_runs_from_another_directory(fresh_venv, tmp_path):
+    """The installed stereo-soccer (and python -m sim) lists its subcommands, each answers
+    --help, and a tiny reproduction (sim.experiment from the wheel) writes its report."""
+    bin_dir = fresh_venv / "bin"
+    env = _clean_env(PATH=f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}")
+    listing = _run(["stereo-soccer", "--help"], cwd=tmp_path, env=env)
+    from sim.cli import COMMANDS
+    for name in ("reproduce", "evaluate", "video", "picture", "sweep", "benchmark",
+                 "fit-noise", "calibrate-palette"):
+        assert name in COMMANDS and f"  {name} " in listing, (name, listing)
+    assert _run([bin_dir / "python", "-m", "sim", "--help"], cwd=tmp_path, env=env) == listing
+    for name in ("reproduce", "evaluate"):
+        page = _run(["stereo-soccer", name, "--help"], cwd=tmp_path, env=env)
+        assert page.startswith(f"usage: stereo-soccer {name}")
+    _run(["stereo-soccer", "reproduce", "--out", tmp_path / "r", "--modes", "synthetic",
+          "--trials-scale", "0.04", "--steps", "3", "--no-propagation", "--seed-study", "0",
+          "--quiet"], cwd=tmp_path, env=env, timeout=240)
+    assert "Reproduction of Bais" in (tmp_path / "r" / "report.md").read_text()

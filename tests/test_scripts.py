@@ -51,3 +51,23 @@ def test_seed_study_rebuilds_the_committed_page_from_its_saved_numbers(tmp_path)
     r = subprocess.run([sys.executable, str(script), "--out", str(out), "--from-json",
                         str(bad)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "not a saved seed study" in r.stderr, r.stderr
+
+
+def test_command_dispatches_and_refuses_unknown_subcommands(capsys):
+    """stereo-soccer SUBCOMMAND runs that module's main with its own prog name; an unknown
+    subcommand is a usage error listing the valid ones; no subcommand prints the list."""
+    from sim.cli import COMMANDS, main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["no-such-job"])
+    assert exc.value.code == 2 and "reproduce" in capsys.readouterr().err
+    assert main([]) == 2 and "subcommands:" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", "--help"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.startswith("usage: stereo-soccer sweep")
+    # Every script in scripts/ wraps a registered subcommand's module.
+    modules = {m for m, _ in COMMANDS.values()}
+    for script in SCRIPTS:
+        text = script.read_text()
+        assert any(f"from sim.cli.{m} import main" in text for m in modules), script.name
