@@ -210,3 +210,17 @@ def test_reproduce_writes_a_report_from_a_user_detector(tmp_path):
                        env=env, timeout=120, cwd=tmp_path)
     assert r.returncode == 2 and "no attribute 'nothing'" in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_async_vector_env_workers_run_the_users_detector():
+    """detect= as a string reaches gymnasium's async workers (each imports it): a blind
+    detector there gives no estimate in any env."""
+    envs = gym.make_vec("sim:StereoSoccer-v0", num_envs=2, vectorization_mode="async",
+                        detect="tests.test_detectors:blind", camera="ideal")
+    try:
+        _, info = envs.reset(seed=0)
+        assert list(info["estimate_method"]) == ["none", "none"]
+        _, _, _, _, info = envs.step(np.zeros((2, 3), np.float32))
+        assert list(info["estimate_method"]) == ["none", "none"]
+    finally:
+        envs.close()
