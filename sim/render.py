@@ -35,7 +35,7 @@ class StereoRenderer:
     """
 
     def __init__(self, model: mujoco.MjModel, height: int, width: int, cameras,
-                 max_geom: int = 2000):
+                 max_geom: int = 2000, principal_shift_px=(0.0, 0.0)):
         glob = model.vis.global_
         if glob.offwidth < 2 * width or glob.offheight < height:
             raise ValueError(
@@ -43,6 +43,9 @@ class StereoRenderer:
                 f"for a side-by-side stereo pair of {width}x{height}: it needs "
                 f"<visual><global offwidth=\"{2 * width}\" offheight=\"{height}\"/></visual>")
         self.height, self.width = int(height), int(width)
+        # Moves both cameras' principal point by (du, dv) pixels of the (H, W) image
+        # (u right, v down); (0, 0), the default, draws exactly the model's cameras.
+        self._shift = tuple(float(c) for c in principal_shift_px)
         self._model = model
         self._cameras = [fixed_camera(model, c) for c in cameras]
         self._gl = mujoco.GLContext(int(glob.offwidth), int(glob.offheight))
@@ -89,6 +92,15 @@ class StereoRenderer:
                 for glcam in self._scn.camera:
                     glcam.frustum_bottom *= grow
                     glcam.frustum_top *= grow
+            if self._shift != (0.0, 0.0):
+                for glcam in self._scn.camera:
+                    # Near-plane units per image pixel; the window moves against the
+                    # principal point (GL's y runs up, image v down).
+                    unit = (glcam.frustum_top - glcam.frustum_bottom) / (self.height
+                                                                         + 2 * margin)
+                    glcam.frustum_center -= self._shift[0] * unit
+                    glcam.frustum_bottom += self._shift[1] * unit
+                    glcam.frustum_top += self._shift[1] * unit
             if segmentation:  # segment ids are per scene update: keep each half's map
                 n = self._scn.ngeom
                 lut = np.full(n + 1, -1, np.int64)

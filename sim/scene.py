@@ -281,6 +281,7 @@ class SoccerScene:
         self.config = config
         self.rig = config.make_rig()
         spec = _unlit_spec(config)
+        self._edit_spec(spec)
         self._hall = _light(spec, config)
         self.model = spec.compile()
         self.lighting = config.lighting
@@ -322,6 +323,10 @@ class SoccerScene:
         self._top = None  # (model, data, renderer) of the overhead view, made on demand
         self._palette = None
         register_gl_owner(self)  # close() before a fork: see sim._gl.ForkGuard
+
+    def _edit_spec(self, spec: mujoco.MjSpec) -> None:
+        """Subclasses' hook: edit the world's spec before it is lit and compiled (e.g. add
+        a calibration target). The scene itself adds nothing."""
 
     # --- pickling: drop GL resources and MjData, rebuild from the config ---------
     def __getstate__(self):
