@@ -13,8 +13,12 @@ scene is built from a ``StereoRig`` and the estimators read the same object.
 """
 from __future__ import annotations
 
+import json
 import math
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -32,6 +36,39 @@ def as_dist_coeffs(value, owner: str = "dist_coeffs") -> tuple[float, ...]:
         raise ValueError(f"{owner}.dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, k3), "
                          f"got {value!r}")
     return d
+
+
+def write_json_atomic(path, data) -> Path:
+    """``json.dump`` ``data`` into a temporary file beside ``path``, then rename it over
+    ``path``: a reader never sees a half-written file, and an error leaves none behind."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _field(data, key, source):
+    if not isinstance(data, dict) or key not in data:
+        raise ValueError(f"{source}: missing field {key!r}")
+    return data[key]
+
+
+def _matrix(value, shape, name, source) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        a = np.zeros(0)
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise ValueError(f"{source}: field {name!r} must be {shape} finite numbers, got "
+                         f"{value!r}")
+    return a
 
 
 @dataclass(frozen=True)
@@ -94,6 +131,98 @@ class StereoRig:
         return cls(f=f, baseline=float(baseline), ou=(width - 1) / 2.0, ov=(height - 1) / 2.0,
                    xc=float(xc), cam_height=float(cam_height), width=int(width),
                    height=int(height), **kwargs)
+
+    # --- calibration files (rig.json) ---------------------------------------
+    @classmethod
+    def from_calibration(cls, data: dict, *, xc=None, cam_height=None, min_disparity=None,
+                         width=None, height=None, source: str = "calibration") -> "StereoRig":
+        """The rig of a stereo calibration in the ``rig.json`` schema (a dict).
+
+        Schema: ``left`` and ``right`` each ``{"camera_matrix": 3x3, "dist_coeffs": 5
+        numbers (k1, k2, p1, p2, k3), "rms_px"}``, ``baseline_m``, ``R`` (3x3), ``T`` (3,),
+        ``stereo_rms_px``, ``views_used``, ``width``, ``height`` (px); optional ``xc``,
+        ``cam_height`` (m) and ``min_disparity`` (px), which a camera calibration does not
+        measure. The rig is the ideal parallel pair of this model: ``f`` the mean of both
+        eyes' ``fx`` and ``fy``, ``(ou, ov)`` and ``dist_coeffs`` the two eyes' means,
+        ``baseline`` = ``baseline_m``; ``R`` is not used (the rig assumes parallel axes).
+
+        Keywords: ``xc``, ``cam_height``, ``min_disparity`` override the file's (needed
+        where the file has none: the head's mounting comes from the robot's drawings);
+        ``width``, ``height``: the camera's image size, checked against the file's.
+        ``source`` names the data in error messages. Raises ValueError naming the missing
+        or malformed field, or both sizes where they differ.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: a calibration must be a JSON object, got "
+                             f"{type(data).__name__}")
+        K, dist = [], []
+        for eye in ("left", "right"):
+            e = _field(data, eye, source)
+            K.append(_matrix(_field(e, "camera_matrix", f"{source}: {eye}"), (3, 3),
+                             f"{eye}.camera_matrix", source))
+            dist.append(_matrix(_field(e, "dist_coeffs", f"{source}: {eye}"), (5,),
+                                f"{eye}.dist_coeffs", source))
+        size = []
+        for key in ("width", "height"):
+            v = _field(data, key, source)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ValueError(f"{source}: field {key!r} must be a positive integer, "
+                                 f"got {v!r}")
+            size.append(v)
+        if (width is not None and width != size[0]) or (height is not None
+                                                          and height != size[1]):
+            raise ValueError(f"{source}: calibrated for {size[0]}x{size[1]} images, but the "
+                             f"camera's are {width}x{height}")
+        baseline = _field(data, "baseline_m", source)
+        mount = {}
+        for key, given in (("xc", xc), ("cam_height", cam_height),
+                           ("min_disparity", min_disparity)):
+            if given is not None:
+                mount[key] = given
+            elif data.get(key) is not None:
+                mount[key] = data[key]
+            elif key != "min_disparity":
+                raise ValueError(f"{source}: missing field {key!r} (a camera calibration does "
+                                 f"not measure it: pass {key}=... to load it)")
+        f = float(np.mean([k[0, 0] for k in K] + [k[1, 1] for k in K]))
+        try:
+            return cls(f=f, baseline=baseline, ou=float(np.mean([k[0, 2] for k in K])),
+                       ov=float(np.mean([k[1, 2] for k in K])), width=size[0],
+                       height=size[1], dist_coeffs=tuple(np.mean(dist, axis=0)), **mount)
+        except ValueError as err:
+            raise ValueError(f"{source}: {err}") from None
+
+    @classmethod
+    def load(cls, path, **kwargs) -> "StereoRig":
+        """The rig in the ``rig.json`` file ``path`` (:meth:`from_calibration`, whose
+        keywords ``xc``, ``cam_height``, ``min_disparity``, ``width``, ``height`` it
+        takes). Raises ValueError naming the path when it does not exist or is not JSON."""
+        p = Path(path)
+        if not p.is_file():
+            raise ValueError(f"calibration file {str(p)!r} does not exist")
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise ValueError(f"calibration file {str(p)!r} is not valid JSON: {err}") from None
+        return cls.from_calibration(data, source=str(p), **kwargs)
+
+    def to_calibration(self) -> dict:
+        """This rig in the ``rig.json`` schema (:meth:`from_calibration` gives it back):
+        both eyes with :attr:`camera_matrix` and :attr:`dist_coeffs`, ``R`` = I, ``T`` =
+        ``(-b, 0, 0)`` (OpenCV: the right camera sits at +b along the left's x), the
+        mounting ``xc``, ``cam_height``, ``min_disparity``; the fit's figures
+        (``rms_px``, ``stereo_rms_px``, ``views_used``) are null."""
+        eye = {"camera_matrix": self.camera_matrix.tolist(),
+               "dist_coeffs": list(self.dist_coeffs), "rms_px": None}
+        return {"left": dict(eye), "right": dict(eye), "baseline_m": self.baseline,
+                "R": np.eye(3).tolist(), "T": [-self.baseline, 0.0, 0.0],
+                "stereo_rms_px": None, "views_used": None, "width": self.width,
+                "height": self.height, "xc": self.xc, "cam_height": self.cam_height,
+                "min_disparity": self.min_disparity}
+
+    def save(self, path) -> Path:
+        """Write :meth:`to_calibration` to ``path`` as JSON, atomically."""
+        return write_json_atomic(path, self.to_calibration())
 
     @property
     def fovy_deg(self) -> float:

@@ -21,11 +21,8 @@ project's: the centre of the top-left pixel is (0, 0).
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 import re
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -33,6 +30,7 @@ import cv2
 import numpy as np
 
 from localization import StereoRig
+from localization.rig import write_json_atomic
 
 from ._assets import assets_dir
 from .config import SceneConfig
@@ -80,7 +78,7 @@ class Chessboard:
 
     inner_corners: tuple[int, int] = (9, 6)
     square_m: float = 0.02
-    border_m: float = 0.02
+    border_m: float = 0.01
 
     def __post_init__(self):
         cols, rows = self.inner_corners
@@ -301,7 +299,8 @@ def sample_board_poses(rig: StereoRig, board: Chessboard, views: int,
                        render: StereoRig | None = None) -> np.ndarray:
     """``(views, 4, 4)`` board -> left-camera poses that cover the image.
 
-    Each view aims the board's centre at a pixel drawn uniformly over the image, at a depth
+    Each view aims the board's centre at a pixel drawn uniformly in one cell of a 3 x 3 grid
+    over the image (the cells in turn), at a depth
     drawn uniformly in ``depth_m`` (near and far), tilted about a random in-plane axis by
     ``max_tilt_deg / 3`` to ``max_tilt_deg`` and turned in its plane by up to 30 deg; a draw is kept only if the
     whole plate (white border included) lies ``margin_px`` inside both images and the board
@@ -315,9 +314,18 @@ def sample_board_poses(rig: StereoRig, board: Chessboard, views: int,
     lo = margin_px - 0.5
     hi = np.array([rig.width - 0.5 - margin_px, rig.height - 0.5 - margin_px])
     poses = []
-    for _ in range(views):
-        for _attempt in range(10_000):
-            target = rng.uniform([-0.5, -0.5], [rig.width - 0.5, rig.height - 0.5])
+    size = np.array([rig.width, rig.height], float)
+    # Views aim at the cells of a 3 x 3 grid in turn (a random order per 9 views): where a
+    # corner cell's board does not fit, only the draws nearest the centre survive, so the
+    # boards crowd the image's edges and corners as closely as they fit.
+    cells = np.concatenate([rng.permutation(9) for _ in range(views // 9 + 1)])[:views]
+    for cell in cells:
+        lo_cell = np.array([cell % 3, cell // 3]) * size / 3 - 0.5
+        for attempt in range(10_000):
+            if attempt < 2000:
+                target = rng.uniform(lo_cell, lo_cell + size / 3)
+            else:  # a cell no board reaches at these depths: anywhere
+                target = rng.uniform([-0.5, -0.5], size - 0.5)
             depth = rng.uniform(*depth_m)
             ray = np.array([(target[0] - rig.ou) / rig.f, (target[1] - rig.ov) / rig.f, 1.0])
             t = ray * depth
@@ -537,22 +545,6 @@ class RigCalibration:
                                           **kwargs)
 
 
-def write_json_atomic(path, data) -> Path:
-    """``json.dump`` into a temporary file beside ``path``, then rename it over ``path``:
-    a reader never sees a half-written file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def detect_pairs(pairs, board: Chessboard):
     """Corners of every pair: ``(views_used, corners)`` with ``corners (n, 2, N, 2)``,
     only the pairs with the whole board found in both images (right in left's order)."""
@@ -708,3 +700,63 @@ def corner_errors(calib: RigCalibration, session: CalibrationSession) -> np.ndar
             c = _matched(calib.corners[v, e], truth[v, e], calib.board)
             out[v, e] = np.linalg.norm(c - truth[v, e], axis=1)
     return out
+
+
+# --------------------------------------------------------------------------- outputs
+def plot_calibration(calib: RigCalibration, path) -> Path:
+    """The figure of a calibration: each eye's corners over its image (coverage, one
+    colour per view) and each view's reprojection RMS in both eyes. Written to a
+    temporary file and renamed to ``path`` (PNG)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), gridspec_kw={"width_ratios": [1, 1, 1.2]})
+    n = len(calib.views_used)
+    colours = plt.cm.viridis(np.linspace(0, 1, max(n, 1)))
+    for e, (ax, name) in enumerate(zip(axes[:2], ("left", "right"))):
+        for v in range(n):
+            c = calib.corners[v, e]
+            ax.plot(c[:, 0], c[:, 1], ".", ms=2, color=colours[v])
+        ax.add_patch(plt.Rectangle((-0.5, -0.5), calib.width, calib.height, fill=False,
+                                   lw=1, color="k"))
+        ax.set_xlim(-5, calib.width + 5)
+        ax.set_ylim(calib.height + 5, -5)  # v down
+        ax.set_aspect("equal")
+        eye = getattr(calib, name)
+        ax.set_title(f"{name} eye: corners of {n} views (RMS {eye.rms_px:.3f} px)")
+        ax.set_xlabel("u (px)")
+        ax.set_ylabel("v (px)")
+    x = np.arange(n)
+    ax = axes[2]
+    ax.bar(x - 0.2, calib.per_view_stereo_rms_px[:, 0], 0.4, label="left")
+    ax.bar(x + 0.2, calib.per_view_stereo_rms_px[:, 1], 0.4, label="right")
+    ax.axhline(calib.stereo_rms_px, color="k", lw=1, ls="--",
+               label=f"stereo RMS {calib.stereo_rms_px:.3f} px")
+    ax.set_xticks(x[::max(1, n // 10)], [str(calib.views_used[i]) for i in x[::max(1, n // 10)]])
+    ax.set_xlabel("view")
+    ax.set_ylabel("reprojection RMS (px)")
+    ax.set_title(f"per-view reprojection error, baseline {1000 * calib.baseline_m:.2f} mm")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    try:
+        fig.savefig(tmp, dpi=90)
+        tmp.replace(path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_outputs(calib: RigCalibration, out_dir, *, extra: dict | None = None) -> dict:
+    """``out_dir/rig.json`` (:meth:`RigCalibration.to_json` plus ``extra``) and
+    ``out_dir/calibration.png`` (:func:`plot_calibration`); each file is written whole or
+    not at all. Returns the JSON written."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = {**calib.to_json(), **(extra or {})}
+    plot_calibration(calib, out / "calibration.png")
+    write_json_atomic(out / "rig.json", data)
+    return data
