@@ -52,7 +52,7 @@ BENCH_M = 1.0
 # MuJoCo's camera frame (x right, y up, z backward) -> OpenCV's (x right, y down, z forward).
 _CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])
 #: Depths (m) of the board's centre and its largest tilt (deg) in a rendered session.
-DEPTH_M = (0.22, 0.75)
+DEPTH_M = (0.2, 0.48)
 MAX_TILT_DEG = 45.0
 #: The smallest side (px) a square of the board may have in a rendered view: below ~10 px
 #: the corners' errors grow several-fold (0.15-0.45 px at 5-8 px with robot_qvga); 12
