@@ -54,6 +54,17 @@ def write_json_atomic(path, data) -> Path:
     return path
 
 
+def _read_json(path):
+    """The JSON in ``path``; ValueError naming the path if it is missing or not JSON."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"calibration file {str(p)!r} does not exist")
+    try:
+        return json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"calibration file {str(p)!r} is not valid JSON: {err}") from None
+
+
 def _field(data, key, source):
     if not isinstance(data, dict) or key not in data:
         raise ValueError(f"{source}: missing field {key!r}")
@@ -197,14 +208,18 @@ class StereoRig:
         """The rig in the ``rig.json`` file ``path`` (:meth:`from_calibration`, whose
         keywords ``xc``, ``cam_height``, ``min_disparity``, ``width``, ``height`` it
         takes). Raises ValueError naming the path when it does not exist or is not JSON."""
-        p = Path(path)
-        if not p.is_file():
-            raise ValueError(f"calibration file {str(p)!r} does not exist")
-        try:
-            data = json.loads(p.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise ValueError(f"calibration file {str(p)!r} is not valid JSON: {err}") from None
-        return cls.from_calibration(data, source=str(p), **kwargs)
+        return cls.from_calibration(_read_json(path), source=str(path), **kwargs)
+
+    def with_calibration(self, path) -> "StereoRig":
+        """The rig of the calibration file ``path`` for this rig's camera: :meth:`load` with
+        the image size checked against this rig's, and the mounting (``xc``,
+        ``cam_height``, ``min_disparity``) this rig's wherever the file has none (a camera
+        calibration measures the optics, not where the head sits on the robot)."""
+        data = _read_json(path)
+        mount = {k: getattr(self, k) for k in ("xc", "cam_height", "min_disparity")
+                 if not isinstance(data, dict) or data.get(k) is None}
+        return self.from_calibration(data, source=str(path), width=self.width,
+                                     height=self.height, **mount)
 
     def to_calibration(self) -> dict:
         """This rig in the ``rig.json`` schema (:meth:`from_calibration` gives it back):

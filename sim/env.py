@@ -9,6 +9,7 @@ and EKF track: the loop a real robot runs), ``sim.tasks`` (start, reward, termin
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from dataclasses import dataclass, field, fields, replace
 
@@ -90,6 +91,12 @@ class EnvConfig:
             default range is intensity x0.7-1.3, 3500-6500 K, key light tilted up to 30
             deg), or ``None`` (default): the scene's ``lighting`` throughout. Rendered
             images only (the synthetic sensor sees no light).
+        calibration: ``None`` (default: the robot knows its true camera) or the path of a
+            ``rig.json`` (``stereo-soccer calibrate``): the scene still renders with the true
+            camera, the robot's detector and estimators use the rig it estimated
+            (:meth:`localization.StereoRig.with_calibration`: the mounting ``xc``,
+            ``cam_height`` and ``min_disparity`` come from the scene where the file has
+            none; an image size other than the scene's is an error).
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -110,6 +117,7 @@ class EnvConfig:
     propagation: str = "gauss_hermite"
     pixel_noise: str = "detection"
     lighting_randomization: LightingRandomization | None = None
+    calibration: str | os.PathLike | None = None
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -139,6 +147,11 @@ class EnvConfig:
             raise ValueError("lighting_randomization must be a sim.lighting."
                              "LightingRandomization or None, got "
                              f"{type(self.lighting_randomization).__name__}")
+        if self.calibration is not None:
+            if not isinstance(self.calibration, (str, os.PathLike)):
+                raise ValueError(f"calibration must be None or the path of a rig.json, got "
+                                 f"{type(self.calibration).__name__}")
+            self.scene.make_rig().with_calibration(self.calibration)  # fail early and clearly
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -313,7 +326,10 @@ class StereoSoccerEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": config.control_hz}
 
         sc = config.scene
-        self.rig = sc.make_rig()
+        # The renderer keeps the true camera; the robot believes the calibrated rig.
+        self.true_rig = sc.make_rig()
+        self.rig = (self.true_rig if config.calibration is None
+                    else self.true_rig.with_calibration(config.calibration))
         self.landmark_names = tuple(lm.name for lm in sc.landmarks)
         self._landmark_xy = sc.landmark_positions()[:, :2]
         self.robot = KinematicRobot(sc.field_length, sc.field_width, config.field_margin,
@@ -323,9 +339,9 @@ class StereoSoccerEnv(gym.Env):
         if sensor_object is not None:
             self.sensor = sensor_object
         elif config.sensor == "rendered":
-            self.sensor = RenderedStereoSensor(self._scene)
+            self.sensor = RenderedStereoSensor(self._scene, rig=self.rig)
         else:
-            self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.sigma_u2,
+            self.sensor = SyntheticStereoSensor(self.true_rig, sc.landmarks, config.sigma_u2,
                                                 config.border_margin_px)
         # The robocup world's other robots and ball (None: a world without actors).
         self.actors = (RandomWalkActors(sc.field_length, sc.field_width, sc.robot_count,

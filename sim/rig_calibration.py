@@ -236,11 +236,6 @@ def _quat_from_matrix(R) -> np.ndarray:
     return q
 
 
-def _rotation(axis, angle) -> np.ndarray:
-    R, _ = cv2.Rodrigues(np.asarray(axis, float).reshape(3) * float(angle))
-    return R
-
-
 # --------------------------------------------------------------------------- sessions
 @dataclass(frozen=True)
 class CalibrationSession:
@@ -293,6 +288,15 @@ def _project(rig: StereoRig, render: StereoRig, points_cv) -> np.ndarray:
     return np.stack(out, axis=-2)
 
 
+def _axis_angle(axis, angle) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` about unit ``axis (..., 3)`` by ``angle (...)``."""
+    axis, angle = np.asarray(axis, float), np.asarray(angle, float)[..., None, None]
+    K = np.zeros(axis.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
 def sample_board_poses(rig: StereoRig, board: Chessboard, views: int,
                        rng: np.random.Generator, *, depth_m=DEPTH_M, max_tilt_deg=MAX_TILT_DEG,
                        min_square_px=MIN_SQUARE_PX, margin_px=4.0,
@@ -300,62 +304,63 @@ def sample_board_poses(rig: StereoRig, board: Chessboard, views: int,
     """``(views, 4, 4)`` board -> left-camera poses that cover the image.
 
     Each view aims the board's centre at a pixel drawn uniformly in one cell of a 3 x 3 grid
-    over the image (the cells in turn), at a depth
-    drawn uniformly in ``depth_m`` (near and far), tilted about a random in-plane axis by
-    ``max_tilt_deg / 3`` to ``max_tilt_deg`` and turned in its plane by up to 30 deg; a draw is kept only if the
-    whole plate (white border included) lies ``margin_px`` inside both images and the board
-    faces both cameras, and no square's side is shorter than ``min_square_px`` in either
-    image. ``render``: the rig the renderer draws with (default ``rig``).
+    over the image (the cells in turn), at a depth drawn uniformly in ``depth_m`` (near and
+    far), tilted about a random in-plane axis by ``max_tilt_deg / 3`` to ``max_tilt_deg``
+    and turned in its plane by up to 30 deg; a draw is kept only if the whole plate (white
+    border included) lies ``margin_px`` inside both images, the board faces both cameras,
+    and no square's side is shorter than ``min_square_px`` in either image. ``render``: the
+    rig the renderer draws with (default ``rig``).
     """
     render = rig if render is None else render
-    outline = board.outline()
     cols, rows = board.inner_corners
+    outline = board.outline()
     obj = board.object_points().astype(float)
-    lo = margin_px - 0.5
-    hi = np.array([rig.width - 0.5 - margin_px, rig.height - 0.5 - margin_px])
-    poses = []
     size = np.array([rig.width, rig.height], float)
+    lo, hi = margin_px - 0.5, size - 0.5 - margin_px
+    facing = np.diag([1.0, -1.0, -1.0])  # the board's z (out of its face) along the camera's -z
+    batch = 256
     # Views aim at the cells of a 3 x 3 grid in turn (a random order per 9 views): where a
     # corner cell's board does not fit, only the draws nearest the centre survive, so the
     # boards crowd the image's edges and corners as closely as they fit.
     cells = np.concatenate([rng.permutation(9) for _ in range(views // 9 + 1)])[:views]
+    poses = []
     for cell in cells:
         lo_cell = np.array([cell % 3, cell // 3]) * size / 3 - 0.5
-        for attempt in range(10_000):
-            if attempt < 2000:
-                target = rng.uniform(lo_cell, lo_cell + size / 3)
+        for attempt in range(40):
+            if attempt < 8:
+                target = rng.uniform(lo_cell, lo_cell + size / 3, (batch, 2))
             else:  # a cell no board reaches at these depths: anywhere
-                target = rng.uniform([-0.5, -0.5], size - 0.5)
-            depth = rng.uniform(*depth_m)
-            ray = np.array([(target[0] - rig.ou) / rig.f, (target[1] - rig.ov) / rig.f, 1.0])
-            t = ray * depth
-            phi = rng.uniform(0.0, 2 * math.pi)
+                target = rng.uniform([-0.5, -0.5], size - 0.5, (batch, 2))
+            depth = rng.uniform(*depth_m, batch)
+            t = np.column_stack([(target - [rig.ou, rig.ov]) / rig.f, np.ones(batch)])
+            t *= depth[:, None]
+            phi = rng.uniform(0.0, 2 * math.pi, batch)
             # Strongly tilted views fix the focal length and principal point.
-            tilt = math.radians(rng.uniform(max_tilt_deg / 3, max_tilt_deg))
-            roll = math.radians(rng.uniform(-30.0, 30.0))
-            # Facing the camera: the board's z (out of its face) along the camera's -z.
-            facing = np.diag([1.0, -1.0, -1.0])
-            R = (_rotation([math.cos(phi), math.sin(phi), 0.0], tilt) @ facing
-                 @ _rotation([0, 0, 1], roll))
-            corners = outline @ R.T + t
-            uv = _project(rig, render, corners)
-            if not np.all(np.isfinite(uv)) or np.any(uv < lo) or np.any(uv > hi):
-                continue
-            normal = R[:, 2]
-            if any(np.dot(normal, t - [dx, 0, 0]) >= 0 for dx in (0.0, rig.baseline)):
-                continue  # seen from behind or edge-on
-            grid = _project(rig, render, obj @ R.T + t).reshape(rows, cols, 2, 2)
-            sides = min(np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(),
-                        np.linalg.norm(np.diff(grid, axis=1), axis=-1).min())
-            if sides < min_square_px:
-                continue
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R, t
-            poses.append(T)
-            break
+            tilt = np.radians(rng.uniform(max_tilt_deg / 3, max_tilt_deg, batch))
+            roll = np.radians(rng.uniform(-30.0, 30.0, batch))
+            tilt_axis = np.column_stack([np.cos(phi), np.sin(phi), np.zeros(batch)])
+            R = (_axis_angle(tilt_axis, tilt) @ facing
+                 @ _axis_angle(np.broadcast_to([0.0, 0.0, 1.0], (batch, 3)), roll))
+            uv = _project(rig, render, outline @ np.swapaxes(R, 1, 2) + t[:, None])
+            ok = np.all(np.isfinite(uv) & (uv >= lo) & (uv <= hi), axis=(1, 2, 3))
+            for dx in (0.0, rig.baseline):  # not seen from behind or edge-on
+                ok &= np.einsum("bi,bi->b", R[:, :, 2], t - [dx, 0.0, 0.0]) < 0
+            grid = _project(rig, render, obj @ np.swapaxes(R, 1, 2) + t[:, None])
+            grid = grid.reshape(batch, rows, cols, 2, 2)
+            with np.errstate(invalid="ignore"):
+                sides = np.minimum(
+                    np.linalg.norm(np.diff(grid, axis=1), axis=-1).min(axis=(1, 2, 3)),
+                    np.linalg.norm(np.diff(grid, axis=2), axis=-1).min(axis=(1, 2, 3)))
+            ok &= sides >= min_square_px
+            if ok.any():
+                k = int(np.argmax(ok))
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = R[k], t[k]
+                poses.append(T)
+                break
         else:
             raise ValueError(f"no board pose fits the {rig.width}x{rig.height} image at depths "
-                             f"{depth_m} m: the board is too large for this camera")
+                             f"{depth_m} m with squares of {min_square_px} px or more")
     return np.array(poses)
 
 

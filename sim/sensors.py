@@ -282,16 +282,19 @@ class RenderedStereoSensor:
 
     Args:
         scene: a :class:`LazyScene` (or a ``SoccerScene``, used as it is).
+        rig: the rig the detector undistorts and gates with (e.g. a calibrated one); None:
+            the scene's own (the true camera's). The scene renders with its own either way.
     """
 
     renders = True
 
-    def __init__(self, scene):
+    def __init__(self, scene, rig=None):
         self.scene = scene if isinstance(scene, LazyScene) else _Given(scene)
+        self.rig = rig
         self._detect = None  # made with the scene: it needs the scene's camera and landmarks
 
     def __getstate__(self):
-        return {"scene": self.scene, "_detect": None}
+        return {"scene": self.scene, "rig": self.rig, "_detect": None}
 
     @property
     def frame_corr(self) -> float:
@@ -316,7 +319,7 @@ class RenderedStereoSensor:
         scene = self.scene.get()
         if self._detect is None:
             from .vision_presets import scene_detector  # lazy: OpenCV
-            self._detect = scene_detector(scene)
+            self._detect = scene_detector(scene, rig=getattr(self, "rig", None))
         left, right = scene.render_stereo(pose, pan, rng=rng, motion=check_motion(motion),
                                           robots=robots, ball=ball)
         return SensorReading(self._detect(left, right), left, right)

@@ -137,17 +137,19 @@ def scene_palette(scene):
     return scene.palette
 
 
-def scene_detector(scene, noise_model=None):
+def scene_detector(scene, noise_model=None, rig=None):
     """``detect(left, right, return_blobs=False) -> {name: Detection}``:
     :func:`localization.vision.detect_landmarks` with everything the scene knows bound: its
     palette (:func:`scene_palette`), its rig (undistorted pixels, the physical gates), the
     landmark shapes, its world's gates (:data:`WORLD_GATES`) and ``noise_model`` (None: the
     pixel-noise model shipped for its camera preset in its world; None where none is shipped,
     e.g. a custom camera). The one detector the rendered sensor, the experiment, the
-    noise-model fits and the scorecard's built-in entry use."""
+    noise-model fits and the scorecard's built-in entry use. ``rig``: the rig the robot
+    believes (e.g. a calibrated one, :meth:`localization.StereoRig.with_calibration`) in place
+    of ``scene.rig`` for undistorting and gating."""
     from localization.vision import detect_landmarks
 
-    palette, rig = scene_palette(scene), scene.rig
+    palette, rig = scene_palette(scene), scene.rig if rig is None else rig
     shapes = landmark_shapes(scene.config)
     world = getattr(scene.config, "world", "plain")
     model = noise_model

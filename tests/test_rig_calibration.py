@@ -131,11 +131,12 @@ def test_planted_defects_are_seen(session, calib):
     base = eyes(calib)
     shifted = rc.render_session("robot_qvga", views=VIEWS, seed=0, principal_shift_px=(0.5, 0))
     np.testing.assert_array_equal(shifted.poses, session.poses)
-    d = (eyes(rc.calibrate_session(shifted)) - base).mean(axis=0)  # (fx, fy, cx, cy)
+    moved = rc.calibrate_session(shifted)
+    d = (eyes(moved) - base).mean(axis=0)  # (fx, fy, cx, cy)
     assert 0.2 < d[2] < 1.1, d
     assert abs(d[3]) < 0.4, d
     # The truth follows the defect: the corners found sit where it images them.
-    assert rc.corner_errors(rc.calibrate_session(shifted), shifted).mean() < 0.2
+    assert rc.corner_errors(moved, shifted).mean() < 0.2
     longer = rc.render_session("robot_qvga", views=VIEWS, seed=0, focal_scale=1.01)
     ratio = eyes(rc.calibrate_session(longer))[:, :2] / base[:, :2]
     assert np.all((ratio > 1.005) & (ratio < 1.016)), ratio
@@ -243,3 +244,68 @@ def test_script_help():
     assert out.returncode == 0
     for option in ("--camera", "--views", "--seed", "--out", "--images"):
         assert option in out.stdout
+
+
+# --------------------------------------------------------------------------- the robot
+@pytest.fixture(scope="module")
+def rig_json(calib, tmp_path_factory):
+    return calib.save(tmp_path_factory.mktemp("calib") / "rig.json")
+
+
+def test_env_localizes_with_the_estimated_rig(session, rig_json):
+    import gymnasium as gym
+
+    from sim.env import EnvConfig
+    env = gym.make("sim:StereoSoccer-v0", calibration=str(rig_json), sensor="synthetic",
+                   obs_mode="features")
+    try:
+        inner = env.unwrapped
+        est = StereoRig.load(rig_json, xc=session.rig.xc, cam_height=session.rig.cam_height,
+                             min_disparity=session.rig.min_disparity)
+        assert inner.rig == est and inner.rig != session.rig
+        assert inner.true_rig == session.rig
+        assert inner.sensor.rig == session.rig  # the camera that observes stays the true one
+        assert inner.pipeline.rig == est
+        _, info = env.reset(seed=0)
+        assert info["estimate_method"] in ("single", "two", "none")
+    finally:
+        env.close()
+    rendered = gym.make("sim:StereoSoccer-v0", calibration=rig_json)
+    try:
+        assert rendered.unwrapped.sensor.rig == est
+        rendered.reset(seed=0, options={"pose": [0.0, 0.0, 0.0], "pan": 0.0})
+        assert rendered.unwrapped.sensor._detect is not None
+    finally:
+        rendered.close()
+    assert EnvConfig().calibration is None
+
+
+def test_env_calibration_errors(tmp_path):
+    from sim.env import EnvConfig
+    missing = tmp_path / "rig.json"
+    with pytest.raises(ValueError, match="does not exist"):
+        EnvConfig(calibration=missing)
+    StereoRig.from_fovy(45.0, 0.03, 0.03, 0.1, width=640, height=480).save(missing)
+    with pytest.raises(ValueError, match="640x480 images, but the camera's are 320x240"):
+        EnvConfig(calibration=missing)
+    with pytest.raises(ValueError, match="calibration must be None or the path"):
+        EnvConfig(calibration=3)
+
+
+def test_experiment_estimates_with_the_estimated_rig(session, rig_json):
+    from sim.experiment import ExperimentConfig, run_experiment
+    from sim.experiment.report import report_markdown
+
+    kw = dict(modes=("synthetic",), trials_scale=0.1, n_steps=6, seed_study=0, active=False)
+    cfg = ExperimentConfig(calibration=rig_json, **kw)
+    assert cfg.calibration == str(rig_json)
+    assert cfg.estimator_rig() == session.rig.with_calibration(rig_json)
+    assert ExperimentConfig(**kw).estimator_rig() == session.rig
+    est, _ = run_experiment(cfg, progress=False, propagation=False)
+    true, _ = run_experiment(ExperimentConfig(**kw), progress=False, propagation=False)
+    assert est["config"]["calibration"] == str(rig_json)
+    a, b = (s["runs"]["synthetic/single"]["all"] for s in (est, true))
+    assert a["steps"] == b["steps"] and a["rmse"] != b["rmse"]  # same views, other estimates
+    assert f"rig calibrated in `{rig_json}`" in report_markdown(est, {})
+    with pytest.raises(ValueError, match="does not exist"):
+        ExperimentConfig(calibration=str(rig_json) + ".missing", **kw)

@@ -67,6 +67,10 @@ def main(argv=None, prog=None):
                     help="skip the unscented / Monte Carlo comparison")
     ap.add_argument("--docs", type=Path, default=None,
                     help="also copy the figures to DOCS/figures/ and write DOCS/report.md")
+    ap.add_argument("--calibration", type=Path, default=None, metavar="RIG_JSON",
+                    help="the robot's detector and estimators use the rig calibrated in "
+                         "RIG_JSON (stereo-soccer calibrate); the scene renders with the true "
+                         "camera")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
@@ -89,7 +93,8 @@ def main(argv=None, prog=None):
                                seed_study=args.seed_study,
                                extra_cameras=tuple(cams[1:]),
                                seed=args.seed, trials_scale=args.trials_scale,
-                               n_steps=args.steps, modes=modes)
+                               n_steps=args.steps, modes=modes,
+                               calibration=args.calibration)
         cfg.trials()
     except ValueError as err:
         ap.error(str(err))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -66,6 +67,11 @@ class ExperimentConfig:
             3])``), so that each seed sees its own set of views (a view's systematic pixel
             error is fixed for the view: with the paper's trials every seed repeats it). Zero
             (the default): the paper's trials as they are.
+        calibration: None (the robot knows its true camera) or the path of a ``rig.json``
+            (``stereo-soccer calibrate``): the scene renders and the synthetic sensor
+            projects with the true camera, while the detector, the estimators and the EKF of
+            every mode use the estimated rig (:meth:`estimator_rig`); the synthetic seed
+            study keeps the true rig.
     """
 
     sigma_u2: float = SIGMA_U2_PAPER
@@ -88,6 +94,7 @@ class ExperimentConfig:
     world_views: int = 0
     seed_study: int = 0
     trial_jitter: tuple = (0.0, 0.0, 0.0)
+    calibration: str | None = None
 
     def __post_init__(self):
         for name in ("sigma_u2", "sigma_theta2", "odometry_sigma_v", "odometry_sigma_omega",
@@ -141,6 +148,19 @@ class ExperimentConfig:
             raise ValueError(f"ExperimentConfig.trial_jitter must be 3 finite numbers >= 0 "
                              f"(dx m, dy m, dtheta rad), got {self.trial_jitter!r}")
         object.__setattr__(self, "trial_jitter", jitter)
+        if self.calibration is not None:
+            if not isinstance(self.calibration, (str, os.PathLike)):
+                raise ValueError(f"ExperimentConfig.calibration must be None or the path of a "
+                                 f"rig.json, got {type(self.calibration).__name__}")
+            object.__setattr__(self, "calibration", os.fspath(self.calibration))
+            self.estimator_rig()  # a missing or malformed file fails here, with its name
+
+    def estimator_rig(self):
+        """The :class:`localization.StereoRig` the robot's detector and estimators use: the
+        scene's (true) rig, or with :attr:`calibration` the one it estimated
+        (:meth:`localization.StereoRig.with_calibration`)."""
+        rig = self.scene.make_rig()
+        return rig if self.calibration is None else rig.with_calibration(self.calibration)
 
     @property
     def tracking(self) -> bool:

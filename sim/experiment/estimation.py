@@ -245,9 +245,10 @@ def _active_trial(args) -> dict:
     if own_scene:
         from ..scene import SoccerScene
         scene = SoccerScene(cfg.scene)
-    sensor = (RenderedStereoSensor(scene) if mode == "rendered"
+    believed = cfg.estimator_rig()  # the robot's detector, planner and EKF (calibrated)
+    sensor = (RenderedStereoSensor(scene, rig=believed) if mode == "rendered"
               else SyntheticStereoSensor(rig, specs, cfg.sigma_u2, cfg.border_margin_px))
-    pipeline = _pipeline(rig, dict(zip(names, lm)), sigma_u2=sigma_u2,
+    pipeline = _pipeline(believed, dict(zip(names, lm)), sigma_u2=sigma_u2,
                          sigma_theta2=cfg.sigma_theta2, sigma_v=cfg.odometry_sigma_v,
                          sigma_omega=cfg.odometry_sigma_omega, propagation="gauss_hermite",
                          update="gauss_hermite")
@@ -256,7 +257,7 @@ def _active_trial(args) -> dict:
     limit = math.radians(cfg.scene.pan_limit_deg)
     # The vision drops blobs the image border cuts: the planner counts a landmark only with
     # its image radius at 0.5 m (and 2 px) clear of the border, as the env's active policy.
-    margin = max(cfg.border_margin_px, rig.f * max(s.radius for s in specs) / 0.5 + 2.0)
+    margin = max(cfg.border_margin_px, believed.f * max(s.radius for s in specs) / 0.5 + 2.0)
     dt = cfg.odometry_dt
     poses = sl.poses
     n = len(poses)
@@ -276,7 +277,7 @@ def _active_trial(args) -> dict:
                 Q = odometry_Q(tracker.x, u, dt, tracker.sigma_v, tracker.sigma_omega,
                                tracker.floor_rate)
                 x_pred, P_pred = predict(tracker.x, tracker.P, u, dt, Q)
-                pan = best_pan(x_pred, P_pred, rig, lm, out["pan"][k - 1], limit,
+                pan = best_pan(x_pred, P_pred, believed, lm, out["pan"][k - 1], limit,
                                sigma_u2=sigma_u2, border_margin_px=margin)
             else:  # no track yet: the first view is the nearest-landmark run's
                 pan = float(sl.pan[k])

@@ -163,7 +163,7 @@ def run_trial(trial: Trial, trial_index: int, seed_seq: np.random.SeedSequence,
     sensors = {"synthetic": SyntheticStereoSensor(rig, cfg.scene.landmarks, cfg.sigma_u2,
                                                   cfg.border_margin_px)}
     if "rendered" in cfg.modes:
-        sensors["rendered"] = RenderedStereoSensor(scene)
+        sensors["rendered"] = RenderedStereoSensor(scene, rig=cfg.estimator_rig())
     out = {}
     clutter = {}
     if "rendered" in cfg.modes:  # the robocup world's robots and ball move through the trial

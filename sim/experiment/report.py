@@ -353,6 +353,12 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
               "the same detections with σ_u² calibrated from their error against the true "
               "projections (the larger of the u error second moment and half the disparity "
               "error second moment, since u_l and u_r errors are correlated)."]
+    if cfg.get("calibration"):
+        lines += ["", f"Estimated rig: the detector, estimators and EKF of every mode use the "
+                  f"rig calibrated in `{cfg['calibration']}` (`stereo-soccer calibrate`); the "
+                  "scene renders, and the synthetic sensor projects, with the true camera. "
+                  "Every row below is an estimated-rig row (the seed study keeps the true rig); "
+                  "the same command without `--calibration` gives the true-rig rows."]
     lines += ["", "## Claims and findings", "",
               "| Paper's claim | Run | Measured | Verdict |", "|---|---|---|---|"]
     for name, run in runs.items():

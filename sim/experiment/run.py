@@ -38,7 +38,7 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     ``rendered[<camera>]/<method>`` and ``rendered_calibrated[<camera>]/<method>``) and
     ``estimates`` maps :class:`RunKey` to :class:`Estimates` (for the figures).
     """
-    rig = cfg.scene.make_rig()
+    rig = cfg.estimator_rig()  # what the robot's estimators believe (calibrated or true)
     lm = cfg.scene.landmark_positions()
     names = [spec.name for spec in cfg.scene.landmarks]
     obs = observe_all(cfg, workers=workers, progress=progress)
