@@ -64,6 +64,9 @@ _SB_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 # its standard deviation: ~0.8 -> ~0.4 px with 40 views); a small M12 lens's are below
 # what the corners resolve. calibrate_pairs(..., tangential=True) estimates them.
 _CALIB_FLAGS = cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
+# cornerSubPix's half-window: 0.6 of the nearest corner's distance (its perpendicular edges
+# must stay outside; 0.67 doubles the 40-view focal error), at most 8 px.
+_SUBPIX_FRACTION, _SUBPIX_MAX = 0.6, 8
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-5)
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 _PAIR_NAME = re.compile(r"^(left|right)_(\d+)\.(png|jpg|jpeg|bmp|tif|tiff)$", re.IGNORECASE)
@@ -435,10 +438,10 @@ def find_corners(image, board: Chessboard):
     float64 ``[u, v]`` px in OpenCV's order, or None where the board is not found whole.
 
     ``findChessboardCornersSB`` finds the board (robust to blur and noise), then
-    ``cornerSubPix`` places each corner at its saddle point, in a window of about 0.4 of
-    the corner spacing: on blurred QVGA images SB's own positions carry a perspective-
-    dependent bias (near squares pushed outward) worth -1.4 % of the focal length with
-    robot_qvga, which the gradient refinement does not have (+0.1 %).
+    ``cornerSubPix`` places each corner at its saddle point, in a half-window of 0.6 of the
+    corner spacing: on blurred QVGA images SB's own positions carry a perspective-dependent
+    bias (near squares pushed outward) worth -1.4 % of the focal length with robot_qvga,
+    which the gradient refinement does not have (+0.1 %).
     """
     img = np.asarray(image)
     if img.dtype != np.uint8 or img.ndim not in (2, 3):
@@ -452,7 +455,7 @@ def find_corners(image, board: Chessboard):
     grid = corners.reshape(rows, cols, 2)
     spacing = min(np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(),
                   np.linalg.norm(np.diff(grid, axis=1), axis=-1).min())
-    win = int(np.clip(0.4 * spacing, 2, 7))
+    win = int(np.clip(_SUBPIX_FRACTION * spacing, 2, _SUBPIX_MAX))
     corners = cv2.cornerSubPix(gray, np.ascontiguousarray(corners, np.float32), (win, win),
                                (-1, -1), _SUBPIX_CRITERIA)
     return corners.reshape(-1, 2).astype(float)
