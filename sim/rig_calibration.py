@@ -371,7 +371,7 @@ def render_session(camera="robot_qvga", views: int = 40, seed: int = 0, *,
                    board_file=None, scene_config: SceneConfig | None = None,
                    focal_scale: float = 1.0, principal_shift_px=(0.0, 0.0),
                    depth_m=DEPTH_M, max_tilt_deg=MAX_TILT_DEG, min_square_px=MIN_SQUARE_PX,
-                   progress=None) -> CalibrationSession:
+                   hand_speed_mps: float = 0.0, progress=None) -> CalibrationSession:
     """Render ``views`` stereo pairs of the chessboard with the camera preset ``camera``.
 
     The robot stands at the field centre facing +x with the head at pan 0; the board hangs
@@ -388,6 +388,13 @@ def render_session(camera="robot_qvga", views: int = 40, seed: int = 0, *,
         focal_scale, principal_shift_px: planted renderer defects: render with the focal
             length times ``focal_scale`` and the principal point moved by ``(du, dv)`` px
             while ``session.rig`` keeps the nominal values.
+        depth_m, max_tilt_deg, min_square_px: the pose sampling (:func:`sample_board_poses`).
+        hand_speed_mps: a hand-held board: in each view the board moves relative to the
+            camera at a speed drawn uniformly up to this (m/s), in a random direction of
+            the ground plane (rendered as the robot's motion during the exposure, which
+            moves the image alike), so that the exposure, a rolling shutter and the eyes'
+            offset in time (``camera.stereo_offset_s``) act; 0: a board on a stand.
+            ``poses`` and ``true_corners`` are the board at the left eye's mid-exposure.
         progress: None, or a callable ``progress(n)`` called after each rendered pair
             (e.g. a tqdm bar's ``update``).
 
@@ -407,8 +414,11 @@ def render_session(camera="robot_qvga", views: int = 40, seed: int = 0, *,
     cfg = (scene_config or SceneConfig()).replace(camera=camera)
     board_file = Path(board_path() if board_file is None else board_file)
     board = load_board(board_file)
-    pose_rng, noise_rng = (np.random.default_rng(s)
-                           for s in np.random.SeedSequence(int(seed)).spawn(2))
+    if not (isinstance(hand_speed_mps, (int, float)) and 0.0 <= hand_speed_mps <= 2.0):
+        raise ValueError(f"hand_speed_mps must be a number in [0, 2], got {hand_speed_mps!r}")
+    # Separate streams: the poses and the noise do not change with the hand's motion.
+    pose_rng, noise_rng, hand_rng = (np.random.default_rng(s)
+                                     for s in np.random.SeedSequence(int(seed)).spawn(3))
     rig = cfg.make_rig()
     render = _render_rig(rig, focal_scale, shift)
     poses = sample_board_poses(rig, board, int(views), pose_rng, render=render,
@@ -420,7 +430,12 @@ def render_session(camera="robot_qvga", views: int = 40, seed: int = 0, *,
         for T in poses:
             W = world_from_cam @ T
             scene.place_board(W[:3, 3], _quat_from_matrix(W[:3, :3]))
-            pairs.append(scene.render_stereo(ROBOT_POSE, 0.0, rng=noise_rng))
+            motion = None
+            if hand_speed_mps > 0:
+                speed = hand_rng.uniform(0.0, hand_speed_mps)
+                heading = hand_rng.uniform(0.0, 2 * math.pi)
+                motion = (speed * math.cos(heading), speed * math.sin(heading), 0.0, 0.0)
+            pairs.append(scene.render_stereo(ROBOT_POSE, 0.0, rng=noise_rng, motion=motion))
             if progress is not None:
                 progress(1)
     obj = board.object_points().astype(float)
@@ -750,7 +765,7 @@ def plot_calibration(calib: RigCalibration, path) -> Path:
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
     try:
-        fig.savefig(tmp, dpi=90)
+        fig.savefig(tmp, dpi=72)
         tmp.replace(path)
     finally:
         plt.close(fig)

@@ -89,6 +89,11 @@ def test_same_seed_same_images():
         assert np.array_equal(la, lb) and np.array_equal(ra, rb)
     np.testing.assert_array_equal(a.poses, b.poses)
     assert not np.array_equal(a.poses, c.poses)
+    # A hand-held board moves during the exposure: the same poses, other images.
+    h = rc.render_session("webcam_jpeg", views=1, seed=3, hand_speed_mps=0.2)
+    still = rc.render_session("webcam_jpeg", views=1, seed=3)
+    np.testing.assert_array_equal(h.poses, a.poses[:1])
+    assert not np.array_equal(h.pairs[0][1], still.pairs[0][1])
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -236,6 +241,20 @@ def test_folder_of_pairs_and_command(session, tmp_path):
     assert not bad_out.exists()
     with pytest.raises(ValueError, match=r"without their pair.*\[7\]"):
         rc.pair_files(folder)
+
+
+def test_command_renders_and_calibrates(tmp_path):
+    out = tmp_path / "out"
+    assert cli.main(["--camera", "robot_qvga", "--views", "8", "--seed", "1", "--out", str(out),
+                     "--save-images", "--quiet"]) == 0
+    data = json.loads((out / "rig.json").read_text())
+    assert data["source"] == {"camera": "robot_qvga", "views": 8, "seed": 1,
+                              "hand_speed_mps": 0.0}
+    assert set(data["errors_vs_true_rig"]) == {"focal_rel", "principal_px", "k1",
+                                               "baseline_rel", "stereo_rms_px"}
+    assert len(rc.pair_files(out / "images")) == 8
+    assert cli.main(["--camera", "nope", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert not (tmp_path / "x").exists()
 
 
 def test_script_help():

@@ -30,6 +30,9 @@ def main(argv=None, prog=None) -> int:
                     help=f"camera preset that renders the views: {', '.join(PRESETS)}")
     ap.add_argument("--views", type=int, default=40, help="rendered stereo pairs")
     ap.add_argument("--seed", type=int, default=0, help="seed of the board poses and noise")
+    ap.add_argument("--hand-speed", type=float, default=0.0, metavar="M_PER_S",
+                    help="rendered: the board is hand-held, moving up to this speed in each "
+                         "view (exposure blur, rolling shutter, the eyes' time offset act)")
     ap.add_argument("--images", type=Path, default=None, metavar="FOLDER",
                     help="calibrate the pairs in FOLDER (left_<n>.png / right_<n>.png) "
                          "instead of rendering")
@@ -70,7 +73,8 @@ def main(argv=None, prog=None) -> int:
                                  "board (--images); the rendered target is the asset's")
             session = _render(rc, args)
             calib = rc.calibrate_session(session, tangential=args.tangential)
-            extra["source"] = {"camera": args.camera, "views": args.views, "seed": args.seed}
+            extra["source"] = {"camera": args.camera, "views": args.views, "seed": args.seed,
+                               "hand_speed_mps": args.hand_speed}
             extra["errors_vs_true_rig"] = rc.compare(calib, session.rig)
             if args.save_images:
                 rc.save_pairs(session.pairs, args.out / "images")
@@ -93,10 +97,12 @@ def main(argv=None, prog=None) -> int:
 def _render(rc, args):
     """The rendered session, with a progress bar unless --quiet."""
     if args.quiet:
-        return rc.render_session(args.camera, args.views, args.seed)
+        return rc.render_session(args.camera, args.views, args.seed,
+                                 hand_speed_mps=args.hand_speed)
     from tqdm import tqdm
     with tqdm(total=args.views, desc="rendering", unit="pair", file=sys.stderr) as bar:
-        return rc.render_session(args.camera, args.views, args.seed, progress=bar.update)
+        return rc.render_session(args.camera, args.views, args.seed,
+                                 hand_speed_mps=args.hand_speed, progress=bar.update)
 
 
 if __name__ == "__main__":
