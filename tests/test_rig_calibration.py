@@ -312,7 +312,7 @@ def test_env_calibration_errors(tmp_path):
 
 
 def test_experiment_estimates_with_the_estimated_rig(session, rig_json):
-    from sim.experiment import ExperimentConfig, run_experiment
+    from sim.experiment import ExperimentConfig, run_experiment, validate
     from sim.experiment.report import report_markdown
 
     kw = dict(modes=("synthetic",), trials_scale=0.1, n_steps=6, seed_study=0, active=False)
@@ -323,6 +323,7 @@ def test_experiment_estimates_with_the_estimated_rig(session, rig_json):
     est, _ = run_experiment(cfg, progress=False, propagation=False)
     true, _ = run_experiment(ExperimentConfig(**kw), progress=False, propagation=False)
     assert est["config"]["calibration"] == str(rig_json)
+    validate(json.loads(json.dumps(est)))
     a, b = (s["runs"]["synthetic/single"]["all"] for s in (est, true))
     assert a["steps"] == b["steps"] and a["rmse"] != b["rmse"]  # same views, other estimates
     assert f"rig calibrated in `{rig_json}`" in report_markdown(est, {})

@@ -153,6 +153,7 @@ class Config(TypedDict, total=False):
     world_views: int
     seed_study: int
     trial_jitter: list[float]
+    calibration: str | None
 
 
 class _SummaryRequired(TypedDict):
