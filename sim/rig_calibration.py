@@ -9,8 +9,8 @@ calibration judge the simulated camera, and gives the robot the rig it estimated
   preset (:meth:`sim.scene.SoccerScene.render_stereo`).
 * :func:`calibrate_pairs` runs OpenCV end to end on any pairs, rendered or a real robot's
   (:func:`load_pairs` reads a folder of ``left_000.png`` / ``right_000.png``):
-  ``findChessboardCornersSB`` per image, ``calibrateCamera`` per eye, ``stereoCalibrate``
-  for the pair. The result's :meth:`RigCalibration.save` writes ``rig.json``, which
+  ``findChessboardCornersSB`` and ``cornerSubPix`` per image, ``calibrateCamera`` per eye,
+  ``stereoCalibrate`` for the pair. The result's :meth:`RigCalibration.save` writes ``rig.json``, which
   :meth:`localization.StereoRig.load` reads.
 
 Frames: a board pose is the transform from the board frame (origin at the board's centre,
@@ -42,7 +42,7 @@ BOARD_FILE = "chessboard.xml"
 BOARD_BODY = "calib_board"  # the mocap body of the attached board
 _PREFIX = "calib_"
 #: Fewest pairs with the board found in both images that :func:`calibrate_pairs` accepts
-#: (eight intrinsics and distortion terms per eye need several tilted views).
+#: (six terms per eye, fx, fy, cx, cy, k1, k2, need several tilted views).
 MIN_VIEWS = 6
 #: Where the robot stands for a session (world = robot frame), head pan 0.
 ROBOT_POSE = (0.0, 0.0, 0.0)
@@ -56,13 +56,13 @@ DEPTH_M = (0.2, 0.48)
 MAX_TILT_DEG = 45.0
 #: The smallest side (px) a square of the board may have in a rendered view: below ~10 px
 #: the corners' errors grow several-fold (0.15-0.45 px at 5-8 px with robot_qvga); 12
-#: rather than 10 halves the k1 error of a 40-view robot_qvga calibration.
+#: rather than 10 halved the k1 error of 40-view robot_qvga calibrations (seeds 0-3).
 MIN_SQUARE_PX = 12.0
 _SB_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 # Default model: k1, k2 radial only. k3 trades off against k1/k2 over a QVGA lens's small
-# field, and the tangential p1, p2 against the principal point (estimating them doubles
-# its standard deviation: ~0.8 -> ~0.4 px with 40 views); a small M12 lens's are below
-# what the corners resolve. calibrate_pairs(..., tangential=True) estimates them.
+# field, and the tangential p1, p2 against the principal point (its standard deviation is
+# ~0.4 px without them, ~0.8 px with them, 40 views); a small M12 lens's are below what
+# the corners resolve. calibrate_pairs(..., tangential=True) estimates them.
 _CALIB_FLAGS = cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
 # cornerSubPix's half-window: 0.6 of the nearest corner's distance (its perpendicular edges
 # must stay outside; 0.67 doubles the 40-view focal error), at most 8 px.
@@ -76,8 +76,8 @@ _PAIR_NAME = re.compile(r"^(left|right)_(\d+)\.(png|jpg|jpeg|bmp|tif|tiff)$", re
 @dataclass(frozen=True)
 class Chessboard:
     """A printed chessboard: ``inner_corners = (cols, rows)`` corners where four squares
-    meet, ``(cols + 1) x (rows + 1)`` squares of ``square_m`` metres, the top-left square
-    black, on a white plate with a ``border_m`` margin around the squares."""
+    meet, ``(cols + 1) x (rows + 1)`` squares of ``square_m`` metres, square (0, 0) (at the
+    board frame's -x, -y) black, on a white plate with a ``border_m`` margin around the squares."""
 
     inner_corners: tuple[int, int] = (9, 6)
     square_m: float = 0.02

@@ -327,5 +327,11 @@ def test_experiment_estimates_with_the_estimated_rig(session, rig_json):
     a, b = (s["runs"]["synthetic/single"]["all"] for s in (est, true))
     assert a["steps"] == b["steps"] and a["rmse"] != b["rmse"]  # same views, other estimates
     assert f"rig calibrated in `{rig_json}`" in report_markdown(est, {})
+    est["true_rig_runs"] = true["runs"]  # what reproduce --calibration adds
+    validate(json.loads(json.dumps(est)))
+    page = report_markdown(est, {})
+    assert "## Estimated rig beside the true rig" in page
+    for label in ("true", "estimated"):
+        assert f"| synthetic/single | {label} | 24 / 24 |" in page
     with pytest.raises(ValueError, match="does not exist"):
         ExperimentConfig(calibration=str(rig_json) + ".missing", **kw)

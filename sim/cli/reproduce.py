@@ -12,6 +12,7 @@ import argparse
 import shlex
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -102,6 +103,12 @@ def main(argv=None, prog=None):
     summary, ests = run_experiment(cfg, workers=args.workers, progress=not args.quiet,
                                    propagation=not args.no_propagation,
                                    n_mc_samples=args.mc_samples)
+    if cfg.calibration is not None:
+        # The same run with the true rig, for the report's estimated-vs-true rows.
+        true_summary, _ = run_experiment(replace(cfg, calibration=None), workers=args.workers,
+                                         progress=not args.quiet, propagation=False,
+                                         n_mc_samples=args.mc_samples)
+        summary["true_rig_runs"] = true_summary["runs"]
     wall = time.perf_counter() - t0
     summary["wall_time_s"] = wall
     command = "stereo-soccer reproduce " + " ".join(

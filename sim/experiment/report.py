@@ -325,6 +325,31 @@ def reference_section(summary: dict) -> list[str]:
     return lines
 
 
+def estimated_rig_section(summary: dict) -> list[str]:
+    """With ``summary["true_rig_runs"]`` (the same run with the true rig: ``reproduce
+    --calibration``), each run's error and consistency with the estimated rig beside the
+    true rig's: position RMSE, x and y within 1σ, mean NEES and the share in the 95 % gate
+    (for an EKF: its track's)."""
+    true_runs = summary.get("true_rig_runs")
+    if not true_runs:
+        return []
+    lines = ["", "## Estimated rig beside the true rig", "",
+             "The same views and the same renders (the same seeds); only the rig the robot's "
+             "detector and estimators believe differs: the calibration file above, or the "
+             "scene's true camera.", "",
+             "| Run | rig | estimates / steps | position RMSE (m) | x, y within 1σ | mean NEES | "
+             "in 95 % gate |", "|---|---|---|---|---|---|---|"]
+    for name, run in summary["runs"].items():
+        if name not in true_runs:
+            continue
+        for label, r in (("true", true_runs[name]), ("estimated", run)):
+            a = r["all"]
+            lines.append(f"| {name} | {label} | {a['estimates']} / {a['steps']} | "
+                         f"{_fmt(_pos_rmse(a))} | {_fmt(a['within_1sigma'][:2], True)} | "
+                         f"{_fmt(a['mean_nees'])} | {_fmt(a['nees_within_95'], True)} |")
+    return lines
+
+
 def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = None,
                     command: str | None = None, fig_prefix: str = "") -> str:
     """The report: figures, and a table of the paper's claims beside this run's numbers."""
@@ -358,7 +383,8 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
                   f"rig calibrated in `{cfg['calibration']}` (`stereo-soccer calibrate`); the "
                   "scene renders, and the synthetic sensor projects, with the true camera. "
                   "Every row below is an estimated-rig row (the seed study keeps the true rig); "
-                  "the same command without `--calibration` gives the true-rig rows."]
+                  "the section 'Estimated rig beside the true rig' sets them beside the same "
+                  "run's true-rig rows."]
     lines += ["", "## Claims and findings", "",
               "| Paper's claim | Run | Measured | Verdict |", "|---|---|---|---|"]
     for name, run in runs.items():
@@ -438,6 +464,7 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
     lines += reference_section(summary)
     lines += ekf_section(summary)
     lines += seed_study_section(summary)
+    lines += estimated_rig_section(summary)
     lines += ["", "## Per run (all steps)", "",
               "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
               "RMSE | median abs error |", "|---|---|---|---|---|---|---|---|"]

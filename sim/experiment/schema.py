@@ -172,6 +172,7 @@ class Summary(_SummaryRequired, total=False):
     worlds: dict[str, dict[str, Any]]
     seed_study: dict[str, Any]
     reference: dict[str, dict[str, Any]]
+    true_rig_runs: dict[str, Run]
 
 
 def validate(value, schema=Summary, where: str = "summary") -> None:
