@@ -71,7 +71,8 @@ def main(argv=None, prog=None):
     ap.add_argument("--calibration", type=Path, default=None, metavar="RIG_JSON",
                     help="the robot's detector and estimators use the rig calibrated in "
                          "RIG_JSON (stereo-soccer calibrate); the scene renders with the true "
-                         "camera")
+                         "camera. The run is repeated with the true rig for the report's "
+                         "estimated-vs-true rows (twice the time)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
