@@ -441,9 +441,10 @@ def render_session(camera="robot_qvga", views: int = 40, seed: int = 0, *,
     obj = board.object_points().astype(float)
     truth = _project(rig, render, np.einsum("vij,nj->vni", poses[:, :3, :3], obj)
                      + poses[:, None, :3, 3])  # (views, N, 2, 2)
-    name = cfg.camera.name
-    return CalibrationSession(tuple(pairs), board, poses, rig, name,
-                              np.ascontiguousarray(truth.transpose(0, 2, 1, 3)),
+    truth = np.ascontiguousarray(truth.transpose(0, 2, 1, 3))
+    for a in (poses, truth, *(img for pair in pairs for img in pair)):
+        a.setflags(write=False)  # the session is frozen: so are its arrays
+    return CalibrationSession(tuple(pairs), board, poses, rig, cfg.camera.name, truth,
                               float(focal_scale), shift)
 
 
@@ -780,6 +781,11 @@ def write_outputs(calib: RigCalibration, out_dir, *, extra: dict | None = None) 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = {**calib.to_json(), **(extra or {})}
-    plot_calibration(calib, out / "calibration.png")
-    write_json_atomic(out / "rig.json", data)
+    # The figure under a temporary name until rig.json is in place: both files or neither.
+    tmp = plot_calibration(calib, out / ".calibration.png.part")
+    try:
+        write_json_atomic(out / "rig.json", data)
+        tmp.replace(out / "calibration.png")
+    finally:
+        tmp.unlink(missing_ok=True)
     return data
