@@ -184,6 +184,12 @@ def test_rig_json_schema_and_round_trip(session, calib, tmp_path):
                                                                 true.cam_height)
     assert rig.dist_coeffs[0] == pytest.approx(np.mean([calib.left.dist_coeffs[0],
                                                         calib.right.dist_coeffs[0]]))
+    # A rig.json that cannot be written leaves neither file (nor a temporary one) behind.
+    blocked = tmp_path / "blocked"
+    (blocked / "rig.json").mkdir(parents=True)
+    with pytest.raises(OSError):
+        rc.write_outputs(calib, blocked)
+    assert [p.name for p in blocked.iterdir()] == ["rig.json"]
     # save/load is exact, and carries the mounting.
     rig.save(tmp_path / "again.json")
     assert StereoRig.load(tmp_path / "again.json") == rig
