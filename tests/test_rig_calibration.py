@@ -341,3 +341,20 @@ def test_experiment_estimates_with_the_estimated_rig(session, rig_json):
         assert f"| synthetic/single | {label} | 24 / 24 |" in page
     with pytest.raises(ValueError, match="does not exist"):
         ExperimentConfig(calibration=str(rig_json) + ".missing", **kw)
+
+
+def test_committed_40_view_calibrations_meet_the_targets():
+    """docs/calibration/*/rig.json (the runs docs/calibration.md reports) load for the scene's
+    camera and meet the 40-view targets against the true rig."""
+    from sim.config import SceneConfig
+    true = SceneConfig().make_rig()
+    for cam in ("robot_qvga", "webcam_jpeg"):
+        path = ROOT / "docs" / "calibration" / cam / "rig.json"
+        data = json.loads(path.read_text())
+        assert data["source"] == {"camera": cam, "views": 40, "seed": 0, "hand_speed_mps": 0.0}
+        e = data["errors_vs_true_rig"]
+        assert e["focal_rel"] <= 0.003 and e["principal_px"] <= 0.5 and e["k1"] <= 0.01
+        assert e["baseline_rel"] <= 0.01 and e["stereo_rms_px"] <= 0.25
+        rig = true.with_calibration(path)
+        assert rig.f == pytest.approx(true.f, rel=0.003)
+        assert rig.baseline == pytest.approx(true.baseline, rel=0.01)
