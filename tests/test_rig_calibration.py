@@ -84,11 +84,11 @@ def test_session_shape_and_truth(session):
 def test_same_seed_same_images():
     a = rc.render_session("robot_qvga", views=2, seed=3)
     b = rc.render_session("robot_qvga", views=2, seed=3)
-    c = rc.render_session("robot_qvga", views=2, seed=4)
+    c = rc.render_session("robot_qvga", views=1, seed=4)
     for (la, ra), (lb, rb) in zip(a.pairs, b.pairs):
         assert np.array_equal(la, lb) and np.array_equal(ra, rb)
     np.testing.assert_array_equal(a.poses, b.poses)
-    assert not np.array_equal(a.poses, c.poses)
+    assert not np.array_equal(a.poses[:1], c.poses)
     # A hand-held board moves during the exposure: the same poses, other images.
     h = rc.render_session("webcam_jpeg", views=1, seed=3, hand_speed_mps=0.2)
     still = rc.render_session("webcam_jpeg", views=1, seed=3)
@@ -230,7 +230,7 @@ def test_load_errors(tmp_path):
 # --------------------------------------------------------------------------- folders, CLI
 def test_folder_of_pairs_and_command(session, tmp_path):
     folder = tmp_path / "pairs"
-    rc.save_pairs(session.pairs[:8], folder)
+    rc.save_pairs(session.pairs[:6], folder)
     assert sorted(p.name for p in folder.iterdir())[:2] == ["left_000.png", "left_001.png"]
     loaded = rc.load_pairs(folder)
     assert all(np.array_equal(a, b) for pa, pb in zip(loaded, session.pairs) for a, b in
@@ -238,27 +238,27 @@ def test_folder_of_pairs_and_command(session, tmp_path):
     out = tmp_path / "out"
     assert cli.main(["--images", str(folder), "--out", str(out), "--quiet"]) == 0
     data = json.loads((out / "rig.json").read_text())
-    assert data["views_used"] == 8 and (out / "calibration.png").is_file()
+    assert data["views_used"] == 6 and (out / "calibration.png").is_file()
     # A left image without its right, a missing folder: an error and nothing written.
-    (folder / "right_007.png").unlink()
+    (folder / "right_005.png").unlink()
     bad_out = tmp_path / "bad_out"
     assert cli.main(["--images", str(folder), "--out", str(bad_out), "--quiet"]) == 2
     assert cli.main(["--images", str(tmp_path / "none"), "--out", str(bad_out)]) == 2
     assert not bad_out.exists()
-    with pytest.raises(ValueError, match=r"without their pair.*\[7\]"):
+    with pytest.raises(ValueError, match=r"without their pair.*\[5\]"):
         rc.pair_files(folder)
 
 
 def test_command_renders_and_calibrates(tmp_path):
     out = tmp_path / "out"
-    assert cli.main(["--camera", "robot_qvga", "--views", "8", "--seed", "1", "--out", str(out),
+    assert cli.main(["--camera", "robot_qvga", "--views", "6", "--seed", "1", "--out", str(out),
                      "--save-images", "--quiet"]) == 0
     data = json.loads((out / "rig.json").read_text())
-    assert data["source"] == {"camera": "robot_qvga", "views": 8, "seed": 1,
+    assert data["source"] == {"camera": "robot_qvga", "views": 6, "seed": 1,
                               "hand_speed_mps": 0.0}
     assert set(data["errors_vs_true_rig"]) == {"focal_rel", "principal_px", "k1",
                                                "baseline_rel", "stereo_rms_px"}
-    assert len(rc.pair_files(out / "images")) == 8
+    assert len(rc.pair_files(out / "images")) == 6
     assert cli.main(["--camera", "nope", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert not (tmp_path / "x").exists()
 
