@@ -95,6 +95,8 @@ class CheckedDetector:
         detect: the user's callable (see :func:`load_detector`).
         scene: the :class:`sim.scene.SoccerScene` it detects in (landmark names, rig,
             landmark radii and the pixel-noise model shipped for its camera and world).
+        rig: the rig the robot believes (e.g. a calibrated one) for the apparent size of a
+            record without ``cov``; None: the scene's.
 
     Raises (at call time):
         TypeError: the detector returned something that is not a mapping, or a record
@@ -107,7 +109,7 @@ class CheckedDetector:
     #: The pixel errors of two landmarks in one frame are unknown for a user's detector.
     frame_corr = 0.0
 
-    def __init__(self, detect, scene):
+    def __init__(self, detect, scene, rig=None):
         fn = load_detector(detect)
         if fn is None:
             raise ValueError("CheckedDetector wraps a user's detector; the scene's own is "
@@ -117,7 +119,7 @@ class CheckedDetector:
         self.detect = fn
         self.__name__ = detector_name(detect)
         self.names = tuple(scene.landmarks)
-        self.rig = scene.rig
+        self.rig = scene.rig if rig is None else rig
         self.radii = {lm.name: float(lm.radius) for lm in scene.config.landmarks}
         self.noise_model = shipped_pixel_noise_model(scene.config.camera,
                                                      getattr(scene.config, "world", "plain"))

@@ -288,26 +288,34 @@ class RenderedStereoSensor:
             :class:`sim.detectors.CheckedDetector` (names and records checked, a missing
             ``cov`` predicted by the scene's noise model). ValueError here for a string
             that names nothing or a non-callable.
+        rig: the rig the detector undistorts and gates with (e.g. a calibrated one); None:
+            the scene's own (the true camera's). The scene renders with its own either way.
     """
 
     renders = True
 
-    def __init__(self, scene, detect=None):
+    def __init__(self, scene, detect=None, *, rig=None):
         from .detectors import load_detector
 
         load_detector(detect)  # a bad spec fails here, not at the first render
         self.scene = scene if isinstance(scene, LazyScene) else _Given(scene)
         self.detect = detect
+        self.rig = rig
         self._detect = None  # made with the scene: it needs the scene's camera and landmarks
 
     def __getstate__(self):
-        return {"scene": self.scene, "detect": self.detect, "_detect": None}
+        return {"scene": self.scene, "detect": self.detect, "rig": self.rig, "_detect": None}
 
     def _detector(self, scene):
         if self._detect is None:
             from .detectors import CheckedDetector, load_detector
-            self._detect = (scene.detector if load_detector(self.detect) is None
-                            else CheckedDetector(self.detect, scene))
+            if load_detector(self.detect) is not None:
+                self._detect = CheckedDetector(self.detect, scene, rig=self.rig)
+            elif self.rig is None:
+                self._detect = scene.detector
+            else:
+                from .vision_presets import scene_detector  # lazy: OpenCV
+                self._detect = scene_detector(scene, rig=self.rig)
         return self._detect
 
     @property

@@ -12,6 +12,7 @@ import argparse
 import shlex
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -72,6 +73,11 @@ def main(argv=None, prog=None):
                          "or a function detect(left, right) -> {name: record with ul, vl, ur, "
                          "vr[, cov]} importable as package.module:function (a record without "
                          "cov gets the scene's pixel-noise model's)")
+    ap.add_argument("--calibration", type=Path, default=None, metavar="RIG_JSON",
+                    help="the robot's detector and estimators use the rig calibrated in "
+                         "RIG_JSON (stereo-soccer calibrate); the scene renders with the true "
+                         "camera. The run is repeated with the true rig for the report's "
+                         "estimated-vs-true rows (twice the time)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
@@ -95,7 +101,8 @@ def main(argv=None, prog=None):
                                extra_cameras=tuple(cams[1:]),
                                seed=args.seed, trials_scale=args.trials_scale,
                                n_steps=args.steps, modes=modes,
-                               detect=None if args.detector == "builtin" else args.detector)
+                               detect=None if args.detector == "builtin" else args.detector,
+                               calibration=args.calibration)
         cfg.trials()
     except ValueError as err:
         ap.error(str(err))
@@ -103,6 +110,12 @@ def main(argv=None, prog=None):
     summary, ests = run_experiment(cfg, workers=args.workers, progress=not args.quiet,
                                    propagation=not args.no_propagation,
                                    n_mc_samples=args.mc_samples)
+    if cfg.calibration is not None:
+        # The same run with the true rig, for the report's estimated-vs-true rows.
+        true_summary, _ = run_experiment(replace(cfg, calibration=None), workers=args.workers,
+                                         progress=not args.quiet, propagation=False,
+                                         n_mc_samples=args.mc_samples)
+        summary["true_rig_runs"] = true_summary["runs"]
     wall = time.perf_counter() - t0
     summary["wall_time_s"] = wall
     command = "stereo-soccer reproduce " + " ".join(

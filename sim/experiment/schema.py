@@ -154,6 +154,7 @@ class Config(TypedDict, total=False):
     seed_study: int
     trial_jitter: list[float]
     detect: str
+    calibration: str | None
 
 
 class _SummaryRequired(TypedDict):
@@ -172,6 +173,7 @@ class Summary(_SummaryRequired, total=False):
     worlds: dict[str, dict[str, Any]]
     seed_study: dict[str, Any]
     reference: dict[str, dict[str, Any]]
+    true_rig_runs: dict[str, Run]
 
 
 def validate(value, schema=Summary, where: str = "summary") -> None:
