@@ -39,7 +39,7 @@ measured on rendered views (``scripts/fit_pixel_noise.py``):
   in ``v`` with ``b`` fixed for a view. Its variance ``k_u x^2`` (``x = (u - o_u) / f``; ``k_v
   y^2`` for v) adds to each image's variance and, being shared, ``k_u x_l x_r`` to their
   covariance, so the disparity's variance is unchanged. Measured on robot_qvga along the
-  experiment's trajectories (``sim.vision_presets.collect_trajectory_errors``): the mean
+  experiment's trajectories (``sim.experiment.observation.collect_trajectory_errors``): the mean
   ``(u_l + u_r) / 2`` error second moment is 0.005 px^2 at the image centre and 0.014 px^2
   at ``|u - o_u| > 100`` px, where format 3 predicted 0.009 and 0.010 px^2 (the two-landmark
   method's landmarks sit there: its lateral coverage fell to 63 % within 1 sigma). Needs the
@@ -519,7 +519,7 @@ class PixelNoiseModel:
             camera: a name stored with the model.
             intrinsics: ``(f, o_u, o_v)`` (px) of the camera: fits the off-axis term
                 (format 4; best with views whose landmarks lie across the whole image,
-                e.g. ``sim.vision_presets.collect_trajectory_errors``'s); None: none.
+                e.g. ``sim.experiment.observation.collect_trajectory_errors``'s); None: none.
         """
         dets = list(detections)
         n = len(dets)

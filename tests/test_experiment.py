@@ -271,11 +271,16 @@ def test_rendered_small_run(rendered_small):
         assert runs["rendered_modelled/ekf"]["pixel_corr"] == rho
         assert runs["rendered_modelled/ekf"]["pixel_decay"] == phi
         _check_run(runs["rendered_modelled/ekf"], 3)
-        # the perfect-pixel-model reference: its draws, per bin of the run's estimates
-        from sim.experiment.report import reference_section
-        from sim.experiment.run import REFERENCE_DRAWS
+        # the default run has no criteria research; asked for, the perfect-pixel-model
+        # reference: its draws, per bin of the run's estimates
+        from sim.experiment.report import report_markdown
         from sim.experiment.statistics import pixel_error_correlation, pixel_error_decay
-        ref = summary["reference"]
+        from sim.studies import REFERENCE_DRAWS, report_sections, run_studies
+        assert "reference" not in summary and "seed_study" not in summary
+        assert "perfect pixel-noise model" not in report_markdown(summary, {})
+        studied = run_studies(cfg, dict(summary), ests, reference=True, progress=False)
+        validate(json.loads(json.dumps(studied)))
+        ref = studied["reference"]
         assert set(ref) == {"rendered_modelled/single", "rendered_modelled/two"}
         for name, r in ref.items():
             assert r["draws"] == REFERENCE_DRAWS
@@ -285,10 +290,11 @@ def test_rendered_small_run(rendered_small):
                 assert abs(c["n"] - est) <= max(2, 0.02 * est)  # the same steps, redrawn
             # the draws are as correlated in time as the measured errors of the same steps
             o = ests[RunKey.parse(name)].obs
-            assert r["rho"] == (pixel_error_correlation(o) or 0.0) and r["rho"] > 0.3
-            assert r["phi"] == pixel_error_decay(o)
-        text = "\n".join(reference_section(summary))
-        assert "perfect pixel-noise model" in text and "rendered_modelled/single" in text
+            assert r["pixel_corr"] == (pixel_error_correlation(o) or 0.0)
+            assert r["pixel_corr"] > 0.3 and r["pixel_decay"] == pixel_error_decay(o)
+        text = report_markdown(studied, {}, sections=report_sections(studied))
+        assert "## What a perfect pixel-noise model would score" in text
+        assert "rendered_modelled/single" in text
     # the rendered EKF run fuses the single run's detections, not new ones
     assert ests[K("rendered/ekf")].obs is ests[K("rendered/single")].obs
     for m in ("single", "two"):
@@ -340,7 +346,7 @@ def test_script_help_and_small_run(tmp_path):
     assert "well bounded" in report and "synthetic/single" in report
     assert "## EKF tracking" in report and "| synthetic/ekf | linear |" in report
     assert "| synthetic/ekf_active | linear |" in report
-    # The seed study: seed 0's row is the synthetic/ekf run itself.
+    # Asked for (criteria research): the seed study, seed 0's row the synthetic/ekf run.
     study = summary["seed_study"]
     assert study["seeds"] == [0, 1] and "### synthetic/ekf over root seeds" in report
     assert study["per_seed"]["0"]["linear"]["nees_within_95"] == \
@@ -529,7 +535,7 @@ def test_ekf_tracks_hand_the_sensors_frame_correlation_to_their_pair_fixes():
 def test_seed_study_is_each_seeds_own_ekf_run_and_pools_their_steps():
     from dataclasses import replace
 
-    from sim.experiment import synthetic_seed_study
+    from sim.studies import synthetic_seed_study
 
     cfg = ExperimentConfig(modes=("synthetic",), trials_scale=0.1, n_steps=15, active=False)
     study = synthetic_seed_study(cfg, [3, 4], progress=False)
@@ -560,7 +566,7 @@ def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_esti
     estimate-weighted means of the seeds'."""
     from dataclasses import replace
 
-    from sim.experiment.seeds import RENDERED_SNAPSHOTS, RENDERED_TRACKS, rendered_seed_study
+    from sim.studies.seeds import RENDERED_SNAPSHOTS, RENDERED_TRACKS, rendered_seed_study
 
     cfg = ExperimentConfig(trials_scale=0.1, n_steps=8, active=False)
     study = rendered_seed_study(cfg, [0, 1], progress=False)
@@ -571,7 +577,7 @@ def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_esti
                          propagation=False)[0]
     runs = one["runs"]
     # the perfect-model reference of the snapshot runs, pooled over the seeds
-    from sim.experiment.run import REFERENCE_DRAWS
+    from sim.studies import REFERENCE_DRAWS
     assert set(study["reference"]) == set(RENDERED_SNAPSHOTS)
     for name, r in study["reference"].items():
         assert r["draws"] == REFERENCE_DRAWS
@@ -611,8 +617,8 @@ def test_pool_reference_weighs_each_draw_by_the_seeds_estimates():
     """Draw j of the pooled reference is the estimate-weighted mean of the seeds' draws j; a
     bin only one seed has is that seed's; the draws are as many as the fewest seed's; the
     seed study's page shows the pooled range and marks a pooled figure outside it."""
-    from sim.experiment.report import rendered_seed_study_markdown
-    from sim.experiment.seeds import pool_reference
+    from sim.studies.seeds import rendered_seed_study_markdown
+    from sim.studies.seeds import pool_reference
 
     a = {"draws": 3, "by_range": {
         "1.0-1.5": {"n": 100, "within_1sigma": [[0.6, 0.7], [0.7, 0.7], [0.8, 0.6]],
@@ -690,7 +696,7 @@ def test_trial_jitter_moves_each_trial_by_its_own_offset_drawn_from_the_seed():
     with pytest.raises(ValueError, match=f"< {MIN_LANDMARK_CLEARANCE} m"):
         ExperimentConfig(trial_jitter=(0.3, 0.3, 0.0)).trials()
     # The seed study's page says which views it pooled.
-    from sim.experiment.report import rendered_seed_study_markdown
+    from sim.studies.seeds import rendered_seed_study_markdown
     page = {j: rendered_seed_study_markdown(
         {"seeds": [0, 1], "trial_jitter": list(j), "tracks": {}, "snapshots": {}},
         camera="robot_qvga", world="plain", n_trials=25) for j in ((0, 0, 0), jitter)}
@@ -766,7 +772,7 @@ def test_reference_pixels_draw_the_reported_covariance_with_the_frame_term():
     generator state gives the same pixels."""
     from localization.pixelnoise import frame_cross_cov
     from sim.experiment.observation import Observations
-    from sim.experiment.statistics import reference_pixels
+    from sim.studies.reference import reference_pixels
 
     cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
     rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
@@ -809,26 +815,27 @@ def test_correlated_normals_have_the_stated_time_correlation():
     """Unit normals whose rows lag steps apart in one trial correlate at rho phi^(lag - 1),
     across trials and across columns not at all; rho 0 is white; a correlation that does
     not decay, or a seed that is not a Generator, is refused."""
-    from sim.experiment.statistics import correlated_normals
+    from sim.studies.reference import correlated_normals
 
     rng = np.random.default_rng(5)
     trial = np.repeat(np.arange(300), 100)
-    x = correlated_normals(trial, 3, rng, rho=0.6, phi=0.9)
+    x = correlated_normals(trial, 3, rng, pixel_corr=0.6, pixel_decay=0.9)
     assert x.shape == (30000, 3)
     assert np.all(np.abs(x.var(axis=0) - 1.0) < 0.08)
     for lag in (1, 2, 5, 10):
         assert abs(_lag_corr(x, trial, lag) - 0.6 * 0.9 ** (lag - 1)) < 0.05, lag
     assert np.all(np.abs(np.corrcoef(x.T)[np.triu_indices(3, 1)]) < 0.05)  # columns apart
     pairs = np.repeat(np.arange(8000), 2)  # two-step trials: only the first pair is within
-    y = correlated_normals(pairs, 2, rng, rho=0.6, phi=0.9)
+    y = correlated_normals(pairs, 2, rng, pixel_corr=0.6, pixel_decay=0.9)
     assert abs(_lag_corr(y, pairs, 1) - 0.6) < 0.03
     a, b = y[2::2].ravel(), y[1:-1:2].ravel()  # each trial's first row after the last one's
     assert abs(np.corrcoef(a, b)[0, 1]) < 0.03
     assert abs(_lag_corr(correlated_normals(trial, 3, rng), trial, 1)) < 0.03
-    ar1 = correlated_normals(trial, 3, rng, rho=0.5)  # phi None: an AR(1)
+    ar1 = correlated_normals(trial, 3, rng, pixel_corr=0.5)  # phi None: an AR(1)
     assert abs(_lag_corr(ar1, trial, 3) - 0.125) < 0.04
-    for bad in ({"rho": 0.6, "phi": 0.5}, {"rho": 1.0}, {"rho": -0.1}):
-        with pytest.raises(ValueError, match="rho"):
+    for bad in ({"pixel_corr": 0.6, "pixel_decay": 0.5}, {"pixel_corr": 1.0},
+                {"pixel_corr": -0.1}):
+        with pytest.raises(ValueError, match="pixel_corr"):
             correlated_normals(trial, 3, rng, **bad)
     with pytest.raises(ValueError, match="Generator"):
         correlated_normals(trial, 3, 5)
@@ -840,7 +847,7 @@ def test_reference_pixels_carry_the_time_correlation():
     step (its correlation from -0.5 to +0.5 over each trial), and their covariance is still
     the reported block."""
     from sim.experiment.observation import Observations
-    from sim.experiment.statistics import reference_pixels
+    from sim.studies.reference import reference_pixels
 
     cfg = ExperimentConfig(trials_scale=0.1, n_steps=4)
     rig, lm = cfg.scene.make_rig(), cfg.scene.landmark_positions()
@@ -854,7 +861,7 @@ def test_reference_pixels_carry_the_time_correlation():
                                        * np.sqrt(0.04 * 0.06))
     fields[9] = cov
     obs = Observations(*fields, np.full(n, 0.4))
-    ref = reference_pixels(obs, np.random.default_rng(4), rho=0.7, phi=0.9)
+    ref = reference_pixels(obs, np.random.default_rng(4), pixel_corr=0.7, pixel_decay=0.9)
     seen = np.flatnonzero(np.isfinite(obs.pixels[0, :, 0]))
     for j in seen:
         e = (ref.pixels - obs.true_pixels)[:, j][:, [0, 2]]
@@ -865,7 +872,7 @@ def test_reference_pixels_carry_the_time_correlation():
     # a singular block (u_l and u_r errors equal: no disparity error) is drawn as it says
     cov[:, seen[0]] = 0.04
     ref = reference_pixels(Observations(*fields[:9], cov, np.zeros(n)),
-                           np.random.default_rng(4), rho=0.7, phi=0.9)
+                           np.random.default_rng(4), pixel_corr=0.7, pixel_decay=0.9)
     e = (ref.pixels - obs.true_pixels)[:, seen[0]]
     np.testing.assert_allclose(e[:, 0], e[:, 2], atol=1e-9)
     assert abs(np.var(e[:, 0]) / 0.04 - 1.0) < 0.25
@@ -876,7 +883,7 @@ def test_reference_coverage_of_exact_gaussian_pixels_is_nominal():
     covariance; sigma_u2 as small as a rendered detection's, where the estimators are close
     to linear) the perfect-model reference scores what a consistent estimator scores:
     pooled over its draws and bins, within 1 sigma ~68.3 % and 2 sigma ~95.4 % per axis."""
-    from sim.experiment.statistics import reference_coverage
+    from sim.studies.reference import reference_coverage
 
     cfg = ExperimentConfig(modes=("synthetic",), trials_scale=0.4, active=False,
                            sigma_u2=0.01)

@@ -37,8 +37,8 @@ from localization.pixelnoise import PixelNoiseModel  # noqa: E402
 from sim.camera import PRESETS  # noqa: E402
 from sim.config import SceneConfig  # noqa: E402
 from sim.scene import SoccerScene  # noqa: E402
-from sim.vision_presets import (collect_pixel_errors, collect_trajectory_errors,  # noqa: E402
-                                pixel_noise_path)
+from sim.experiment.observation import collect_trajectory_errors  # noqa: E402
+from sim.vision_presets import collect_pixel_errors, pixel_noise_path  # noqa: E402
 
 def _frame_pairs(info) -> np.ndarray:
     """``(m, 2)`` indices of every two detections of one two-landmark frame (the same

@@ -57,10 +57,15 @@ def main(argv=None, prog=None):
                          "robocup, else 0 = none)")
     ap.add_argument("--fixed-lighting", action="store_true",
                     help="keep the scene's lighting (no per-trial lighting randomisation)")
-    ap.add_argument("--seed-study", type=int, default=10, metavar="N",
-                    help="root seeds SEED..SEED+N-1 of the synthetic EKF seed study (per-"
-                         "category NEES gate coverage per seed and pooled; ~15 s CPU per seed; "
-                         "needs the synthetic mode); 0: none")
+    ap.add_argument("--seed-study", type=int, default=0, metavar="N",
+                    help="criteria research (sim.studies): root seeds SEED..SEED+N-1 of the "
+                         "synthetic EKF seed study (per-category NEES gate coverage per seed "
+                         "and pooled; ~15 s CPU per seed; needs the synthetic mode) in the "
+                         "summary and the report; 0: none")
+    ap.add_argument("--reference", action="store_true",
+                    help="criteria research (sim.studies): add what a perfect pixel-noise "
+                         "model scores at the same views (40 draws of the rendered_modelled "
+                         "snapshot runs) to the summary and the report")
     ap.add_argument("--mc-samples", type=int, default=1000,
                     help="Monte Carlo samples per estimate for the propagation figure")
     ap.add_argument("--no-propagation", action="store_true",
@@ -97,12 +102,17 @@ def main(argv=None, prog=None):
     summary, ests = run_experiment(cfg, workers=args.workers, progress=not args.quiet,
                                    propagation=not args.no_propagation,
                                    n_mc_samples=args.mc_samples)
+    sections = ()
+    if args.reference or args.seed_study:
+        from sim.studies import report_sections, run_studies
+        run_studies(cfg, summary, ests, reference=args.reference, progress=not args.quiet)
+        sections = report_sections(summary)
     wall = time.perf_counter() - t0
     summary["wall_time_s"] = wall
     command = "stereo-soccer reproduce " + " ".join(
         shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
     write_outputs(summary, ests, cfg.scene, args.out, wall_time_s=wall, command=command,
-                  docs_dir=args.docs)
+                  docs_dir=args.docs, sections=sections)
     print(f"wrote {args.out}/summary.json, report.md and figures in {wall:.1f} s",
           file=sys.stderr)
     return 0

@@ -20,8 +20,7 @@ from pathlib import Path
 from sim.camera import PRESETS  # noqa: E402
 from sim.config import SceneConfig  # noqa: E402
 from sim.experiment import ExperimentConfig  # noqa: E402
-from sim.experiment.report import rendered_seed_study_markdown  # noqa: E402
-from sim.experiment.seeds import rendered_seed_study  # noqa: E402
+from sim.studies.seeds import rendered_seed_study, rendered_seed_study_markdown  # noqa: E402
 
 
 def _seeds(text: str) -> list[int]:

@@ -10,12 +10,13 @@ Modules, in the order a run goes through them:
 * :mod:`.estimation`: the snapshot estimators, and the EKF track through
   :class:`localization.pipeline.LocalizationPipeline`;
 * :mod:`.statistics`: errors, coverage, NEES, pixel error, propagation comparison;
-* :mod:`.seeds`: how the synthetic EKF's NEES gate coverage, and the rendered tracks' and
-  fixes' consistency, vary over root seeds;
 * :mod:`.schema`: the shape of ``summary.json`` and its validator;
 * :mod:`.verdicts`: the verdicts on the paper's claims, pure functions of the numbers;
 * :mod:`.figures`, :mod:`.report`: the figures and ``report.md``;
 * :mod:`.run`: :func:`run_experiment`, all of it.
+
+The research on how to judge the criteria (the perfect-pixel-model reference, the seed
+studies and their bands) is :mod:`sim.studies`, run only when asked.
 """
 from ..trajectories import CATEGORIES
 from .config import ExperimentConfig
@@ -26,7 +27,6 @@ from .observation import Observations, exposure_motion, observe_all, run_trial
 from .pointing import landmark_bearings, pan_for_single, pan_for_two, point_head
 from .run import run_experiment
 from .schema import Summary, validate
-from .seeds import rendered_seed_study, synthetic_seed_study
 from .statistics import (PROPAGATIONS, calibrated_sigma_u2, error_stats, grouped_stats,
                          pixel_error_stats, pixel_errors, propagation_coverage, range_labels,
                          summarise)
@@ -37,4 +37,4 @@ __all__ = ["CATEGORIES", "ExperimentConfig", "Estimates", "choose_landmarks", "e
            "landmark_bearings", "pan_for_single", "pan_for_two", "point_head", "run_experiment",
            "Summary", "validate", "PROPAGATIONS", "calibrated_sigma_u2", "error_stats",
            "grouped_stats", "pixel_error_stats", "pixel_errors", "propagation_coverage",
-           "range_labels", "rendered_seed_study", "summarise", "synthetic_seed_study"]
+           "range_labels", "summarise"]

@@ -56,9 +56,10 @@ class ExperimentConfig:
         lighting_randomization: None (the scene's lighting throughout) or a
             ``sim.lighting.LightingRandomization``: each rendered trial and each world-study
             view draws its own hall lighting from it.
-        seed_study: root seeds of the synthetic EKF seed study (:mod:`.seeds`: the
+        seed_study: root seeds of the synthetic EKF seed study (:mod:`sim.studies.seeds`: the
             per-category NEES gate coverage for seeds ``seed .. seed + seed_study - 1``, to
-            tell a one-seed fluctuation from a bias); 0: none. Needs the synthetic mode.
+            tell a one-seed fluctuation from a bias); 0: none. Needs the synthetic mode. Run
+            by :func:`sim.studies.run_studies` only, not by ``run_experiment``.
         world_views: views per world of the world study (:mod:`.worlds`: the vision's recall,
             precision and coverage in the plain world and in ``scene.world``); 0: none.
         trial_jitter: ``(dx m, dy m, dtheta rad)``: each trial moved by its own offset, uniform

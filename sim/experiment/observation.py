@@ -255,3 +255,65 @@ def observe_all(cfg: ExperimentConfig, workers: int = 1, progress: bool = True) 
     bar.close()
     keys = results[0].keys()
     return {k: Observations.concatenate([r[k] for r in results]) for k in keys}
+
+
+def collect_trajectory_errors(cfg, rng: np.random.Generator, *, scene=None, every: int = 1,
+                              jitter=(0.2, 0.2, 0.2), noise_model=None, progress=None):
+    """Detections on views like the experiment's (:func:`run_trial`):
+    each of ``cfg``'s trials moved by a random offset (uniform within ``+-jitter`` = ``(dx m,
+    dy m, dtheta rad)``, one per trial, so its views are not the seed-0 run's), the head
+    pointed by each method (``single``: the landmark near the image centre; ``two``: a pair
+    near the image sides), each ``every``-th step rendered once with the trial's exposure
+    motion (:func:`exposure_motion`) and detected by the scene's
+    detector with ``noise_model`` (None: the shipped one).
+
+    Returns:
+        ``(detections, true_pixels (n, 4), info)``: ``info`` a dict of ``(n,)`` arrays:
+        ``method`` (0 single, 1 two), ``range`` (m, the landmark's depth from its true
+        disparity), ``blur`` (px, the
+        exposure's blur length at the image centre, left camera), ``trial``, ``step``,
+        and ``blob_moments`` ``(n, 2, 3)`` (the left and right blobs' central moments).
+    """
+    from ..exposure import image_speed
+    from ..scene import SoccerScene
+    from ..vision_presets import default_pixel_noise_model, scene_detector
+
+    own = scene is None
+    scene = SoccerScene(cfg.scene) if own else scene
+    try:
+        rig = scene.rig
+        landmarks = cfg.scene.landmark_positions()
+        detect = scene_detector(scene, noise_model if noise_model is not None else
+                                default_pixel_noise_model(cfg.scene.camera, cfg.scene.world))
+        exposure = float(cfg.scene.camera.exposure_s)
+        dets, truth = [], []
+        info = {k: [] for k in ("method", "range", "blur", "trial", "step", "blob_moments")}
+        for t, trial in enumerate(cfg.trials()):
+            poses = np.asarray(trial.poses, dtype=float) + rng.uniform(-1, 1, 3) * jitter
+            for m, method in enumerate(METHODS):
+                pan, _ = point_head(method, rig, poses, landmarks, cfg)
+                motion = exposure_motion(poses, pan, cfg.odometry_dt, cfg.max_pan_rate)
+                for k in range(0, len(poses), every):
+                    left, right = scene.render_stereo(poses[k], float(pan[k]), rng=rng,
+                                                      motion=motion[k])
+                    found, blobs = detect(left, right, return_blobs=True)
+                    tp = scene.true_pixels(poses[k], float(pan[k]))
+                    blur = abs(image_speed(rig, float(pan[k]), motion[k], 1.0)) * exposure
+                    for name, det in found.items():
+                        if not np.all(np.abs(np.array(det[:4]) - tp[name]) < 3):
+                            continue  # not this landmark
+                        dets.append(det)
+                        truth.append(tp[name])
+                        z = rig.f * rig.baseline / max(tp[name][0] - tp[name][2], 1e-9)
+                        info["method"].append(m)
+                        info["range"].append(z)
+                        info["blur"].append(blur)
+                        info["trial"].append(t)
+                        info["step"].append(k)
+                        info["blob_moments"].append([b.moments for b in blobs[name]])
+            if progress is not None:
+                progress(t)
+    finally:
+        if own:
+            scene.close()
+    return dets, np.array(truth).reshape(-1, 4), {k: np.array(v) for k, v in info.items()}

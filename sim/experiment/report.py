@@ -10,8 +10,6 @@ import math
 import shutil
 from pathlib import Path
 
-import numpy as np
-
 from localization.constants import SIGMA_U2_PAPER
 from localization.metrics import average_nees_band, chi2_gate, chi2_median
 
@@ -155,27 +153,6 @@ def _heading_draw_lines(runs) -> list[str]:
             "trial that keeps one landmark in view. " + "; ".join(parts) + "."]
 
 
-def seed_study_section(summary: dict) -> list[str]:
-    """Markdown lines: the synthetic EKF's per-category NEES gate coverage for each root seed
-    of the seed study and pooled (``summary["seed_study"]``, :mod:`.seeds`)."""
-    study = summary.get("seed_study")
-    if not study:
-        return []
-    groups = ("all",) + tuple(CATEGORIES)
-    cell = lambda g: f"{_fmt(g['nees_within_95'], True)} / {_fmt(g['mean_nees'])}"  # noqa: E731
-    lines = ["", "### synthetic/ekf over root seeds", "",
-             f"The same synthetic ekf run for root seeds {study['seeds'][0]}-"
-             f"{study['seeds'][-1]} (each 25 trials; % of steps with the full-pose NEES in its "
-             "95 % gate / mean NEES): one seed's shortfall in a category of few trials is a "
-             "fluctuation where the pooled figure holds, a bias where it does not.", "",
-             "| seed | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
-    for seed, g in study["per_seed"].items():
-        lines.append(f"| {seed} | " + " | ".join(cell(g[k]) for k in groups) + " |")
-    lines.append("| **pooled** | " + " | ".join(f"**{cell(study['pooled'][k])}**"
-                                                 for k in groups) + " |")
-    return lines
-
-
 def camera_section(summary: dict) -> list[str]:
     """Markdown lines: per camera, the pixel error of the full pipeline (render, camera model,
     vision) against the true projections, the recall, and the verdict on sigma_u2 = 0.9."""
@@ -240,94 +217,12 @@ def noise_model_section(summary: dict) -> list[str]:
     return lines
 
 
-def _draws_pct(draws, k=None):
-    """A reference's draws of a share in %, of axis ``k`` where they are per axis."""
-    a = 100 * np.asarray(draws, dtype=float)
-    return a if k is None else a[:, k]
-
-
-def _draws_span(draws, k=None) -> str:
-    """``median [5-95 %]`` of a reference's draws, in %."""
-    lo, mid, hi = np.percentile(_draws_pct(draws, k), [5, 50, 95])
-    return f"{mid:.1f} [{lo:.1f}-{hi:.1f}]"
-
-
-def _draws_outside(measured, draws, k=None) -> bool:
-    """Whether a measured share lies outside the 5-95 % range of a reference's draws."""
-    lo, hi = np.percentile(_draws_pct(draws, k), [5, 95])
-    return measured is not None and not lo <= 100 * measured <= hi
-
-
-def reference_section(summary: dict) -> list[str]:
-    """Markdown lines: per range bin, rendered_modelled's position coverage beside what a
-    perfect pixel-noise model scores at the same views (``summary["reference"]``,
-    :func:`sim.experiment.statistics.reference_coverage`): its median and 5-95 % range over
-    the draws, and how often it lands in the issue's bands."""
-    ref = summary.get("reference")
-    if not ref:
-        return []
-    runs = summary["runs"]
-    b = SEED_STUDY_BANDS
-    n_draws = next(iter(ref.values()))["draws"]
-
-    def corr_of(r):  # the draws' time correlation rho phi^(lag - 1), as run.py measured it
-        rho, phi = r.get("rho", 0.0), r.get("phi")
-        if not rho:
-            return "none"
-        return f"lag 1 {rho:.2f}" + ("" if phi is None else f", decay {phi:.2f} a step after it")
-
-    corr = "; ".join(f"{name.split('/')[-1]} {corr_of(r)}" for name, r in ref.items())
-    lines = ["", "## What a perfect pixel-noise model would score", "",
-             "rendered_modelled's coverage beside the same estimators fed pixels drawn from "
-             "the covariances the vision reported (each detection's true projection plus a "
-             "Gaussian draw of its `Detection.cov`, the two detections of a frame correlated "
-             "by the frame term, a landmark's draws in one trial correlated in time as the "
-             f"measured errors are: {corr}), at the same views, headings and odometry: "
-             f"{n_draws} draws. "
-             "The draws' median tells the estimator and its first-order propagation apart "
-             "from the pixel model (where it is off nominal, the estimator is); their 5-95 % "
-             "range is the bin's sampling noise (where the measured figure lies outside it, "
-             "the pixel model is off); *pass* is the share of draws inside the issue's band "
-             f"(x and y within 1σ {b['within_1sigma'][0]}-{b['within_1sigma'][1]} %, within "
-             f"2σ {b['within_2sigma'][0]}-{b['within_2sigma'][1]} %, gate "
-             f"{b['gate'][0]}-{b['gate'][1]} %): what a perfect model can promise there.", "",
-             "| run | range (m) | estimates | measured: x, y within 1σ / 2σ; gate | "
-             "perfect model: median [5-95 %] | pass 1σ / 2σ / gate | measured outside the "
-             "5-95 % range |", "|---|---|---|---|---|---|---|"]
-
-    pct, span, outside = _draws_pct, _draws_span, _draws_outside
-
-    def inside(draws, band):  # share of draws in the band (every axis of a draw at once)
-        a = pct(draws)
-        ok = (a >= band[0]) & (a <= band[1])
-        return 100 * float(np.mean(ok.all(axis=1) if ok.ndim > 1 else ok))
-
-    for name, r in ref.items():
-        st = runs[name]["all"]["by_range"]
-        for lab, c in r["by_range"].items():
-            if c["n"] < MIN_BIN or lab not in st:
-                continue
-            m = st[lab]
-            gate = m.get("nees_xy_within_95", m["nees_within_95"])
-            one, two = c["within_1sigma"], c["within_2sigma"]
-            off = [f"{ax} {lab_}" for lab_, meas, draws in (("1σ", m["within_1sigma"], one),
-                                                           ("2σ", m["within_2sigma"], two))
-                   for k, ax in enumerate("xy") if outside(meas[k], draws, k)]
-            if outside(gate, c["gate"]):
-                off.append("gate")
-            lines.append(
-                f"| {name} | {lab} | {c['n']} | {_fmt(m['within_1sigma'][:2], True)} / "
-                f"{_fmt(m['within_2sigma'][:2], True)}; {_fmt(gate, True)} | "
-                f"x {span(one, 0)}, y {span(one, 1)} / x {span(two, 0)}, y {span(two, 1)}; "
-                f"gate {span(c['gate'])} | {inside(one, b['within_1sigma']):.0f} / "
-                f"{inside(two, b['within_2sigma']):.0f} / {inside(c['gate'], b['gate']):.0f} % | "
-                f"{', '.join(off) or 'none'} |")
-    return lines
-
-
 def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = None,
-                    command: str | None = None, fig_prefix: str = "") -> str:
-    """The report: figures, and a table of the paper's claims beside this run's numbers."""
+                    command: str | None = None, fig_prefix: str = "", sections=()) -> str:
+    """The report: figures, and a table of the paper's claims beside this run's numbers.
+
+    ``sections``: callables ``section(summary) -> list[str]`` of markdown lines added after
+    the EKF section (the criteria studies' own, :func:`sim.studies.report_sections`)."""
     runs = summary["runs"]
     cfg = summary["config"]
     lines = ["# Reproduction of Bais et al., Section 3", ""]
@@ -429,9 +324,9 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
     lines += camera_section(summary)
     lines += worlds_section(summary)
     lines += noise_model_section(summary)
-    lines += reference_section(summary)
     lines += ekf_section(summary)
-    lines += seed_study_section(summary)
+    for section in sections:
+        lines += section(summary)
     lines += ["", "## Per run (all steps)", "",
               "| Run | σ_u² (px²) | estimates / steps | within 1σ | within 2σ | median NEES | "
               "RMSE | median abs error |", "|---|---|---|---|---|---|---|---|"]
@@ -454,10 +349,11 @@ def report_markdown(summary: dict, figures: dict, wall_time_s: float | None = No
 
 
 def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
-                  wall_time_s=None, command=None, docs_dir=None) -> dict:
+                  wall_time_s=None, command=None, docs_dir=None, sections=()) -> dict:
     """Write ``summary.json``, the figures and ``report.md`` into ``out_dir``; return the
     figure paths by caption. With ``docs_dir``, also copy the figures to
-    ``docs_dir/figures/`` and write ``docs_dir/report.md`` that links them there."""
+    ``docs_dir/figures/`` and write ``docs_dir/report.md`` that links them there.
+    ``sections``: extra report sections (:func:`report_markdown`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "summary.json", "w") as fh:
@@ -502,145 +398,14 @@ def write_outputs(summary: dict, ests: dict, scene_cfg: SceneConfig, out_dir, *,
         fig_pixel_error(ests, scene_cfg, out / "fig_pixel_error.png",
                         summary.get("calibrated_sigma_u2"))
         figs["Rendered pixel error against range"] = "fig_pixel_error.png"
-    (out / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command))
+    (out / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command,
+                                                   sections=sections))
     if docs_dir is not None:
         docs = Path(docs_dir)
         (docs / "figures").mkdir(parents=True, exist_ok=True)
         for f in figs.values():
             shutil.copyfile(out / f, docs / "figures" / f)
         (docs / "report.md").write_text(report_markdown(summary, figs, wall_time_s, command,
-                                                        fig_prefix="figures/"))
+                                                        fig_prefix="figures/",
+                                                        sections=sections))
     return figs
-
-
-#: Issue bands the seed study marks (coverage in %): per axis within 1 and 2 sigma and the
-#: position gate of a snapshot fix's range bin; a track's full-pose gate share overall and
-#: per category.
-SEED_STUDY_BANDS = {"within_1sigma": (65.3, 71.3), "within_2sigma": (93.4, 97.4),
-                    "gate": (93.0, 97.0), "track_all": (93.5, 96.5),
-                    "track_category": (92.0, 100.0)}
-
-
-def _mark(v, band) -> str:
-    return "" if v is None else (" ✓" if band[0] <= 100 * v <= band[1] else " ✗")
-
-
-def _pct(v, pooled: bool) -> str:
-    """A share in %: one decimal, two for a pooled cell (whose mark may sit at a band's
-    edge)."""
-    return "n/a" if v is None else f"{100 * v:.{2 if pooled else 1}f} %"
-
-
-def rendered_seed_study_markdown(study: dict, *, camera: str, world: str, n_trials: int,
-                                 max_range: float = 2.0, command: str = "") -> str:
-    """The markdown page of :func:`.seeds.rendered_seed_study`: per seed and pooled, each
-    track's gate share per category and each snapshot run's coverage per range bin (up to
-    ``max_range`` m), pooled cells marked against :data:`SEED_STUDY_BANDS`."""
-    b = SEED_STUDY_BANDS
-    seeds = study["seeds"]
-    jitter = study.get("trial_jitter") or [0.0, 0.0, 0.0]
-    if any(jitter):
-        views = (f"each seed moves every trial by its own random offset, uniform within "
-                 f"±{jitter[0]:g} m, ±{jitter[1]:g} m and ±{jitter[2]:g} rad, and draws its "
-                 "own camera noise, heading and odometry errors")
-        repeat = ("Each seed sees its own views, so pooling averages the views' systematic "
-                  "pixel errors too (fixed for a view: blur, colour phase, shading, where the "
-                  "landmark lies in the image): a shortfall that stays when pooled belongs to "
-                  "the model, not to the paper's particular views.")
-    else:
-        views = ("the same trajectories; each seed draws its own camera noise, heading and "
-                 "odometry errors")
-        repeat = ("The views are the same in every seed, so a view's systematic pixel error "
-                  "(fixed for a view: blur, colour phase, shading, where the landmark lies in "
-                  "the image) repeats: pooling averages the frame-to-frame noise and the "
-                  "heading and odometry draws, not the views.")
-    lines = [f"# Rendered seed study ({camera}, {world} world)", "",
-             f"The rendered experiment (each seed {n_trials} trials: {views}) for root seeds "
-             f"{', '.join(map(str, seeds))}, and pooled over all their estimates. One seed's "
-             "figure in a category of 5-6 trials, or in a range bin that a few places fill, is "
-             "a noisy number: a shortfall in one seed only is a fluctuation, one that stays "
-             f"when pooled is a bias. {repeat} Pooled cells are marked "
-             "against the bands of the issues "
-             f"(per axis within 1σ {b['within_1sigma'][0]}-{b['within_1sigma'][1]} %, within "
-             f"2σ {b['within_2sigma'][0]}-{b['within_2sigma'][1]} %, position gate "
-             f"{b['gate'][0]}-{b['gate'][1]} %; a track's full-pose gate share "
-             f"{b['track_all'][0]}-{b['track_all'][1]} % overall and ≥ "
-             f"{b['track_category'][0]} % per category)."]
-    if command:
-        lines += ["", f"Command: `{command}`"]
-    groups = ("all",) + tuple(CATEGORIES)
-    for name, run in study["tracks"].items():
-        lines += ["", f"## {name}: full-pose NEES in its 95 % gate / mean NEES", "",
-                  "| seed | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
-        rows = [(str(s), g, False) for s, g in run["per_seed"].items()]
-        for label, g, pooled in rows + [("**pooled**", run["pooled"], True)]:
-            cells = []
-            for k in groups:
-                v = g[k]["nees_within_95"]
-                mark = _mark(v, b["track_all"] if k == "all" else b["track_category"]) \
-                    if pooled else ""
-                cells.append(f"{_pct(v, pooled)}{mark} / {_fmt(g[k]['mean_nees'])}")
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    refs = study.get("reference") or {}
-    if refs:
-        lines += ["", "Under each snapshot table, *perfect model, pooled*: the same pooled "
-                  "cells with pixels drawn from the covariances the vision reported "
-                  "(`summary[\"reference\"]` of each seed's run, draw by draw weighted by the "
-                  "seeds' estimates: median [5-95 %] of "
-                  f"{next(iter(refs.values()))['draws']} draws). The draws keep each run's "
-                  "heading readings, so where the heading rules an axis (y of the "
-                  "single-landmark fixes) their range is narrow: it is the pixels' share of "
-                  "the sampling noise."]
-        if any(jitter):
-            lines[-1] += (" A pooled figure marked † lies outside that range: over views of "
-                          "the seeds' own, there the pixel model, not the sample, is off.")
-        else:
-            lines[-1] += (" No figure is marked against it here: every seed repeats the same "
-                          "views and so the same systematic pixel errors, which the draws "
-                          "draw afresh per seed, so the real pooled figures scatter more than "
-                          "the range says (the moved study, `--trial-jitter`, is the test).")
-    for name, run in study["snapshots"].items():
-        bins = [k for k in run["pooled"] if float(k.split("-")[1]) <= max_range]
-        ref = refs.get(name, {}).get("by_range", {})
-        lines += ["", f"## {name}: x, y within 1σ / within 2σ; position gate (estimates)", "",
-                  "| seed | " + " | ".join(f"{k} m" for k in bins) + " |",
-                  "|---" * (len(bins) + 1) + "|"]
-        rows = [(str(s), g, False) for s, g in run["per_seed"].items()]
-        for label, g, pooled in rows + [("**pooled**", run["pooled"], True)]:
-            cells = []
-            for k in bins:
-                c = g[k]
-                if not c["estimates"]:
-                    cells.append("-")
-                    continue
-                r = ref.get(k) if pooled and any(jitter) else None
-
-                def dagger(v, key, ax=None):  # outside the perfect model's pooled range
-                    return "†" if r is not None and _draws_outside(v, r[key], ax) else ""
-
-                one = ", ".join(f"{_pct(v, pooled)}"
-                                f"{_mark(v, b['within_1sigma']) if pooled else ''}"
-                                f"{dagger(v, 'within_1sigma', ax)}"
-                                for ax, v in enumerate(c["within_1sigma"]))
-                two = ", ".join(f"{_pct(v, pooled)}"
-                                f"{_mark(v, b['within_2sigma']) if pooled else ''}"
-                                f"{dagger(v, 'within_2sigma', ax)}"
-                                for ax, v in enumerate(c["within_2sigma"]))
-                gate = (f"{_pct(c['gate'], pooled)}"
-                        f"{_mark(c['gate'], b['gate']) if pooled else ''}"
-                        f"{dagger(c['gate'], 'gate')}")
-                cells.append(f"{one} / {two}; gate {gate} ({c['estimates']})")
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
-        if ref:
-            cells = []
-            for k in bins:
-                r = ref.get(k)
-                if r is None:
-                    cells.append("-")
-                    continue
-                one, two = r["within_1sigma"], r["within_2sigma"]
-                cells.append(f"x {_draws_span(one, 0)}, y {_draws_span(one, 1)} / x "
-                             f"{_draws_span(two, 0)}, y {_draws_span(two, 1)}; gate "
-                             f"{_draws_span(r['gate'])}")
-            lines.append("| *perfect model, pooled* | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"

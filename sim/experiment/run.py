@@ -9,15 +9,9 @@ from .config import ExperimentConfig
 from .estimation import Estimates, estimate, track, track_active
 from .keys import METHODS, RunKey
 from .observation import Observations, observe_all
-from .statistics import (calibrated_sigma_u2, detection_recall, pixel_error_correlation,
-                         pixel_error_decay,
-                         heading_draws, pixel_error_stats, pixel_errors, propagation_coverage,
-                         reference_coverage, steps_to_gate,
-                         summarise)
-
-
-#: Draws of the perfect-pixel-model reference (``summary["reference"]``).
-REFERENCE_DRAWS = 40
+from .statistics import (calibrated_sigma_u2, detection_recall, heading_draws,
+                         pixel_error_correlation, pixel_error_decay, pixel_error_stats,
+                         pixel_errors, propagation_coverage, steps_to_gate, summarise)
 
 
 def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = True,
@@ -30,13 +24,16 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
     observations; only when ``sigma_u2`` and ``sigma_theta2`` are > 0, as the EKF needs) and,
     with ``cfg.active``, ``<mode>/ekf_active`` for the synthetic and rendered modes
     (:func:`track_active`, seed stream ``SeedSequence([seed, 2])``, one child per mode),
-    ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``, ``seed_study`` (with
-    ``cfg.seed_study``: :func:`sim.experiment.seeds.synthetic_seed_study`, seeds as strings),
-    and with the rendered mode
+    ``pixel_error``, ``calibrated_sigma_u2``, ``propagation``, ``worlds`` (with
+    ``cfg.world_views``), and with the rendered mode
     ``cameras``: per camera, the scene's and each of ``cfg.extra_cameras``, its pixel error,
     detection recall and calibrated sigma_u2; the extra cameras' rendered runs are
     ``rendered[<camera>]/<method>`` and ``rendered_calibrated[<camera>]/<method>``) and
     ``estimates`` maps :class:`RunKey` to :class:`Estimates` (for the figures).
+
+    The criteria studies (the perfect-pixel-model reference, the seed studies, ``seed_study``
+    and ``reference`` of the summary) are not run here: :func:`sim.studies.run_studies` adds
+    them to a summary when asked.
     """
     rig = cfg.scene.make_rig()
     lm = cfg.scene.landmark_positions()
@@ -112,30 +109,9 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
             runs[str(key)] = {**summarise(e, cfg.range_edges), "sigma_u2": float(cfg.sigma_u2),
                               "steps_to_gate": steps_to_gate(e),
                               "heading_draws": heading_draws(e, cfg.sigma_theta2)}
-    if cfg.seed_study and cfg.tracking and "synthetic" in cfg.modes:
-        from .seeds import synthetic_seed_study
-        study = synthetic_seed_study(cfg, range(cfg.seed, cfg.seed + cfg.seed_study),
-                                     progress=progress)
-        study["per_seed"] = {str(k): v for k, v in study["per_seed"].items()}  # JSON keys
-        summary["seed_study"] = study
     if cfg.world_views:
         from .worlds import world_study
         summary["worlds"] = world_study(cfg, progress=progress)
-    if "rendered" in cfg.modes and str(RunKey("rendered_modelled", "single")) in runs:
-        # A perfect pixel-noise model at the same views: the reference for the coverage of
-        # each detection's own covariance (its own seed stream), its draws as correlated in
-        # time as the measured errors of the same observations.
-        ref_seeds = np.random.SeedSequence([cfg.seed, 3]).spawn(2)
-        summary["reference"] = {}
-        for m, s in zip(("single", "two"), ref_seeds):
-            o = obs["rendered", m]
-            rho = pixel_error_correlation(o) or 0.0
-            phi = pixel_error_decay(o)  # None where rho is 0
-            summary["reference"][str(RunKey("rendered_modelled", m))] = {
-                **reference_coverage(o, m, rig, lm, sigma_theta2=cfg.sigma_theta2,
-                                     rng=np.random.default_rng(s), edges=cfg.range_edges,
-                                     n_draws=REFERENCE_DRAWS, rho=rho, phi=phi),
-                "rho": float(rho), "phi": None if phi is None else float(phi)}
     if propagation:
         # The scene camera's snapshot runs only: the camera study's extra cameras have no
         # propagation. rendered_modelled propagates each detection's own pixel covariance.
