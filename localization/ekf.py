@@ -55,15 +55,14 @@ from .rig import StereoRig
 from ._validate import finite_state as _finite_state, mat as _mat, vec as _vec
 from .constants import (ODOMETRY_SIGMA_OMEGA, ODOMETRY_SIGMA_V, SIGMA_THETA2_FIG3,
                         SIGMA_U2_PAPER)
-from .globalfix import PROPAGATIONS, Fix, detection_pixel_cov, detection_pixels, global_fix
+from .globalfix import (PIXEL_NOISE, PROPAGATIONS, Fix, detection_pixel_cov, detection_pixels,
+                        global_fix)
 # The motion model lives in its own module; re-exported here because the filter is built on it.
 from .motion import motion_model, odometry_from_poses, odometry_Q  # noqa: F401
 
 
 #: Stereo-pixel update rules of :class:`EKFTracker`.
 UPDATES = ("gauss_hermite", "unscented", "iterated", "iplf")
-#: Where :class:`EKFTracker` takes a landmark update's pixel noise ``R`` from.
-PIXEL_NOISE = ("constant", "detection")
 #: How :class:`EKFTracker` inflates correlated pixel noise: by the memory of each update
 #: (:func:`correlated_R`) or by the infinite-memory limit (:func:`correlation_factor`).
 PIXEL_MEMORY = ("gain", "infinite")

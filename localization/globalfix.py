@@ -34,7 +34,10 @@ from .rig import StereoRig
 from .single import single_landmark_pose
 from .two import two_landmark_pose
 
-METHODS = ("single", "two", "none")
+#: The snapshot estimators: one landmark + heading (eqs. 2-4), two landmarks (eqs. 5-7).
+LANDMARK_METHODS = ("single", "two")
+#: What a fix can be: an estimator, or ``"none"`` (no fix).
+METHODS = LANDMARK_METHODS + ("none",)
 
 
 @dataclass(frozen=True)

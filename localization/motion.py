@@ -1,5 +1,8 @@
 """Robot motion from odometry: the exact constant-velocity arc, its inverse and its noise.
 
+* :func:`unicycle_step`: the pose after ``dt`` at a constant body-frame velocity, batched:
+  the one integration of the robot's base (:class:`sim.robot.KinematicRobot`), the native
+  vector env (:mod:`sim.vector`) and :func:`motion_model`.
 * :func:`motion_model`: odometry input ``u = [v, omega]`` (unicycle: forward speed m/s, turn
   rate rad/s) or ``u = [v_x, v_y, omega]`` (holonomic, robot-frame velocities), held
   constant over ``dt``; *exact arc integration*, written with ``sinc`` so that it has no
@@ -44,6 +47,37 @@ def _odometry(u):
                      f"got {u.shape}")
 
 
+def unicycle_step(poses, v, omega, dt, v_y=0.0) -> np.ndarray:
+    """Exact integration over ``dt`` of a constant body-frame velocity, batched.
+
+    With ``a = omega dt / 2`` the displacement is the body velocity ``(v, v_y)`` rotated to
+    the mid-heading ``theta + a`` and scaled by ``dt sin(a)/a`` (the chord of the arc;
+    ``sin(a)/a = 1`` where ``|a| <= 1e-9``, so a straight line has no 0/0).
+
+    Args:
+        poses: ``(..., 3)`` poses ``[x, y, theta]`` (m, m, rad).
+        v: ``(...)`` forward speed (m/s, robot frame X); ``omega``: ``(...)`` turn rate (rad/s);
+            ``v_y``: ``(...)`` leftward speed (m/s, robot frame Y; 0 for a unicycle). All
+            broadcast against ``poses[..., 0]``.
+        dt: the interval (s).
+
+    Returns:
+        ``(..., 3)`` the poses after ``dt``; the heading is ``theta + omega dt``, *not*
+        wrapped (callers wrap or clip it as they need).
+    """
+    poses = np.asarray(poses, dtype=float)
+    v, omega, v_y = (np.asarray(a, dtype=float) for a in (v, omega, v_y))
+    th = poses[..., 2]
+    half = 0.5 * omega * dt
+    with np.errstate(divide="ignore", invalid="ignore"):  # sinc: the 0/0 lanes are replaced
+        sinc = np.where(np.abs(half) > 1e-9, np.sin(half) / half, 1.0)
+    cx, cy = v * dt * sinc, v_y * dt * sinc  # the chord, body frame
+    c, s = np.cos(th + half), np.sin(th + half)
+    # A zero v_y adds exact zeros: the unicycle's numbers are those of its own formula.
+    return np.stack([poses[..., 0] + cx * c - cy * s, poses[..., 1] + cx * s + cy * c,
+                     th + omega * dt], axis=-1)
+
+
 def motion_model(x, u, dt):
     """Exact integration over ``dt`` of a constant body-frame velocity ``u``.
 
@@ -73,7 +107,8 @@ def motion_model(x, u, dt):
     cm, sm = math.cos(m), math.sin(m)
     wx, wy = vx * cm - vy * sm, vx * sm + vy * cm  # body velocity in the mid-heading frame
     Dx, Dy = dt * s * wx, dt * s * wy  # the chord
-    x_new = np.array([x[0] + Dx, x[1] + Dy, float(wrap_angle(x[2] + omega * dt))])
+    x_new = unicycle_step(x, vx, omega, dt, v_y=vy)
+    x_new[2] = wrap_angle(x_new[2])
     F = np.array([[1.0, 0.0, -Dy], [0.0, 1.0, Dx], [0.0, 0.0, 1.0]])
     h = 0.5 * dt
     G = np.array([[dt * s * cm, -dt * s * sm, h * (dt * ds * wx - Dy)],

@@ -1,7 +1,8 @@
 """The environment's "physics": a kinematic unicycle base with a pan head.
 
 No dynamics: a command ``(v, omega, pan_rate)`` is held for one control period ``dt`` and
-integrated exactly (a circular arc for ``omega != 0``). The base is clipped to the field
+integrated exactly (a circular arc for ``omega != 0``;
+:func:`localization.motion.unicycle_step`). The base is clipped to the field
 rectangle minus a margin and the head to its pan limits. Nothing here knows about
 cameras, landmarks or rewards.
 """
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from localization import wrap_angle
+from localization.motion import unicycle_step
 
 
 @dataclass(frozen=True)
@@ -100,12 +102,6 @@ class KinematicRobot:
     def step(self, state: RobotState, command, dt: float) -> RobotState:
         """Integrate ``command = [v, omega, pan_rate]`` (already scaled) for ``dt`` seconds."""
         v, w, pan_rate = (float(c) for c in command)
-        x, y, th = state.pose
-        # Exact unicycle arc; sinc form avoids dividing by a tiny omega.
-        half = 0.5 * w * dt
-        chord = v * dt * (math.sin(half) / half if abs(half) > 1e-9 else 1.0)
-        x += chord * math.cos(th + half)
-        y += chord * math.sin(th + half)
-        pose = self.clip_pose([x, y, th + w * dt])
+        pose = self.clip_pose(unicycle_step(state.pose, v, w, dt))  # the exact arc
         return RobotState(pose, self.clip_pan(state.pan + pan_rate * dt),
                           np.array([v, w, pan_rate]))

@@ -40,7 +40,7 @@ from localization.metrics import chi2_median
 
 from .config import SceneConfig
 from .experiment import RUN_METHODS, RUN_MODES, ExperimentConfig, run_experiment
-from .experiment.statistics import PROPAGATIONS
+from .experiment.statistics import PROPAGATION_COMPARISON
 
 RAY_HINT = 'sim.sweep needs Ray: pip install -e ".[sweep]" (or pip install "ray>=2.9")'
 
@@ -238,7 +238,7 @@ def _mean_xy(pair):
 def headline_metrics(summary: Mapping) -> dict[str, dict]:
     """``{run name: {metric: value}}`` (:data:`METRICS`) of a ``summary`` from
     :func:`run_experiment`, over all steps; with propagation also ``gate_<propagation>``,
-    the position NEES gate coverage under each of :data:`PROPAGATIONS`."""
+    the position NEES gate coverage under each of :data:`PROPAGATION_COMPARISON`."""
     out = {}
     for run, r in summary["runs"].items():
         s = r["all"]
@@ -249,7 +249,7 @@ def headline_metrics(summary: Mapping) -> dict[str, dict]:
                     "median_nees": s["median_nees"], "nees_within_95": s["nees_within_95"],
                     "estimates": s["estimates"]}
     for run, cov in summary.get("propagation", {}).items():
-        out[run].update({f"gate_{p}": cov[p]["all"] for p in PROPAGATIONS})
+        out[run].update({f"gate_{p}": cov[p]["all"] for p in PROPAGATION_COMPARISON})
     return out
 
 

@@ -19,6 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from localization import wrap_angle
+from localization import motion
 from localization.globalfix import METHODS, FixBatch, global_fix_batch
 
 from .env import EnvConfig, StereoSoccerEnv
@@ -34,16 +35,10 @@ RESET_OPTIONS = ("pose", "pan", "reset_mask")
 def unicycle_step(robot: KinematicRobot, poses, pans, commands, dt: float):
     """:meth:`sim.robot.KinematicRobot.step` of ``n`` robots: ``poses (n, 3)``, ``pans (n,)``,
     scaled ``commands (n, 3)`` ``[v, omega, pan_rate]`` held for ``dt`` s -> ``(poses,
-    pans)`` (exact arcs, the same field and pan clipping)."""
-    v, w, pan_rate = commands[:, 0], commands[:, 1], commands[:, 2]
-    th = poses[:, 2]
-    half = 0.5 * w * dt
-    with np.errstate(divide="ignore", invalid="ignore"):  # sinc: the 0/0 lanes are replaced
-        sinc = np.where(np.abs(half) > 1e-9, np.sin(half) / half, 1.0)
-    chord = v * dt * sinc
-    moved = np.column_stack([poses[:, 0] + chord * np.cos(th + half),
-                             poses[:, 1] + chord * np.sin(th + half), th + w * dt])
-    return clip_poses(robot, moved), clip_pans(robot, pans + pan_rate * dt)
+    pans)`` (exact arcs: :func:`localization.motion.unicycle_step`, the same field and pan
+    clipping)."""
+    moved = motion.unicycle_step(poses, commands[:, 0], commands[:, 1], dt)
+    return clip_poses(robot, moved), clip_pans(robot, pans + commands[:, 2] * dt)
 
 
 def clip_poses(robot: KinematicRobot, poses) -> np.ndarray:

@@ -27,7 +27,7 @@ from .observation import Observations, exposure_motion, observe_all, run_trial
 from .pointing import landmark_bearings, pan_for_single, pan_for_two, point_head
 from .run import run_experiment
 from .schema import Summary, validate
-from .statistics import (PROPAGATIONS, calibrated_sigma_u2, error_stats, grouped_stats,
+from .statistics import (PROPAGATION_COMPARISON, calibrated_sigma_u2, error_stats, grouped_stats,
                          pixel_error_stats, pixel_errors, propagation_coverage, range_labels,
                          summarise)
 
@@ -35,6 +35,6 @@ __all__ = ["CATEGORIES", "ExperimentConfig", "Estimates", "choose_landmarks", "e
            "estimator_call", "track", "track_active", "AXES", "METHODS", "MODES",
            "RUN_METHODS", "RUN_MODES", "RunKey", "Observations", "exposure_motion", "observe_all", "run_trial",
            "landmark_bearings", "pan_for_single", "pan_for_two", "point_head", "run_experiment",
-           "Summary", "validate", "PROPAGATIONS", "calibrated_sigma_u2", "error_stats",
+           "Summary", "validate", "PROPAGATION_COMPARISON", "calibrated_sigma_u2", "error_stats",
            "grouped_stats", "pixel_error_stats", "pixel_errors", "propagation_coverage",
            "range_labels", "summarise"]

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from localization.globalfix import LANDMARK_METHODS
+
 #: Observation modes an experiment runs (``rendered`` also gives ``rendered_calibrated``).
 MODES = ("synthetic", "rendered")
 #: Every mode a run can have: ``rendered_calibrated`` re-runs the estimators on the rendered
@@ -14,7 +16,7 @@ MODES = ("synthetic", "rendered")
 #: with each detection's own pixel covariance (the vision's noise model).
 RUN_MODES = ("synthetic", "rendered", "rendered_calibrated", "rendered_modelled")
 #: Snapshot localization methods (the paper's): one landmark + heading, two landmarks.
-METHODS = ("single", "two")
+METHODS = LANDMARK_METHODS
 #: Every method a run can have: ``ekf`` tracks on the single method's observations;
 #: ``ekf_active`` tracks with the head pointed by ``best_pan`` on the track (its own
 #: pixels, the single run's poses, heading and odometry).

@@ -314,7 +314,9 @@ def pixel_error_decay(obs: Observations, max_lag: int = 10) -> float | None:
     return float(min(max(res.x, rho), hi))
 
 
-PROPAGATIONS = ("first_order", "unscented", "monte_carlo")
+#: The covariances :func:`propagation_coverage` sets side by side: two of the fix's
+#: propagations (:data:`localization.globalfix.PROPAGATIONS`) and a Monte Carlo sample's.
+PROPAGATION_COMPARISON = ("first_order", "unscented", "monte_carlo")
 
 
 def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_u2,
@@ -337,7 +339,7 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
     rows, _, fn, args, kwargs = estimator_call(obs, method, rig, landmarks, sigma_u2=sigma_u2,
                                                sigma_theta2=sigma_theta2)
     ax = len(AXES[method])
-    covs = {p: np.full((len(rows), ax, ax), np.nan) for p in PROPAGATIONS}
+    covs = {p: np.full((len(rows), ax, ax), np.nan) for p in PROPAGATION_COMPARISON}
     covs["first_order"] = est.err_cov[rows]
     for a in range(0, len(rows), chunk):
         sl = slice(a, a + chunk)
