@@ -1,30 +1,47 @@
-"""A scorecard for any landmark detector: fixed, versioned views in, the testbed's verdict out.
+"""One scorecard for any landmark detector, in either world: fixed, versioned views in, the
+testbed's verdict out.
 
-Protocol (``views-v1``):
+A detector is any callable ``detect(left, right) -> Mapping[name, Detection-like]``: each
+record has at least ``ul, vl, ur, vr`` (attributes or keys; ideal pinhole pixels, i.e.
+undistorted, as :func:`localization.vision.detect_landmarks` gives with ``rig=``) and
+optionally ``cov``, the ``(4, 4)`` px^2 covariance of ``(u_l, v_l, u_r, v_r)``; each name is
+one of the scene's landmarks. A name the scene does not have is a ``ValueError``, a record
+without those fields a ``TypeError``.
 
-* :func:`make_views` draws a seeded view set, stratified by the target landmark's range
-  (bins :data:`RANGE_BINS`, m, horizontal distance from the stereo centre), its bearing in
-  the image (three strata across the field of view) and the motion during the exposure
-  (static, moving, fast pan), plus hard cases on purpose: a landmark at the image border,
-  one partly hidden behind another landmark's pole (the robot stands off the field, on the
-  line through two landmarks), pure-noise frames (uniform random images) and blank frames
-  (renders with no landmark in view). ``ViewSpec.version`` is ``views-v1+<hash of the
-  generator's parameters>``: same version and seed give the same views and images.
-* A detector is any callable ``detect(left, right) -> Mapping[name, Detection-like]`` with at
-  least ``ul, vl, ur, vr`` (attributes or keys; ideal pinhole pixels, i.e. undistorted as
-  :func:`localization.vision.detect_landmarks` gives with ``rig=``) and optionally ``cov``,
-  the ``(4, 4)`` px^2 covariance of ``(u_l, v_l, u_r, v_r)``.
-* Ground truth is the scene's: ``true_pixels`` (ideal pinhole projection of each sphere
-  centre) and MuJoCo's segmentation, which gives each landmark's *visible fraction* (its
-  segmented pixels over the area of its unoccluded, unclipped silhouette).
-* A detection named A is *correct* when A is visible and the detection lies within
-  ``max(3 px, A's image radius)`` of A's true pixels in both images; a *wrong assignment*
-  when it is not at A but at another visible landmark; otherwise *false*. Recall counts
-  landmarks visible at least ``min_visible`` (default 0.9) in both images.
-* Downstream, each view's detections (by the names the detector gave) go to
-  :func:`localization.single_landmark_pose` (true heading + N(0, 3.5 deg^2) noise) and
-  :func:`localization.two_landmark_pose`, with ``sigma_u2`` the paper's 0.9 px^2 or the
-  card's measured spread (``downstream_sigma_u2="measured"``).
+Two view protocols, one card (:class:`Scorecard`):
+
+* ``views-v1`` (:func:`make_views`, the default in the plain world): a seeded view set
+  stratified by the target landmark's range (bins :data:`RANGE_BINS`, m, horizontal distance
+  from the stereo centre), its bearing in the image (three strata across the field of view)
+  and the motion during the exposure (static, moving, fast pan), plus hard cases on purpose:
+  a landmark at the image border, one partly hidden behind another landmark's pole (the robot
+  stands off the field, on the line through two landmarks), pure-noise frames (uniform random
+  images) and blank frames (renders with no landmark in view). ``ViewSpec.version`` is
+  ``views-v1+<hash of the generator's parameters>``: same version and seed, same views.
+* ``clutter-v1`` (:func:`make_clutter_views`, the default in the robocup world): seeded random
+  views among the world's other robots and ball (the camera robot at a random place, most
+  views aiming its head near a landmark, the rest anywhere: goals, clutter), in a share of
+  them one robot (or the ball) deliberately between the camera and a landmark, offset sideways
+  so that it hides none, part or all of it; with a lighting randomisation each view draws its
+  own hall lighting.
+
+Ground truth is the scene's: ``true_pixels`` (ideal pinhole projection of each sphere centre)
+and MuJoCo's segmentation, which gives each landmark's *visible fraction* (its segmented
+pixels over the area of its unoccluded, unclipped silhouette, smaller of the two images; in
+``clutter-v1`` also at most ``scene.visible_fraction``, its pixels over those it has with
+nothing else drawn) and the *surface* under each detection (the geom kind at its left
+centroid: ``ball``, ``goal``, ``robot``, ``marker``, ``field``, ``pole``, ``landmark``,
+``clutter``, ``none`` for the sky; ``noise`` on a noise frame).
+
+A detection named A is *correct* when A is in view in both images and the detection lies
+within ``max(3 px, A's image radius)`` of A's true pixels in both; *wrong* (a wrong
+assignment) when instead it lies at another landmark; otherwise *false*. Recall counts the
+landmarks at least ``min_visible`` visible (``views-v1``: 0.9, every landmark; ``clutter-v1``:
+0.8, leaving out those whose silhouette touches the image border, which the detector drops by
+design). Downstream, each view's detections (by the names the detector gave) go to
+:func:`localization.single_landmark_pose` (true heading + N(0, 3.5 deg^2) noise) and
+:func:`localization.two_landmark_pose`, with ``sigma_u2`` the paper's 0.9 px^2 or the card's
+measured spread (``downstream_sigma_u2="measured"``).
 """
 from __future__ import annotations
 
@@ -38,18 +55,34 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from localization import single_landmark_pose, two_landmark_pose
+from localization.constants import SIGMA_U2_PAPER
 from localization.geometry import angle_residual, world_to_robot
 
+from .config import WORLDS
+
 VERSION = "views-v1"
+CLUTTER_VERSION = "clutter-v1"
+#: The view protocols: :func:`make_views`, :func:`make_clutter_views`.
+PROTOCOLS = (VERSION, CLUTTER_VERSION)
+#: Each world's default protocol.
+DEFAULT_PROTOCOL = {"plain": VERSION, "robocup": CLUTTER_VERSION}
 RANGE_BINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
-WORLDS = ("plain", "robocup")  # robocup: views-v1 poses among its clutter at home poses;
-# the cluttered-world protocol (random robots, ball, lighting) is sim.clutter_eval
 KINDS = ("normal", "border", "occluded", "blank", "noise")
+CLUTTER_KINDS = ("aimed", "random")
 MOTIONS = ("static", "moving", "fast_pan")
-PAPER_SIGMA_U2 = 0.9
+#: Surfaces a landmark detection must never lie on.
+DISTRACTOR_KINDS = ("ball", "goal", "robot", "marker")
 HEADING_SIGMA_DEG = 3.5  # the paper's Fig. 3 (12.25 deg^2)
+PAPER_SIGMA_U2 = SIGMA_U2_PAPER
 CHI2_95 = {2: 5.991, 3: 7.815}
-_COORDS = {"ul": 0, "vl": 1, "ur": 2, "vr": 3}
+#: Meta keys the card keeps for its methods but does not report.
+_INTERNAL_META = ("view_kinds", "landmarks")
+#: The fields of a Detection-like record (``cov`` optional).
+DETECTION_FIELDS = ("ul", "vl", "ur", "vr")
+_COORDS = {name: i for i, name in enumerate(DETECTION_FIELDS)}
+#: Each protocol's recall convention: ``(min_visible, count landmarks at the image border)``.
+_RECALL = {VERSION: (0.9, True), CLUTTER_VERSION: (0.8, False)}
+
 
 
 @dataclass(frozen=True)
@@ -79,19 +112,28 @@ class ViewSpec:
         return f"{VERSION}+{digest[:8]}"
 
 
+
 @dataclass(frozen=True)
 class View:
     """One view: robot ``pose (3,)`` ``[x, y, theta]``, head ``pan`` (rad), ``motion`` (None or
-    ``(v_x, v_y, omega, pan_rate)``), its ``kind`` and ``motion_kind``, the landmark it
-    aims at (None for blank/noise) and ``image_seed`` (the camera noise / noise image)."""
+    ``(v_x, v_y, omega, pan_rate)``), its ``kind`` (:data:`KINDS` or :data:`CLUTTER_KINDS`)
+    and ``motion_kind``, the landmark it aims at (``target``; None for blank/noise and random
+    clutter views), ``image_seed`` (the camera noise / noise image), the world's other
+    ``robots (n, 3)`` and ``ball (2,)`` (None: where the scene keeps them), its ``lighting``
+    (None: the scene's) and the landmark an occluder was placed in front of (``occluded``)."""
 
     pose: tuple[float, float, float]
     pan: float
-    motion: tuple[float, float, float, float] | None
-    kind: str
-    motion_kind: str
-    target: str | None
-    image_seed: int
+    motion: tuple[float, float, float, float] | None = None
+    kind: str = "normal"
+    motion_kind: str = "static"
+    target: str | None = None
+    image_seed: int = 0
+    robots: np.ndarray | None = None
+    ball: np.ndarray | None = None
+    lighting: object = None
+    occluded: str | None = None
+
 
 
 # --------------------------------------------------------------------------- view sets
@@ -223,12 +265,95 @@ def noise_pair(view: View, height: int, width: int):
             rng.integers(0, 256, (height, width, 3), dtype=np.uint8))
 
 
+
 def render_view(scene, view: View):
-    """``(left, right)`` uint8 images of ``view`` (camera noise from ``view.image_seed``)."""
+    """``(left, right)`` uint8 images of ``view`` (camera noise from ``view.image_seed``) with
+    its actors and lighting (the scene's lighting stays changed: :func:`evaluate` restores
+    it)."""
     if view.kind == "noise":
         return noise_pair(view, scene.rig.height, scene.rig.width)
+    if view.lighting is not None:
+        scene.set_lighting(view.lighting)
     return scene.render_stereo(np.asarray(view.pose), view.pan,
-                               rng=np.random.default_rng(view.image_seed), motion=view.motion)
+                               rng=np.random.default_rng(view.image_seed), motion=view.motion,
+                               robots=view.robots, ball=view.ball)
+
+
+
+def _aimed_pose(scene, rng, lm_xy, max_range):
+    cfg, rig = scene.config, scene.rig
+    hl, hw = cfg.field_length / 2, cfg.field_width / 2
+    for _ in range(200):
+        d = rng.uniform(0.2, max_range)
+        direction = rng.uniform(-math.pi, math.pi)
+        xy = lm_xy - d * np.array([math.cos(direction), math.sin(direction)])
+        if abs(xy[0]) <= hl and abs(xy[1]) <= hw:
+            break
+    pan = float(rng.uniform(-0.95, 0.95) * math.radians(cfg.pan_limit_deg))
+    theta = direction - pan + rng.uniform(-0.45, 0.45) * rig.hfov
+    return np.array([xy[0], xy[1], math.remainder(theta, 2 * math.pi)]), pan
+
+
+def _between(cam_xy, lm_xy, rng, lateral_m, min_gap=0.12):
+    """A point on the way from ``cam_xy`` to ``lm_xy``, ``lateral_m`` (drawn within +-) off
+    the line: 5-45 % of the way (robots are lower than the landmarks, so only a near one
+    hides part of a sphere) and at least ``min_gap`` m from the camera robot."""
+    d = lm_xy - cam_xy
+    dist = max(float(np.linalg.norm(d)), 1e-9)
+    n = np.array([-d[1], d[0]]) / dist
+    along = max(rng.uniform(0.05, 0.45) * dist, min(min_gap, 0.8 * dist))
+    return cam_xy + along * d / dist + rng.uniform(-lateral_m, lateral_m) * n
+
+
+def make_clutter_views(scene, n: int = 500, seed: int = 0, *, lighting_randomization=None,
+                       aimed_fraction: float = 0.8, occluder_fraction: float = 0.3,
+                       max_range: float = 2.5, robot_half_width: float = 0.06) -> list[View]:
+    """``n`` seeded ``clutter-v1`` :class:`View` s of ``scene``'s world (module docstring):
+    ``aimed_fraction`` of them aim near a landmark (within ``max_range`` m), the rest look
+    anywhere; ``lighting_randomization`` (None: the scene's lighting) draws each view's own.
+
+    ``occluder_fraction`` of the aimed views put one other robot (the ball where the world
+    has no robots) between the camera and the aimed landmark, up to ``robot_half_width`` +
+    the landmark's radius off the line of sight, so that it hides none, part or all of it.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    for name, v in (("aimed_fraction", aimed_fraction), ("occluder_fraction", occluder_fraction)):
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {v!r}")
+    from .calibration import random_clutter
+    from .views import random_pose
+
+    names = list(scene.landmarks)
+    views = []
+    for child in np.random.SeedSequence([int(seed), 0xC1A7]).spawn(int(n)):
+        rng = np.random.default_rng(child)
+        image_seed = int(rng.integers(2**63))
+        occluded, target = None, None
+        if rng.random() < aimed_fraction:
+            target = names[int(rng.integers(len(names)))]
+            lm = scene.landmarks[target]
+            pose, pan = _aimed_pose(scene, rng, np.asarray(lm.position[:2]), max_range)
+            robots, ball = random_clutter(scene, rng, keep_clear=pose[:2])
+            if rng.random() < occluder_fraction and (robots is not None or ball is not None):
+                lateral = robot_half_width + scene.config.landmarks[names.index(target)].radius
+                spot = _between(pose[:2], np.asarray(lm.position[:2]), rng, lateral)
+                if robots is not None and len(robots):
+                    robots[0, :2] = spot
+                else:
+                    ball = spot
+                occluded = target
+        else:
+            pose, pan = random_pose(scene, rng, aim=False)
+            robots, ball = random_clutter(scene, rng, keep_clear=pose[:2])
+        lighting = None if lighting_randomization is None else lighting_randomization.sample(rng)
+        views.append(View(tuple(float(x) for x in pose), float(pan), None,
+                          "aimed" if target is not None else "random", "static", target,
+                          image_seed, robots, ball, lighting, occluded))
+    return views
+
 
 
 # --------------------------------------------------------------------------- ground truth
@@ -250,42 +375,121 @@ def _silhouettes(scene, pose, pan):
     return np.hypot(head[:, 0], head[:, 1]), rig.f * np.tan(beta), area
 
 
+
+def geom_kinds(scene) -> np.ndarray:
+    """``(ngeom,)`` str: what each geom of the scene's model is, from its and its body's
+    names (``landmark``, ``pole``, ``ball``, ``goal``, ``marker``, ``robot``, ``field``,
+    ``clutter``); index ``ngeom`` is ``none`` (no geom: the sky)."""
+    import mujoco
+
+    m = scene.model
+    lm = np.asarray(scene._geom_to_landmark)
+    out = []
+    for i in range(m.ngeom):
+        geom = (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").lower()
+        body = (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[i])) or "").lower()
+        both = geom + " " + body
+        if lm[i] >= 0:
+            kind = "landmark"
+        elif "pole" in geom:
+            kind = "pole"
+        elif geom.startswith("line") or "carpet" in both or "surround" in both:
+            kind = "field"  # before "goal": the goal lines are field lines
+        elif "ball" in both:
+            kind = "ball"
+        elif "goal" in both:
+            kind = "goal"
+        elif "marker" in both or "team" in both or "band" in both:
+            kind = "marker"
+        elif any(k in both for k in ("robot", "bot_", "head", "cam", "chassis", "wheel",
+                                     "mast")):
+            kind = "robot"
+        elif any(k in both for k in ("carpet", "line", "surround", "field", "floor", "circle",
+                                     "penalty")):
+            kind = "field"
+        else:
+            kind = "clutter"
+        out.append(kind)
+    return np.array(out + ["none"])
+
+
+def _kind_at(ids, kinds, u, v):
+    """The most common geom kind in the 3x3 pixels around ``(u, v)``."""
+    H, W = ids.shape
+    x, y = int(round(u)), int(round(v))
+    patch = ids[max(0, y - 1):min(H, y + 2), max(0, x - 1):min(W, x + 2)].ravel()
+    if patch.size == 0:
+        return "outside"
+    k = kinds[np.where(patch >= 0, patch, len(kinds) - 1)]
+    vals, cnt = np.unique(k, return_counts=True)
+    return str(vals[np.argmax(cnt)])
+
+
+# --------------------------------------------------------------------------- detections
 def _field_of(det, name):
-    v = det[name] if isinstance(det, Mapping) else getattr(det, name, None)
-    return v
+    if isinstance(det, Mapping):
+        return det[name]
+    return getattr(det, name)
 
 
-def _as_detection(name, det):
-    """``(uv (4,), cov (4, 4) or None)`` of one user detection; ValueError if malformed."""
-    try:
-        uv = np.array([float(_field_of(det, k)) for k in ("ul", "vl", "ur", "vr")])
-    except (TypeError, ValueError, KeyError):
-        raise ValueError(f"detection {name!r} must have numbers ul, vl, ur, vr (attributes or "
-                         f"keys), got {det!r}") from None
-    if not np.all(np.isfinite(uv)):
-        raise ValueError(f"detection {name!r} has non-finite pixels {uv}")
-    try:
-        cov = _field_of(det, "cov")
-    except KeyError:
-        cov = None
-    if cov is not None:
-        cov = np.asarray(cov, dtype=float)
-        if cov.shape != (4, 4) or not np.all(np.isfinite(cov)):
-            raise ValueError(f"detection {name!r}: cov must be a finite (4, 4) array (px^2) of "
-                             f"(u_l, v_l, u_r, v_r), got shape {cov.shape}")
-    return uv, cov
+def _expected_fields() -> str:
+    return (f"{', '.join(DETECTION_FIELDS)} (numbers, pixels) and optionally cov ((4, 4) px^2), "
+            "as attributes or keys")
+
+
+def as_detections(out, landmark_names) -> dict:
+    """``{name: (uv (4,), cov (4, 4) or None)}`` of one call's result ``out`` of a detector.
+
+    Raises:
+        TypeError: ``out`` is not a Mapping, or a record lacks numbers ``ul, vl, ur, vr``
+            (the message names the expected fields).
+        ValueError: a name is not one of ``landmark_names`` (the message lists them), a
+            pixel is not finite, or ``cov`` is not a finite ``(4, 4)`` array.
+    """
+    if not isinstance(out, Mapping):
+        raise TypeError(f"detect must return a Mapping name -> detection record with "
+                        f"{_expected_fields()}; got {type(out).__name__}")
+    names = list(landmark_names)
+    parsed = {}
+    for name, det in out.items():
+        if name not in names:
+            raise ValueError(f"detect returned the landmark name {name!r}, which the scene does "
+                             f"not have; its landmarks are {names}")
+        try:
+            uv = np.array([float(_field_of(det, k)) for k in DETECTION_FIELDS])
+        except (TypeError, ValueError, KeyError, AttributeError):
+            raise TypeError(f"detection {name!r} must be a Detection-like record with "
+                            f"{_expected_fields()}; got {det!r}") from None
+        if not np.all(np.isfinite(uv)):
+            raise ValueError(f"detection {name!r} has non-finite pixels {uv}")
+        try:
+            cov = _field_of(det, "cov")
+        except (KeyError, AttributeError):
+            cov = None
+        if cov is not None:
+            cov = np.asarray(cov, dtype=float)
+            if cov.shape != (4, 4) or not np.all(np.isfinite(cov)):
+                raise ValueError(f"detection {name!r}: cov must be a finite (4, 4) array (px^2) "
+                                 f"of (u_l, v_l, u_r, v_r), got shape {cov.shape}")
+        parsed[str(name)] = (uv, cov)
+    return parsed
 
 
 # --------------------------------------------------------------------------- the card
-def _bin_index(r, bins):
-    i = np.searchsorted(np.asarray(bins), r, side="right") - 1
-    return np.where((r >= bins[0]) & (r < bins[-1]), i, len(bins) - 1)  # last: beyond the bins
-
-
 @dataclass(frozen=True)
 class Scorecard:
-    """The verdict on one detector: per-landmark truth rows, per-detection rows, timing and
-    downstream pose rows (column arrays), plus ``meta``. Methods summarise them."""
+    """The verdict on one detector in either world: per-landmark truth rows, per-detection
+    rows, timing and downstream pose rows (column arrays), plus ``meta``. Methods summarise
+    them; :meth:`summary` and :meth:`to_markdown` give the protocol's report.
+
+    ``truth``: one row per (view, landmark in view in either image): ``view, name, range (m),
+    visible (fraction), found, error (4,) px, has_cov, nees (of (u_l, u_r)), at_border``.
+    ``dets``: one row per reported detection: ``view, name, kind (the view's), status
+    (correct / wrong / false), range (m: the true one, or f b / d for false ones), uv (4,),
+    scene_frame (a rendered frame with landmarks: not blank or noise), surface (what it lies
+    on), visible (of the landmark it is named after), z (largest |error| / sigma over the 4
+    coordinates against that landmark; inf without cov), nees2``.
+    """
 
     meta: dict
     truth: dict = field(repr=False)  # one row per (view, landmark in view)
@@ -295,6 +499,11 @@ class Scorecard:
     cpu_s: np.ndarray = field(repr=False)
 
     # --- selection
+    @property
+    def protocol(self) -> str:
+        """The view protocol, :data:`PROTOCOLS`."""
+        return self.meta["views_version"].split("+")[0]
+
     def _bins(self):
         return tuple(self.meta["range_bins"])
 
@@ -309,20 +518,29 @@ class Scorecard:
                 min_range, max_range = (float(v) for v in range_bin)
         return (r >= min_range) & (r < max_range)
 
-    def _expected(self, range_bin=None, min_range=0.0, max_range=math.inf, min_visible=0.9,
-                  max_visible=math.inf):
+    def _expected(self, range_bin=None, min_range=0.0, max_range=math.inf, min_visible=None,
+                  max_visible=math.inf, border=None):
         t = self.truth
-        return self._range_mask(t["range"], range_bin, min_range, max_range) & \
+        default_visible, default_border = _RECALL[self.protocol]
+        min_visible = default_visible if min_visible is None else min_visible
+        m = self._range_mask(t["range"], range_bin, min_range, max_range) & \
             (t["visible"] >= min_visible) & (t["visible"] < max_visible)
+        return m if (default_border if border is None else border) else m & ~t["at_border"]
 
     # --- detection quality
     def recall(self, max_range=math.inf, *, min_range=0.0, range_bin=None,
-               min_visible=0.9, max_visible=math.inf) -> float:
+               min_visible=None, max_visible=math.inf, border=None) -> float:
         """Fraction of landmarks visible in ``[min_visible, max_visible)`` in both images, with
         range in ``[min_range, max_range)`` (or ``range_bin``: index or ``(lo, hi)``), that
-        were found correctly."""
-        m = self._expected(range_bin, min_range, max_range, min_visible, max_visible)
+        were found correctly. ``min_visible`` None: the protocol's (``views-v1`` 0.9,
+        ``clutter-v1`` 0.8); ``border``: count the landmarks whose silhouette touches the image
+        border (None: the protocol's, ``views-v1`` yes, ``clutter-v1`` no)."""
+        m = self._expected(range_bin, min_range, max_range, min_visible, max_visible, border)
         return float(np.mean(self.truth["found"][m])) if m.any() else math.nan
+
+    def n_expected(self, max_range=math.inf, **sel) -> int:
+        """How many landmark rows :meth:`recall` (same arguments) counts."""
+        return int(np.sum(self._expected(max_range=max_range, **sel)))
 
     def precision(self, max_range=math.inf, *, min_range=0.0, range_bin=None) -> float:
         """Fraction of detections on rendered frames with landmarks (not blank/noise) that are
@@ -363,7 +581,8 @@ class Scorecard:
         return float(np.mean(n) / 2) if n.size else math.nan
 
     def gate_coverage(self, **sel) -> float:
-        """Fraction of detections inside the 95 % chi-square gate of (u_l, u_r) (0.95 when honest)."""
+        """Fraction of detections inside the 95 % chi-square gate of (u_l, u_r) (0.95 when
+        honest)."""
         n = self._nees(sel)
         return float(np.mean(n <= CHI2_95[2])) if n.size else math.nan
 
@@ -385,6 +604,57 @@ class Scorecard:
     def false_detections(self) -> int:
         """Detections on rendered landmark frames that are at no landmark."""
         return int(np.sum((self.dets["status"] == "false") & self.dets["scene_frame"]))
+
+    def false_by_landmark(self) -> dict[str, int]:
+        """``{landmark name: false detections reported under it}`` over every frame (noise and
+        blank ones included; wrong assignments, which lie on another landmark, are not
+        false), every landmark of the scene listed."""
+        d = self.dets
+        false = d["name"][d["status"] == "false"]
+        return {nm: int(np.sum(false == nm)) for nm in self.meta["landmarks"]}
+
+    def false_by_surface(self) -> dict[str, int]:
+        """``{surface: count}`` of the false detections: the geom kind under each one's left
+        centroid (``ball``, ``goal``, ``robot``, ``marker``, ``field``, ``pole``, ``clutter``,
+        ``none`` for the sky; ``noise`` on a noise frame). Only surfaces that have some."""
+        d = self.dets
+        kinds, counts = np.unique(d["surface"][d["status"] == "false"], return_counts=True)
+        return {str(k): int(c) for k, c in zip(kinds, counts)}
+
+    def distractor_reports(self) -> int:
+        """False detections on a distractor (:data:`DISTRACTOR_KINDS`: ball, goals, robots,
+        team markers)."""
+        fp = self.false_by_surface()
+        return sum(fp.get(k, 0) for k in DISTRACTOR_KINDS)
+
+    def occluded_confident_wrong(self, max_visible=0.5, nsigma=3.0) -> int:
+        """Detections of a landmark in view but less than ``max_visible`` visible whose error
+        exceeds ``nsigma`` of their reported ``cov`` in some coordinate (or that report no
+        ``cov``)."""
+        d = self.dets
+        m = (d["visible"] > 0) & (d["visible"] < max_visible) & (d["status"] != "wrong")
+        return int(np.sum(m & (d["z"] > nsigma)))
+
+    def n_occluded_reported(self, max_visible=0.5) -> int:
+        """Detections of a landmark in view but less than ``max_visible`` visible."""
+        d = self.dets
+        return int(np.sum((d["visible"] > 0) & (d["visible"] < max_visible)))
+
+    def _detection_gate_coverage(self) -> float:
+        d = self.dets
+        m = (d["status"] == "correct") & np.isfinite(d["nees2"])
+        return float(np.mean(d["nees2"][m] <= CHI2_95[2])) if m.any() else math.nan
+
+    def criteria(self) -> dict[str, bool]:
+        """The cluttered world's pass criteria: recall >= 95 % of the landmarks at least 80 %
+        visible within 2 m (away from the image border); no wrong assignment; no detection
+        of a landmark less than half visible beyond 3 sigma of its cov; no distractor
+        reported."""
+        return {"recall_80pct_visible_2m": self.recall(2.0, min_visible=0.8, border=False)
+                >= 0.95,
+                "no_wrong_landmark": self.wrong_assignments() == 0,
+                "no_occluded_confident_wrong": self.occluded_confident_wrong() == 0,
+                "no_distractor_reported": self.distractor_reports() == 0}
 
     def time_per_pair_ms(self, stat="median") -> float:
         return float(getattr(np, stat)(self.times_s) * 1e3)
@@ -415,25 +685,14 @@ class Scorecard:
 
     # --- output
     def summary(self) -> dict:
-        """Everything the card reports, as plain JSON-able numbers (NaN -> None)."""
-        bins = self._bins()
-        rows = []
-        for i in range(len(bins) - 1):
-            sel = {"range_bin": i}
-            rows.append({
-                "range_m": [bins[i], bins[i + 1]],
-                "n_expected": int(self._expected(**sel).sum()),
-                "recall": self.recall(**sel), "precision": self.precision(**sel),
-                "recall_partial": self.recall(range_bin=i, min_visible=0.3, max_visible=0.9),
-                **{f"{stat}_{c}": getattr(self, stat)(c, **sel)
-                   for c in ("ul", "ur", "disparity") for stat in ("bias", "spread")},
-                "nes": self.nes(**sel), "gate_95": self.gate_coverage(**sel),
-                "single_pos_err_median_m": self.pose_error("single", range_bin=i),
-                "single_coverage_95": self.pose_coverage("single", range_bin=i),
-            })
+        """Everything the card reports, as plain JSON-able numbers (NaN -> None): per range
+        bin and overall (``views-v1``), or the cluttered world's figures (``clutter-v1``)."""
+        if self.protocol == CLUTTER_VERSION:
+            return self._clutter_summary()
         out = {
-            "meta": {k: v for k, v in self.meta.items() if k != "view_kinds"},
+            "meta": {k: v for k, v in self.meta.items() if k not in _INTERNAL_META},
             "overall": {
+
                 "recall": self.recall(), "recall_max_2m": self.recall(max_range=2.0),
                 "precision": self.precision(), "false_detections": self.false_detections(),
                 "wrong_assignments": self.wrong_assignments(),
@@ -449,14 +708,52 @@ class Scorecard:
                     ("pos_err_p90_m", lambda m: self.pose_error(m, q=90.0)),
                     ("coverage_95", self.pose_coverage), ("valid", self.pose_valid))},
             },
-            "by_range": rows,
+            "by_range": self._range_rows(),
         }
         return _clean(out)
+
+    def _range_rows(self) -> list[dict]:
+        bins = self._bins()
+        rows = []
+        for i in range(len(bins) - 1):
+            sel = {"range_bin": i}
+            rows.append({
+                "range_m": [bins[i], bins[i + 1]],
+                "n_expected": int(self._expected(**sel).sum()),
+                "recall": self.recall(**sel), "precision": self.precision(**sel),
+                "recall_partial": self.recall(range_bin=i, min_visible=0.3, max_visible=0.9),
+                **{f"{stat}_{c}": getattr(self, stat)(c, **sel)
+                   for c in ("ul", "ur", "disparity") for stat in ("bias", "spread")},
+                "nes": self.nes(**sel), "gate_95": self.gate_coverage(**sel),
+                "single_pos_err_median_m": self.pose_error("single", range_bin=i),
+                "single_coverage_95": self.pose_coverage("single", range_bin=i),
+            })
+        return rows
+
+    def _clutter_summary(self) -> dict:
+        return _clean({
+            "meta": {k: v for k, v in self.meta.items() if k not in _INTERNAL_META},
+            "recall_80pct_visible_2m": self.recall(2.0),
+            "n_expected": self.n_expected(2.0),
+            "recall_80pct_visible_2m_with_border": self.recall(2.0, border=True),
+            "n_expected_with_border": self.n_expected(2.0, border=True),
+            "recall_all_visible_50pct": self.recall(min_visible=0.5),
+            "precision": self.precision(), "coverage_95": self._detection_gate_coverage(),
+            "detections": int(self.dets["status"].size),
+            "wrong_assignments": self.wrong_assignments(),
+            "occluded_reported": self.n_occluded_reported(),
+            "occluded_confident_wrong": self.occluded_confident_wrong(),
+            "false_by_surface": self.false_by_surface(),
+            "false_by_landmark": self.false_by_landmark(),
+            "criteria": self.criteria()})
 
     def to_json(self, **kw) -> str:
         return json.dumps(self.summary(), indent=kw.pop("indent", 1), **kw)
 
     def to_markdown(self) -> str:
+        """The card as a markdown page."""
+        if self.protocol == CLUTTER_VERSION:
+            return self._clutter_markdown()
         s = self.summary()
         m, o = s["meta"], s["overall"]
         f = lambda v, p=2: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
@@ -470,7 +767,8 @@ class Scorecard:
                  f"{f(o['false_per_blank_frame'])}; NES {f(o['nes'])}, χ² 95 % gate "
                  f"{f(o['gate_95'])}; {f(o['time_per_pair_ms_median'], 1)} ms per pair "
                  f"(median; CPU {f(o['cpu_per_pair_ms_median'], 1)} ms; mean "
-                 f"{f(o['time_per_pair_ms_mean'], 1)} ms, max {f(o['time_per_pair_ms_max'], 0)} ms).",
+                 f"{f(o['time_per_pair_ms_mean'], 1)} ms, max "
+                 f"{f(o['time_per_pair_ms_max'], 0)} ms).",
                  "",
                  f"Downstream position error median / p90 / 95 % coverage: single "
                  f"{f(o['single_pos_err_median_m'], 3)} / {f(o['single_pos_err_p90_m'], 3)} m / "
@@ -491,12 +789,34 @@ class Scorecard:
                              ("single_coverage_95", 2))) + " |")
         return "\n".join(lines) + "\n"
 
+    def _clutter_markdown(self) -> str:
+        s = self.summary()
+        f = lambda v: "–" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+        fp = ", ".join(f"{k} {v}" for k, v in s["false_by_surface"].items()) or "none"
+        fl = ", ".join(f"{k} {v}" for k, v in s["false_by_landmark"].items() if v) or "none"
+        m = s["meta"]
+        return "\n".join([
+            f"# Scorecard: {m['detector']} · camera `{m['camera']}` · world `{m['world']}`",
+            "", f"View set `{m['views_version']}`, seed {m['seed']}, {m['views']} views, "
+            f"lighting {m['lighting']}.", "",
+            f"- recall (≥ 80 % visible, < 2 m): {f(s['recall_80pct_visible_2m'])} of "
+            f"{s['n_expected']} away from the image border (with those at the border: "
+            f"{f(s['recall_80pct_visible_2m_with_border'])} of {s['n_expected_with_border']})",
+            f"- precision: {f(s['precision'])} of {s['detections']}",
+            f"- 95 % gate coverage of correct detections: {f(s['coverage_95'])}",
+            f"- wrong landmark: {s['wrong_assignments']}",
+            f"- < 50 % visible reported: {s['occluded_reported']}, of them beyond 3σ: "
+            f"{s['occluded_confident_wrong']}",
+            f"- false detections by what they lie on: {fp}",
+            f"- false detections by the landmark they were reported as: {fl}",
+            f"- criteria: {s['criteria']}", ""])
+
     def figure(self, path) -> None:
         """One PNG: recall / precision, pixel bias ± spread and downstream error by range."""
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-        s = self.summary()["by_range"]
+        s = _clean(self._range_rows())
         nan = lambda v: math.nan if v is None else v  # noqa: E731
         x = np.array([(r["range_m"][0] + (r["range_m"][1] or r["range_m"][0] + 0.5)) / 2
                       for r in s])
@@ -514,7 +834,8 @@ class Scorecard:
         ax[2].set(xlabel="range (m)", ylabel="m", title="downstream pose")
         for a in ax:
             a.legend(fontsize=7)
-        fig.suptitle(f"{self.meta['detector']} · {self.meta['camera']} · {self.meta['views_version']}")
+        fig.suptitle(f"{self.meta['detector']} · {self.meta['camera']} · "
+                     f"{self.meta['views_version']}")
         fig.tight_layout()
         fig.savefig(path, dpi=90)
         plt.close(fig)
@@ -532,6 +853,7 @@ def _clean(obj):
     return obj
 
 
+
 # --------------------------------------------------------------------------- evaluation
 def builtin_detector(scene) -> Callable:
     """The built-in detector as the rendered sensor runs it
@@ -541,27 +863,51 @@ def builtin_detector(scene) -> Callable:
     return scene_detector(scene)
 
 
+
 def make_scene(camera="robot_qvga", world="plain"):
-    """The scene a card is computed in; ``world`` must be one of :data:`WORLDS`."""
-    if world not in WORLDS:
-        raise ValueError(f"world={world!r} is not one of the worlds {list(WORLDS)}")
+    """The scene a card is computed in; ``world`` must be one of :data:`sim.config.WORLDS`."""
+    _check_world(world)
     from .config import SceneConfig
     from .scene import SoccerScene
     return SoccerScene(SceneConfig(camera=camera, world=world))
 
 
+def _check_world(world):
+    if world not in WORLDS:
+        raise ValueError(f"world={world!r} is not one of the worlds {list(WORLDS)}")
+
+
+_DEFAULT = object()
+
+
 def evaluate(detect, *, camera="robot_qvga", world="plain", views=500, seed=0,
-             scene=None, spec: ViewSpec = ViewSpec(), downstream_sigma_u2=PAPER_SIGMA_U2,
+             protocol=None, lighting_randomization=_DEFAULT, scene=None,
+             spec: ViewSpec = ViewSpec(), downstream_sigma_u2=PAPER_SIGMA_U2,
              progress=None, name=None) -> Scorecard:
     """Score ``detect(left, right) -> Mapping[name, Detection-like]`` on a standard view set.
 
     Args:
         detect: the detector, or ``"builtin"`` for :func:`builtin_detector`.
-        camera: a :data:`sim.camera.PRESETS` name (or CameraModel); world: see :data:`WORLDS`.
+        camera: a :data:`sim.camera.PRESETS` name (or CameraModel); world: one of
+            :data:`sim.config.WORLDS`.
         views: the number of views (or a list of :class:`View`); seed: the view set's seed.
-        scene: an open scene to reuse (its camera is used and ``camera``/``world`` ignored).
+        protocol: ``"views-v1"`` (:func:`make_views`) or ``"clutter-v1"``
+            (:func:`make_clutter_views`); None: the world's (:data:`DEFAULT_PROTOCOL`).
+        lighting_randomization: ``clutter-v1``'s per-view lighting: a
+            :class:`sim.lighting.LightingRandomization` (default: its defaults) or None (the
+            scene's lighting throughout). ``views-v1`` keeps the scene's lighting.
+        scene: an open scene to reuse (its camera and world are used, ``camera`` and
+            ``world`` ignored); its lighting is restored afterwards.
+        spec: ``views-v1``'s generator parameters.
         downstream_sigma_u2: px^2 for the estimators, or ``"measured"`` (the card's spread).
         progress: optional callable ``progress(iterable) -> iterable`` (e.g. ``tqdm``).
+        name: the detector's name on the card (default: its ``__name__``).
+
+    Raises:
+        ValueError: a bad argument, or the detector returned a landmark name the scene does
+            not have (the message lists the scene's names) or non-finite pixels.
+        TypeError: the detector returned something that is not a Mapping of Detection-like
+            records (the message names the fields, :data:`DETECTION_FIELDS` and ``cov``).
     """
     if not (isinstance(downstream_sigma_u2, str) and downstream_sigma_u2 == "measured"):
         try:
@@ -571,27 +917,53 @@ def evaluate(detect, *, camera="robot_qvga", world="plain", views=500, seed=0,
         if not ok:
             raise ValueError("downstream_sigma_u2 must be a positive number (px^2) or "
                              f"'measured', got {downstream_sigma_u2!r}")
+    if scene is None:
+        _check_world(world)
+    else:
+        world = getattr(scene.config, "world", "plain")
+    protocol = DEFAULT_PROTOCOL[world] if protocol is None else protocol
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol={protocol!r} is not one of {list(PROTOCOLS)}")
+    if lighting_randomization is _DEFAULT:
+        if protocol == CLUTTER_VERSION:
+            from .lighting import LightingRandomization
+            lighting_randomization = LightingRandomization()
+        else:
+            lighting_randomization = None
+    elif lighting_randomization is not None and protocol != CLUTTER_VERSION:
+        raise ValueError(f"lighting_randomization is a {CLUTTER_VERSION} option; protocol "
+                         f"{protocol!r} keeps the scene's lighting")
     own = scene is None
     if own:
         scene = make_scene(camera, world)
-    elif world not in WORLDS:
-        raise ValueError(f"world={world!r} is not one of the worlds {list(WORLDS)}")
+    before, vs = scene.lighting, []
     try:
         if isinstance(detect, str) and detect == "builtin":
             detect = builtin_detector(scene)
         if not callable(detect):
             raise ValueError(f"detect must be a callable detect(left, right), got {detect!r}")
-        vs = make_views(scene, views, seed, spec) if not isinstance(views, Sequence) else list(views)
-        rows = _run(scene, detect, vs, progress)
+        if isinstance(views, Sequence):
+            vs = list(views)
+        elif protocol == CLUTTER_VERSION:
+            vs = make_clutter_views(scene, views, seed,
+                                    lighting_randomization=lighting_randomization)
+        else:
+            vs = make_views(scene, views, seed, spec)
+        truth, dets, times, cpu = _run(scene, detect, vs, protocol, progress)
     finally:
+        if any(v.lighting is not None for v in vs):
+            scene.set_lighting(before)
         if own:
             scene.close()
-    truth, dets, times, cpu = rows
     meta = {"detector": name or getattr(detect, "__name__", type(detect).__name__),
             "camera": scene.config.camera.name, "world": world,
-            "views_version": spec.version, "seed": int(seed), "views": len(vs),
+            "views_version": spec.version if protocol == VERSION else protocol,
+            "seed": int(seed), "views": len(vs),
             "range_bins": list(spec.range_bins) + [math.inf],
-            "view_kinds": [v.kind for v in vs]}
+            "view_kinds": [v.kind for v in vs], "landmarks": list(scene.landmarks)}
+    if protocol == CLUTTER_VERSION:
+        meta["lighting"] = ("randomised" if any(v.lighting is not None for v in vs)
+                            else "fixed")
     card = Scorecard(meta, truth, dets, {}, times, cpu)
     if downstream_sigma_u2 == "measured":
         su2 = float(np.nanmean([card.spread("ul") ** 2, card.spread("ur") ** 2]))
@@ -606,11 +978,35 @@ def evaluate(detect, *, camera="robot_qvga", world="plain", views=500, seed=0,
     return Scorecard(meta, truth, dets, poses, times, cpu)
 
 
-def _run(scene, detect, views, progress):
+def _view_truth(scene, view, protocol):
+    """One rendered view's ground truth: ``(true pixels {name: (4,)}, ids (left, right),
+    counts [(n,), (n,)] segmented pixels per landmark, visible (n,), at_border (n,),
+    range (n,) m, tolerance (n,) px)``."""
+    pose = np.asarray(view.pose)
+    tp = scene.true_pixels(pose, view.pan)
+    ids = scene.geom_ids(pose, view.pan, robots=view.robots, ball=view.ball)
+    labels = scene._labels(ids)  # the scene's geom -> landmark rule
+    n = len(scene.landmarks)
+    counts = [np.bincount(lab.ravel() + 1, minlength=n + 1)[1:] for lab in labels]
+    rng_m, r_px, area = _silhouettes(scene, pose, view.pan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vis = np.minimum(np.nan_to_num(np.minimum(counts[0], counts[1]) / area, nan=0.0), 1.0)
+    if protocol == CLUTTER_VERSION:  # also what the occluders hide of it (its alone render)
+        vf = scene.visible_fraction(pose, view.pan, robots=view.robots, ball=view.ball)
+        occl = np.array([min(vf[nm]) for nm in scene.landmarks], dtype=float)
+        vis = np.minimum(vis, np.nan_to_num(occl, nan=0.0))
+    edge = [np.isin(np.arange(n), np.concatenate([x[0], x[-1], x[:, 0], x[:, -1]]))
+            for x in labels]
+    return tp, ids, counts, vis, edge[0] | edge[1], rng_m, np.maximum(3.0, r_px)
+
+
+def _run(scene, detect, views, protocol, progress):
     rig, names = scene.rig, list(scene.landmarks)
-    index = {nm: i for i, nm in enumerate(names)}
-    T = {k: [] for k in ("view", "name", "range", "visible", "found", "error", "has_cov", "nees")}
-    D = {k: [] for k in ("view", "name", "kind", "status", "range", "uv", "scene_frame")}
+    kinds = geom_kinds(scene)
+    T = {k: [] for k in ("view", "name", "range", "visible", "found", "error", "has_cov",
+                         "nees", "at_border")}
+    D = {k: [] for k in ("view", "name", "kind", "status", "range", "uv", "scene_frame",
+                         "surface", "visible", "z", "nees2")}
     times, cpu = [], []
     it = progress(views) if progress is not None else views
     for vi, view in enumerate(it):
@@ -619,22 +1015,15 @@ def _run(scene, detect, views, progress):
         out = detect(left, right)
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-        if not isinstance(out, Mapping):
-            raise ValueError(f"detect must return a Mapping name -> detection, got {type(out).__name__}")
-        parsed = {str(k): _as_detection(k, d) for k, d in out.items()}
+        parsed = as_detections(out, names)
         if view.kind == "noise":
             for nm, (uv, _) in parsed.items():
-                _det_row(D, vi, nm, view.kind, "false", rig.f * rig.baseline / max(uv[0] - uv[2], 1e-9), uv, False)
+                _det_row(D, view=vi, name=nm, kind=view.kind, status="false",
+                         range=rig.f * rig.baseline / max(uv[0] - uv[2], 1e-9), uv=uv,
+                         scene_frame=False, surface="noise", visible=0.0, z=math.inf,
+                         nees2=math.nan)
             continue
-        pose = np.asarray(view.pose)
-        tp = scene.true_pixels(pose, view.pan)
-        labels = scene.segment_stereo(pose, view.pan)
-        counts = [np.bincount(lab.ravel() + 1, minlength=len(names) + 1)[1:] for lab in labels]
-        rng_m, r_px, area = _silhouettes(scene, pose, view.pan)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            vis = np.nan_to_num(np.minimum(counts[0], counts[1]) / area, nan=0.0)
-        vis = np.minimum(vis, 1.0)
-        tol = np.maximum(3.0, r_px)
+        tp, ids, counts, vis, border, rng_m, tol = _view_truth(scene, view, protocol)
 
         def at(uv, j):
             t = tp[names[j]]
@@ -643,57 +1032,61 @@ def _run(scene, detect, views, progress):
                         and math.hypot(uv[2] - t[2], uv[3] - t[3]) <= tol[j])
         found = {}
         for nm, (uv, cov) in parsed.items():
-            j = index.get(nm)
-            if j is not None and at(uv, j):
+            j = names.index(nm)
+            if at(uv, j):
                 status, r = "correct", rng_m[j]
                 found[nm] = (uv, cov)
             else:
                 other = [k for k in range(len(names)) if k != j and at(uv, k)]
                 status = "wrong" if other else "false"
                 r = rng_m[other[0]] if other else rig.f * rig.baseline / max(uv[0] - uv[2], 1e-9)
-            _det_row(D, vi, nm, view.kind, status, r, uv, view.kind != "blank")
+            z, nees2 = math.inf, math.nan
+            if cov is not None and np.all(np.isfinite(tp[nm])):
+                e = uv - tp[nm]
+                z = float(np.max(np.abs(e) / np.sqrt(np.maximum(np.diag(cov), 1e-300))))
+                nees2 = _nees2(e, cov)
+            _det_row(D, view=vi, name=nm, kind=view.kind, status=status, range=r, uv=uv,
+                     scene_frame=view.kind != "blank",
+                     surface=_kind_at(ids[0], kinds, uv[0], uv[1]), visible=vis[j], z=z,
+                     nees2=nees2)
         for j, nm in enumerate(names):
-            if counts[0][j] == 0 and counts[1][j] == 0 and not np.isfinite(area[j]):
-                continue
             if counts[0][j] == 0 and counts[1][j] == 0:
                 continue  # not in view
-            T["view"].append(vi)
-            T["name"].append(nm)
-            T["range"].append(rng_m[j])
-            T["visible"].append(vis[j])
             hit = nm in found
-            T["found"].append(hit)
             err = found[nm][0] - tp[nm] if hit else np.full(4, np.nan)
-            T["error"].append(err)
             cov = found[nm][1] if hit else None
-            T["has_cov"].append(cov is not None)
-            if cov is not None:
-                S = cov[np.ix_([0, 2], [0, 2])]
-                e = err[[0, 2]]
-                try:
-                    T["nees"].append(float(e @ np.linalg.solve(S, e)))
-                except np.linalg.LinAlgError:
-                    T["nees"].append(math.inf)
-            else:
-                T["nees"].append(math.nan)
-    truth = {k: np.array(v, dtype=object if k == "name" else None) for k, v in T.items()}
+            for k, v in (("view", vi), ("name", nm), ("range", rng_m[j]), ("visible", vis[j]),
+                         ("found", hit), ("error", err), ("has_cov", cov is not None),
+                         ("nees", _nees2(err, cov) if cov is not None else math.nan),
+                         ("at_border", bool(border[j]))):
+                T[k].append(v)
+    truth = {k: np.asarray(v) for k, v in T.items()}
+    truth["name"] = np.array(T["name"], dtype=object)
     truth["error"] = np.array(T["error"], dtype=float).reshape(-1, 4)
     for k, dt in (("found", bool), ("has_cov", bool), ("range", float), ("visible", float),
-                  ("nees", float), ("view", int)):
+                  ("nees", float), ("view", int), ("at_border", bool)):
         truth[k] = np.asarray(T[k], dtype=dt)
     dets = {k: np.asarray(v) for k, v in D.items()}
     dets["uv"] = np.asarray(D["uv"], dtype=float).reshape(-1, 4)
-    dets["status"] = np.asarray(D["status"], dtype=str)
-    dets["kind"] = np.asarray(D["kind"], dtype=str)
-    dets["range"] = np.asarray(D["range"], dtype=float)
-    dets["scene_frame"] = np.asarray(D["scene_frame"], dtype=bool)
-    dets["view"] = np.asarray(D["view"], dtype=int)
+    for k, dt in (("status", str), ("kind", str), ("surface", str), ("name", str),
+                  ("range", float), ("visible", float), ("z", float), ("nees2", float),
+                  ("scene_frame", bool), ("view", int)):
+        dets[k] = np.asarray(D[k], dtype=dt)
     return truth, dets, np.asarray(times), np.asarray(cpu)
 
 
-def _det_row(D, vi, name, kind, status, r, uv, scene_frame):
-    for k, v in (("view", vi), ("name", name), ("kind", kind), ("status", status), ("range", r),
-                 ("uv", uv), ("scene_frame", scene_frame)):
+def _nees2(e, cov) -> float:
+    """``e[[0, 2]]^T S^-1 e[[0, 2]]`` of the ``(u_l, u_r)`` block ``S`` of ``cov`` (inf where
+    singular)."""
+    S = cov[np.ix_([0, 2], [0, 2])]
+    try:
+        return float(e[[0, 2]] @ np.linalg.solve(S, e[[0, 2]]))
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
+def _det_row(D, **row):
+    for k, v in row.items():
         D[k].append(v)
 
 

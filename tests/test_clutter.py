@@ -1,6 +1,6 @@
-"""Issue 15's vision in the robocup world, against MuJoCo's segmentation: colour calibration
-(sim.calibration), distractors, the occlusion policy and the clutter scorecard
-(sim.clutter_eval). Fixed seeds, a few views each."""
+"""Vision in the robocup world, against MuJoCo's segmentation: colour calibration
+(sim.calibration), distractors, the occlusion policy and the scorecard's cluttered protocol
+(sim.evaluate, clutter-v1). Fixed seeds, a few views each."""
 import math
 
 import numpy as np
@@ -8,7 +8,7 @@ import pytest
 
 from localization.vision import ColourClass, OcclusionPolicy, Palette, detect_landmarks
 from sim.calibration import calibrate_palette, calibration_views, shipped_palette
-from sim.clutter_eval import ClutterView, evaluate_clutter, make_clutter_views
+from sim.evaluate import CLUTTER_VERSION, View, evaluate, make_clutter_views
 from sim.config import SceneConfig
 from sim.lighting import Lighting, LightingRandomization
 from sim.vision_presets import WORLD_GATES, collect_pixel_errors, default_pixel_noise_model, \
@@ -96,30 +96,39 @@ def _distractor_views(scene):
         robots = np.array([[*(cam + 0.45 * fwd + 0.15 * side), 0.3 * k],
                            [*(cam + 0.7 * fwd - 0.2 * side), 1.0 + k],
                            [*(cam + 0.9 * fwd + 0.3 * side), 2.0]])
-        views.append(ClutterView(_look(cam, lm), 0.0, robots, ball, None, k))
+        views.append(View(_look(cam, lm), 0.0, kind="aimed", target=name, image_seed=k,
+                          robots=robots, ball=ball))
     return views
 
 
 def _ball_views(scene):
     """The ball alone in mid-field, 0.4-0.8 m ahead (the other robots at home)."""
-    return [ClutterView((-d, 0.3, 0.0), 0.0, np.array(scene.robot_home), np.array([0.0, 0.3]),
-                        None, 20 + i) for i, d in enumerate((0.4, 0.6, 0.8))]
+    return [View((-d, 0.3, 0.0), 0.0, kind="random", image_seed=20 + i,
+                 robots=np.array(scene.robot_home), ball=np.array([0.0, 0.3]))
+            for i, d in enumerate((0.4, 0.6, 0.8))]
 
 
 def test_ball_goals_and_robots_are_never_reported(robocup):
     """Every detection of the scene's detector sits on its landmark in the segmentation;
     a detector without the colour table and the physical gates (an orange-accepting red
     class, no sphere size or height check) reports the ball there: the check can fail."""
-    views = _distractor_views(robocup)
-    card = evaluate_clutter(scene_detector(robocup), robocup, views + _ball_views(robocup))
-    assert card.false_positives() == {} and card.wrong_assignments() == 0
-    assert card.recall(0.8, math.inf) >= 0.85
+    views = _distractor_views(robocup) + _ball_views(robocup)
+    card = _clutter_card(scene_detector(robocup), robocup, views)
+    assert card.false_by_surface() == {} and card.wrong_assignments() == 0
+    assert card.distractor_reports() == 0
+    assert card.recall(min_visible=0.8) >= 0.85
     nominal = robocup.palette.classes
     lax = Palette.from_classes([ColourClass("red", 12.0, 30.0)] + list(nominal[1:]))
-    naive = evaluate_clutter(lambda l, r: detect_landmarks(l, r, lax, rig=robocup.rig,
-                                                           min_core_fraction=0.0),
-                             robocup, views + _ball_views(robocup))
-    assert naive.false_positives().get("ball", 0) >= 1
+    naive = _clutter_card(lambda l, r: detect_landmarks(l, r, lax, rig=robocup.rig,
+                                                        min_core_fraction=0.0), robocup, views)
+    assert naive.false_by_surface().get("ball", 0) >= 1 and naive.distractor_reports() >= 1
+    # ... and the card names the landmark the false detections were reported as
+    assert naive.false_by_landmark()["red"] >= 1
+    assert set(naive.false_by_landmark()) == set(robocup.landmarks)
+
+
+def _clutter_card(detect, scene, views):
+    return evaluate(detect, scene=scene, views=views, protocol=CLUTTER_VERSION)
 
 
 def test_robot_hiding_more_than_half_a_landmark_gives_no_confident_wrong_centroid(robocup):
@@ -162,13 +171,15 @@ def test_clutter_views_are_seeded_and_place_occluders(robocup):
     assert len({v.lighting for v in a}) == 30
     with pytest.raises(ValueError, match="n must be"):
         make_clutter_views(robocup, 0)
+    assert {v.kind for v in a} <= {"aimed", "random"}
+    assert all(v.target is not None for v in a if v.kind == "aimed")
 
 
 def test_occluded_views_are_scored_against_the_segmentation(robocup):
     """The scorecard on a few views: its truth rows match MuJoCo's visible fractions, the
     occluded views hide part of their landmark, and the policy's criterion holds."""
     views = [v for v in make_clutter_views(robocup, 60, 5) if v.occluded][:6]
-    card = evaluate_clutter(scene_detector(robocup), robocup, views)
+    card = _clutter_card(scene_detector(robocup), robocup, views)
     t = card.truth
     fracs = [min(robocup.visible_fraction(np.asarray(v.pose), v.pan, robots=v.robots,
                                           ball=v.ball)[v.occluded]) for v in views]

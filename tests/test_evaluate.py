@@ -185,12 +185,66 @@ def test_views_deterministic_and_versioned():
 def test_bad_input(scene, views):
     with pytest.raises(ValueError, match="worlds"):
         evaluate("builtin", world="mars", views=5)
-    with pytest.raises(ValueError, match="Mapping"):
+    with pytest.raises(ValueError, match="protocol"):
+        evaluate("builtin", scene=scene, views=views[:2], protocol="views-v0")
+    with pytest.raises(ValueError, match="lighting_randomization"):
+        evaluate("builtin", scene=scene, views=views[:2], lighting_randomization=object())
+    with pytest.raises(TypeError, match="Mapping"):
         evaluate(lambda left, right: [1, 2], scene=scene, views=views[:2])
-    with pytest.raises(ValueError, match="ul, vl, ur, vr"):
-        evaluate(lambda left, right: {"red": {"ul": 1.0}}, scene=scene, views=views[:2])
+    # a record without the fields: the message names them
+    for bad in ({"ul": 1.0}, (160.0, 120.0), "red", {"ul": "a", "vl": 1, "ur": 1, "vr": 1}):
+        with pytest.raises(TypeError, match=r"ul, vl, ur, vr .*cov"):
+            evaluate(lambda left, right, d=bad: {"red": d}, scene=scene, views=views[:2])
+    with pytest.raises(ValueError, match="non-finite"):
+        evaluate(lambda left, right: {"red": {"ul": math.nan, "vl": 1, "ur": 1, "vr": 1}},
+                 scene=scene, views=views[:2])
+    with pytest.raises(ValueError, match="cov must be"):
+        evaluate(lambda left, right: {"red": {"ul": 1, "vl": 1, "ur": 1, "vr": 1,
+                                              "cov": np.eye(2)}}, scene=scene, views=views[:2])
     with pytest.raises(ValueError, match="views"):
         make_views(scene, 0)
+
+
+def test_unknown_landmark_names_are_refused_with_the_scenes_names(scene, views, cached):
+    """A detector that names a landmark the scene does not have (here: the built-in one's
+    detections renamed) is refused, not scored as false detections; the message lists the
+    scene's landmarks."""
+    def renamed(left, right):
+        return {f"landmark_{n}": d for n, d in cached(left, right).items()}
+    names = list(scene.landmarks)
+    with pytest.raises(ValueError, match="landmark_") as err:
+        evaluate(renamed, scene=scene, views=views[:12], seed=3)
+    assert all(repr(n) in str(err.value) for n in names)
+    from sim.evaluate import as_detections
+    assert as_detections({}, names) == {}
+    uv, cov = as_detections({"red": {"ul": 1, "vl": 2, "ur": 0.5, "vr": 2}}, names)["red"]
+    assert uv.tolist() == [1, 2, 0.5, 2] and cov is None
+
+
+def test_false_detections_by_landmark_and_by_surface(scene, views, base, wrap):
+    """A detector that adds one fake "blue" at the image centre of every frame: the card
+    files every fake that is not at a landmark under "blue", and each lies on what the
+    segmentation says is there; the built-in detector's own card has none of them."""
+    fake = {"ul": 160.0, "vl": 120.0, "ur": 150.0, "vr": 120.0}
+    card = evaluate(wrap(lambda d: {**d, "blue": fake}), scene=scene, views=views, seed=3)
+    by_name = card.false_by_landmark()
+    assert set(by_name) == set(scene.landmarks)
+    d = card.dets
+    n_fake_false = int(np.sum((d["name"] == "blue") & (d["status"] == "false")))
+    assert n_fake_false > 0.8 * len(views)
+    assert by_name["blue"] == n_fake_false
+    assert sum(by_name.values()) == int(np.sum(d["status"] == "false"))
+    surfaces = card.false_by_surface()
+    assert sum(surfaces.values()) == int(np.sum(d["status"] == "false"))
+    assert surfaces.get("noise") == sum(v.kind == "noise" for v in views)
+    # what the segmentation has at the image centre, for one rendered false fake
+    i = int(np.flatnonzero((d["name"] == "blue") & (d["status"] == "false") & d["scene_frame"])[0])
+    v = views[int(d["view"][i])]
+    ids = scene.geom_ids(np.asarray(v.pose), v.pan)[0]
+    from sim.evaluate import geom_kinds
+    patch = geom_kinds(scene)[np.where(ids[119:122, 159:162] >= 0, ids[119:122, 159:162], -1)]
+    assert d["surface"][i] in set(patch.ravel())
+    assert sum(base.false_by_landmark().values()) == int(np.sum(base.dets["status"] == "false"))
 
 
 def test_script_help_and_tiny_run(tmp_path):
@@ -206,3 +260,24 @@ def test_script_help_and_tiny_run(tmp_path):
     assert card["meta"]["views"] == 8 and card["meta"]["camera"] == "ideal"
     assert (tmp_path / "card.png").stat().st_size > 1000
     assert "| range m |" in (tmp_path / "card.md").read_text()
+
+
+def test_one_command_scores_the_robocup_world(tmp_path):
+    """stereo-soccer evaluate --world robocup: the cluttered protocol's card (recall,
+    wrong landmarks, false detections by surface and by landmark) from the installed
+    subcommand; a bad argument leaves nothing on disk."""
+    r = subprocess.run([sys.executable, "-m", "sim", "evaluate", "--world", "robocup",
+                        "--views", "6", "--seed", "1", "--quiet", "--out", str(tmp_path / "rc")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    card = json.loads((tmp_path / "rc" / "card.json").read_text())
+    assert card["meta"]["views_version"] == "clutter-v1" and card["meta"]["world"] == "robocup"
+    assert card["meta"]["views"] == 6 and card["meta"]["lighting"] == "randomised"
+    for key in ("recall_80pct_visible_2m", "wrong_assignments", "false_by_surface",
+                "false_by_landmark", "criteria"):
+        assert key in card
+    assert "false detections by what they lie on" in (tmp_path / "rc" / "card.md").read_text()
+    bad = subprocess.run([sys.executable, "-m", "sim", "evaluate", "--views", "0",
+                          "--out", str(tmp_path / "bad")], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode != 0 and "--views" in bad.stderr and not (tmp_path / "bad").exists()

@@ -1,6 +1,7 @@
 """The world study of the reproduction: the vision's recall, precision and coverage in the
-plain world and in the cluttered one, on the same seeded random views
-(:mod:`sim.clutter_eval`), each world's detector as the rendered sensor runs it."""
+plain world and in the cluttered one, on the same seeded random views (the scorecard's
+``clutter-v1`` protocol, :func:`sim.evaluate.evaluate`), each world's detector as the rendered
+sensor runs it."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -19,25 +20,23 @@ def world_scene_config(cfg: ExperimentConfig, world: str):
 
 
 def world_study(cfg: ExperimentConfig, progress: bool = True) -> dict:
-    """``{world: ClutterCard.summary()}`` for ``plain`` and the scene's world, over
-    ``cfg.world_views`` views (seed ``cfg.seed``; lighting drawn from
+    """``{world: Scorecard.summary()}`` (``clutter-v1``) for ``plain`` and the scene's world,
+    over ``cfg.world_views`` views (seed ``cfg.seed``; lighting drawn from
     ``cfg.lighting_randomization`` per view where it is set)."""
     from tqdm import tqdm
 
-    from ..clutter_eval import evaluate_clutter, make_clutter_views
+    from ..evaluate import CLUTTER_VERSION, builtin_detector, evaluate
     from ..scene import SoccerScene
-    from ..vision_presets import scene_detector
 
     worlds = ["plain"] + [w for w in (getattr(cfg.scene, "world", "plain"),) if w != "plain"]
     out = {}
     for world in worlds:
         with SoccerScene(world_scene_config(cfg, world)) as scene:
-            views = make_clutter_views(scene, cfg.world_views, cfg.seed,
-                                       lighting_randomization=cfg.lighting_randomization)
             bar = (lambda it, w=world: tqdm(it, desc=f"views {w}", unit="view",
                                             disable=not progress))
-            card = evaluate_clutter(scene_detector(scene), scene, views, progress=bar,
-                                    seed=cfg.seed)
+            card = evaluate(builtin_detector(scene), scene=scene, views=cfg.world_views,
+                            seed=cfg.seed, protocol=CLUTTER_VERSION,
+                            lighting_randomization=cfg.lighting_randomization, progress=bar)
         out[world] = card.summary()
     return out
 
@@ -50,7 +49,8 @@ def worlds_section(summary: dict) -> list[str]:
     pct = lambda v: "n/a" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     lines = ["", "## Vision in the plain and the robocup world", "",
              "The scene's detector (`sim.vision_presets.scene_detector`) on the same seeded "
-             "random views in each world (`sim.clutter_eval`: random pose, pan, other robots "
+             "random views in each world (`sim.evaluate`, protocol clutter-v1: random pose, "
+             "pan, other robots "
              "and ball, some robots placed between camera and landmark; lighting "
              "randomised per view where the run randomises it). Recall: landmarks at least "
              "80 % visible within 2 m found at the right place; precision: detections that "
@@ -60,7 +60,9 @@ def worlds_section(summary: dict) -> list[str]:
              "gate) | wrong landmark | < 50 % visible reported / beyond 3σ | false positives "
              "by what they sit on |", "|---|---|---|---|---|---|---|---|"]
     for world, s in worlds.items():
-        fp = ", ".join(f"{k} {v}" for k, v in s["false_positives"].items()) or "none"
+        # false_by_surface; summaries written before it had that name call it false_positives
+        by_surface = s.get("false_by_surface", s.get("false_positives", {}))
+        fp = ", ".join(f"{k} {v}" for k, v in by_surface.items()) or "none"
         lines.append(f"| {world} | {s['meta']['views']} | {pct(s['recall_80pct_visible_2m'])} "
                      f"(n {s['n_expected']}) | {pct(s['precision'])} | {pct(s['coverage_95'])} "
                      f"| {s['wrong_assignments']} | {s['occluded_reported']} / "
