@@ -330,6 +330,16 @@ def test_script_help_and_small_run(tmp_path):
     h = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True,
                        timeout=60)
     assert h.returncode == 0 and "--trials-scale" in h.stdout and "--workers" in h.stdout
+    # The default reproduction: the user's results, no criteria research.
+    plain = tmp_path / "default"
+    r = subprocess.run([sys.executable, str(script), "--out", str(plain), "--modes",
+                        "synthetic", "--trials-scale", "0.1", "--no-propagation"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    default = json.loads((plain / "summary.json").read_text())
+    assert "seed_study" not in default and "reference" not in default
+    text = (plain / "report.md").read_text()
+    assert "over root seeds" not in text and "perfect pixel-noise model" not in text
     r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--modes",
                         "synthetic", "--trials-scale", "0.1", "--mc-samples", "100",
                         "--seed-study", "2"],
@@ -559,7 +569,6 @@ def test_seed_study_is_each_seeds_own_ekf_run_and_pools_their_steps():
         synthetic_seed_study(cfg, [], progress=False)
 
 
-
 def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_estimates():
     """Each seed's figures are that seed's own rendered experiment's (tracks per category,
     snapshot fixes per range bin); pooled counts add up and pooled shares are the
@@ -573,15 +582,16 @@ def test_rendered_seed_study_is_each_seeds_own_rendered_run_and_pools_their_esti
     assert study["seeds"] == [0, 1]
     assert set(study["tracks"]) == set(RENDERED_TRACKS)
     assert set(study["snapshots"]) == set(RENDERED_SNAPSHOTS)
-    one = run_experiment(replace(cfg, modes=("rendered",), seed=1), progress=False,
-                         propagation=False)[0]
+    sub = replace(cfg, modes=("rendered",), seed=1)
+    one, ests = run_experiment(sub, progress=False, propagation=False)
     runs = one["runs"]
     # the perfect-model reference of the snapshot runs, pooled over the seeds
-    from sim.studies import REFERENCE_DRAWS
+    from sim.studies import REFERENCE_DRAWS, perfect_model_reference
+    ref_one = perfect_model_reference(sub, ests)
     assert set(study["reference"]) == set(RENDERED_SNAPSHOTS)
     for name, r in study["reference"].items():
         assert r["draws"] == REFERENCE_DRAWS
-        for label, c in one["reference"][name]["by_range"].items():
+        for label, c in ref_one[name]["by_range"].items():
             assert r["by_range"][label]["n"] >= c["n"]  # seed 1's estimates and seed 0's
             assert len(r["by_range"][label]["within_1sigma"]) == REFERENCE_DRAWS
     for name in RENDERED_TRACKS:

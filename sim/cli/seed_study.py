@@ -2,8 +2,8 @@
 the vision) for several root seeds, each seed's and the pooled figures of the EKF tracks
 (rendered_calibrated/ekf, rendered_modelled/ekf: full-pose NEES gate share per category) and
 of the per-detection snapshot fixes (rendered_modelled/single, /two: coverage per range bin),
-marked against the issues' bands, with what a perfect pixel-noise model scores there pooled
-over the same seeds. Writes OUT (markdown) and, with --json, the numbers (--from-json rebuilds
+marked against the target bands (sim.studies.bands), with what a perfect pixel-noise model
+scores there pooled over the same seeds. Writes OUT (markdown) and, with --json, the numbers (--from-json rebuilds
 OUT from them without rendering). About 3-4 minutes per seed with 2 workers on a 2-core
 machine.
 """

@@ -85,12 +85,12 @@ def run_experiment(cfg: ExperimentConfig, workers: int = 1, progress: bool = Tru
                 # of the rendered pixel errors (measured on the same detections as s2).
                 # Lag 1 and the decay after it: the errors' correlation falls slowly past
                 # the first step (the view's systematic part), far slower than an AR(1).
-                rho = pixel_error_correlation(obs["rendered", "single"]) or 0.0
-                phi = pixel_error_decay(obs["rendered", "single"])
-                add(RunKey("rendered_calibrated", "ekf"), s2, pixel_corr=rho, pixel_decay=phi)
+                corr = pixel_error_correlation(obs["rendered", "single"]) or 0.0
+                decay = pixel_error_decay(obs["rendered", "single"])
+                add(RunKey("rendered_calibrated", "ekf"), s2, pixel_corr=corr, pixel_decay=decay)
                 if str(RunKey("rendered_modelled", "single")) in runs:
-                    add(RunKey("rendered_modelled", "ekf"), None, pixel_corr=rho,
-                        pixel_decay=phi)
+                    add(RunKey("rendered_modelled", "ekf"), None, pixel_corr=corr,
+                        pixel_decay=decay)
         for cam in cfg.extra_cameras:
             sub = replace(cfg, modes=("rendered",), scene=replace(cfg.scene, camera=cam),
                           extra_cameras=())

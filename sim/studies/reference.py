@@ -47,13 +47,13 @@ def perfect_model_reference(cfg, ests: dict, n_draws: int = REFERENCE_DRAWS) -> 
     out = {}
     for (m, key), s in zip(keys.items(), np.random.SeedSequence([cfg.seed, 3]).spawn(2)):
         o = ests[key].obs
-        rho = pixel_error_correlation(o) or 0.0
-        phi = pixel_error_decay(o)  # None where rho is 0
+        corr = pixel_error_correlation(o) or 0.0
+        decay = pixel_error_decay(o)  # None where corr is 0
         out[str(key)] = {
             **reference_coverage(o, m, rig, lm, sigma_theta2=cfg.sigma_theta2,
                                  rng=np.random.default_rng(s), edges=cfg.range_edges,
-                                 n_draws=n_draws, pixel_corr=rho, pixel_decay=phi),
-            "pixel_corr": float(rho), "pixel_decay": None if phi is None else float(phi)}
+                                 n_draws=n_draws, pixel_corr=corr, pixel_decay=decay),
+            "pixel_corr": float(corr), "pixel_decay": None if decay is None else float(decay)}
     return out
 
 
@@ -211,7 +211,7 @@ def reference_section(summary: dict) -> list[str]:
     """Markdown lines: per range bin, rendered_modelled's position coverage beside what a
     perfect pixel-noise model scores at the same views (``summary["reference"]``,
     :func:`reference_coverage`): its median and 5-95 % range over
-    the draws, and how often it lands in the issue's bands."""
+    the draws, and how often it lands in the target bands (:data:`.bands.BANDS`)."""
     ref = summary.get("reference")
     if not ref:
         return []
@@ -236,7 +236,7 @@ def reference_section(summary: dict) -> list[str]:
              "The draws' median tells the estimator and its first-order propagation apart "
              "from the pixel model (where it is off nominal, the estimator is); their 5-95 % "
              "range is the bin's sampling noise (where the measured figure lies outside it, "
-             "the pixel model is off); *pass* is the share of draws inside the issue's band "
+             "the pixel model is off); *pass* is the share of draws inside the target band "
              f"(x and y within 1σ {b['within_1sigma'][0]}-{b['within_1sigma'][1]} %, within "
              f"2σ {b['within_2sigma'][0]}-{b['within_2sigma'][1]} %, gate "
              f"{b['gate'][0]}-{b['gate'][1]} %): what a perfect model can promise there.", "",

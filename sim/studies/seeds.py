@@ -226,7 +226,7 @@ def rendered_seed_study_markdown(study: dict, *, camera: str, world: str, n_tria
              "figure in a category of 5-6 trials, or in a range bin that a few places fill, is "
              "a noisy number: a shortfall in one seed only is a fluctuation, one that stays "
              f"when pooled is a bias. {repeat} Pooled cells are marked "
-             "against the bands of the issues "
+             "against the target bands "
              f"(per axis within 1σ {b['within_1sigma'][0]}-{b['within_1sigma'][1]} %, within "
              f"2σ {b['within_2sigma'][0]}-{b['within_2sigma'][1]} %, position gate "
              f"{b['gate'][0]}-{b['gate'][1]} %; a track's full-pose gate share "
