@@ -223,7 +223,7 @@ def reference_section(summary: dict) -> list[str]:
         rho, phi = _corr_keys(r)
         if not rho:
             return "none"
-        return f"lag 1 {rho:.2f}" + ("" if phi is None else f", decay {phi:.2f} a step after it")
+        return f"ρ {rho:.2f}" + ("" if phi is None else f", φ {phi:.2f}")
 
     corr = "; ".join(f"{name.split('/')[-1]} {corr_of(r)}" for name, r in ref.items())
     lines = ["", "## What a perfect pixel-noise model would score", "",
@@ -231,7 +231,8 @@ def reference_section(summary: dict) -> list[str]:
              "the covariances the vision reported (each detection's true projection plus a "
              "Gaussian draw of its `Detection.cov`, the two detections of a frame correlated "
              "by the frame term, a landmark's draws in one trial correlated in time as the "
-             f"measured errors are: {corr}), at the same views, headings and odometry: "
+             "measured errors are, ρφ^(k-1) at lag k with ρ `pixel_corr` and φ `pixel_decay`: "
+             f"{corr}), at the same views, headings and odometry: "
              f"{n_draws} draws. "
              "The draws' median tells the estimator and its first-order propagation apart "
              "from the pixel model (where it is off nominal, the estimator is); their 5-95 % "
