@@ -2,8 +2,8 @@
 the vision) for several root seeds, each seed's and the pooled figures of the EKF tracks
 (rendered_calibrated/ekf, rendered_modelled/ekf: full-pose NEES gate share per category) and
 of the per-detection snapshot fixes (rendered_modelled/single, /two: coverage per range bin),
-marked against the issues' bands, with what a perfect pixel-noise model scores there pooled
-over the same seeds. Writes OUT (markdown) and, with --json, the numbers (--from-json rebuilds
+marked against the target bands (sim.studies.bands), with what a perfect pixel-noise model
+scores there pooled over the same seeds. Writes OUT (markdown) and, with --json, the numbers (--from-json rebuilds
 OUT from them without rendering). About 3-4 minutes per seed with 2 workers on a 2-core
 machine.
 """
@@ -20,8 +20,7 @@ from pathlib import Path
 from sim.camera import PRESETS  # noqa: E402
 from sim.config import SceneConfig  # noqa: E402
 from sim.experiment import ExperimentConfig  # noqa: E402
-from sim.experiment.report import rendered_seed_study_markdown  # noqa: E402
-from sim.experiment.seeds import rendered_seed_study  # noqa: E402
+from sim.studies.seeds import rendered_seed_study, rendered_seed_study_markdown  # noqa: E402
 
 
 def _seeds(text: str) -> list[int]:

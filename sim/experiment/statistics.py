@@ -8,7 +8,6 @@ for ``ekf``). The shapes of what these functions return are declared in :mod:`.s
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
@@ -315,7 +314,9 @@ def pixel_error_decay(obs: Observations, max_lag: int = 10) -> float | None:
     return float(min(max(res.x, rho), hi))
 
 
-PROPAGATIONS = ("first_order", "unscented", "monte_carlo")
+#: The covariances :func:`propagation_coverage` sets side by side: two of the fix's
+#: propagations (:data:`localization.globalfix.PROPAGATIONS`) and a Monte Carlo sample's.
+PROPAGATION_COMPARISON = ("first_order", "unscented", "monte_carlo")
 
 
 def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_u2,
@@ -338,7 +339,7 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
     rows, _, fn, args, kwargs = estimator_call(obs, method, rig, landmarks, sigma_u2=sigma_u2,
                                                sigma_theta2=sigma_theta2)
     ax = len(AXES[method])
-    covs = {p: np.full((len(rows), ax, ax), np.nan) for p in PROPAGATIONS}
+    covs = {p: np.full((len(rows), ax, ax), np.nan) for p in PROPAGATION_COMPARISON}
     covs["first_order"] = est.err_cov[rows]
     for a in range(0, len(rows), chunk):
         sl = slice(a, a + chunk)
@@ -368,131 +369,4 @@ def propagation_coverage(obs: Observations, method: str, rig, landmarks, *, sigm
         out[p] = coverage(mahalanobis2(err[:, :2], c[:, :2, :2]), 2)
         if ax > 2:  # the full pose, heading included
             out[p]["pose"] = coverage(mahalanobis2(err, c), ax)
-    return out
-
-
-def correlated_normals(trial, k: int, rng: np.random.Generator, rho: float = 0.0,
-                       phi: float | None = None) -> np.ndarray:
-    """``(n, k)`` standard normals, independent across the ``k`` columns, whose rows ``i`` and
-    ``i - lag`` of the same ``trial`` correlate at ``rho phi^(lag - 1)`` (the pixel errors'
-    time correlation: :func:`pixel_error_correlation`, :func:`pixel_error_decay`) and rows
-    of different trials not at all (rows in step order, a trial's rows consecutive).
-
-    A white part plus an AR(1) of coefficient ``phi`` with weights ``1 - w`` and ``w = rho /
-    phi``: correlation ``w phi^lag``. ``phi`` None: ``rho`` (an AR(1)); ``rho`` 0: white."""
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    phi = rho if phi is None else phi
-    try:
-        ok = 0.0 <= float(rho) < 1.0 and float(rho) <= float(phi) < 1.0
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ValueError(f"need 0 <= rho <= phi < 1 (a correlation rho phi^(lag-1) that "
-                         f"decays), got rho={rho!r}, phi={phi!r}")
-    trial = np.asarray(trial)
-    n = len(trial)
-    white = rng.standard_normal((n, k))
-    if rho == 0.0:
-        return white
-    w = rho / phi
-    innov = rng.standard_normal((n, k))
-    ar = np.empty((n, k))
-    new = np.ones(n, dtype=bool)
-    new[1:] = trial[1:] != trial[:-1]
-    g = math.sqrt(1.0 - phi * phi)
-    for i in range(n):  # a trial's first row starts the stationary AR(1) afresh
-        ar[i] = innov[i] if new[i] else phi * ar[i - 1] + g * innov[i]
-    return math.sqrt(1.0 - w) * white + math.sqrt(w) * ar
-
-
-def reference_pixels(obs: Observations, rng: np.random.Generator, *, rho: float = 0.0,
-                     phi: float | None = None) -> Observations:
-    """``obs`` with every detection's ``(u_l, u_r)`` replaced by its true projection plus a
-    Gaussian draw from the covariance the sensor reported for it (``pixel_cov``), the
-    detections of one step correlated as the sensor's frame term says (``frame_corr``,
-    :func:`localization.pixelnoise.frame_cross_cov`): the pixels of a perfect pixel-noise
-    model at the same views, steps, headings and odometry. ``v`` is the truth's. Detections
-    without a finite covariance keep their measured pixels.
-
-    ``rho``, ``phi``: the draws' time correlation, ``rho phi^(lag - 1)`` between a landmark's
-    whitened errors ``lag`` steps apart in one trial (:func:`correlated_normals`; the
-    measured errors' :func:`pixel_error_correlation` and :func:`pixel_error_decay`): a
-    view's systematic error stays while the view does, so a bin's estimates are far fewer
-    independent samples than their count, and the reference's spread must say so. 0: each
-    step drawn afresh."""
-    from localization.pixelnoise import frame_cross_cov
-
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    n, L = obs.pixels.shape[:2]
-    C = np.asarray(obs.pixel_cov, dtype=float)
-    seen = (np.isfinite(obs.pixels[..., 0]) & np.isfinite(obs.true_pixels[..., 0])
-            & np.isfinite(C).all(axis=(-2, -1)))
-    eye = np.broadcast_to(np.eye(2), (n, L, 2, 2))
-    blocks = np.where(seen[..., None, None], np.nan_to_num(C), eye)
-    kappa = np.broadcast_to(np.asarray(obs.frame_corr, dtype=float), (n,))
-    full = np.zeros((n, 2 * L, 2 * L))
-    for a in range(L):
-        full[:, 2 * a:2 * a + 2, 2 * a:2 * a + 2] = blocks[:, a]
-        for b in range(a + 1, L):
-            # kappa 0 where either is unseen: frame_cross_cov gives zeros there.
-            both = seen[:, a] & seen[:, b]
-            x = frame_cross_cov(blocks[:, a], blocks[:, b], np.where(both, kappa, 0.0))
-            full[:, 2 * a:2 * a + 2, 2 * b:2 * b + 2] = x
-            full[:, 2 * b:2 * b + 2, 2 * a:2 * a + 2] = np.swapaxes(x, -1, -2)
-    # Cholesky roots: they change smoothly with the covariance from step to step, so the
-    # time correlation of the normals carries over to the pixels (symmetric roots from eigh
-    # can flip sign or rotate between steps). Eigh roots only where a block is singular.
-    w = np.linalg.eigvalsh(full)
-    pd = w.min(axis=-1) > 1e-12 * np.maximum(w.max(axis=-1), 1e-300)
-    root = np.empty_like(full)
-    root[pd] = np.linalg.cholesky(full[pd])
-    if not pd.all():
-        ws, V = np.linalg.eigh(full[~pd])
-        root[~pd] = V * np.sqrt(np.maximum(ws, 0.0))[:, None, :]
-    normals = correlated_normals(obs.trial, 2 * L, rng, rho, phi)
-    z = np.einsum("nij,nj->ni", root, normals).reshape(n, L, 2)
-    px = obs.pixels.copy()
-    truth = obs.true_pixels
-    for k, col in enumerate((0, 2)):
-        px[..., col] = np.where(seen, truth[..., col] + z[..., k], obs.pixels[..., col])
-    for col in (1, 3):
-        px[..., col] = np.where(seen, truth[..., col], obs.pixels[..., col])
-    return replace(obs, pixels=px)
-
-
-def reference_coverage(obs: Observations, method: str, rig, landmarks, *, sigma_theta2,
-                       rng: np.random.Generator, edges, n_draws: int = 40, rho: float = 0.0,
-                       phi: float | None = None) -> dict:
-    """What a perfect pixel-noise model would score: the position coverage of ``method``
-    (per-detection covariances) on ``n_draws`` sets of :func:`reference_pixels`, per range
-    bin. Separates the three things a coverage figure mixes: the pixel model (the measured
-    figure against these), the estimator and its propagation (these against the nominal
-    68.3 / 95.4 / 95 %), and the sampling noise of a bin (these draws' spread). ``rho``,
-    ``phi``: the draws' time correlation (:func:`reference_pixels`); the spread is the
-    bin's sampling noise only where they are the measured errors'.
-
-    Returns ``{"draws": n, "by_range": {label: {"within_1sigma": [[x, y] per draw],
-    "within_2sigma": [...], "gate": [frac per draw], "n": the first draw's estimates}}}``
-    (bins with no estimates absent)."""
-    if not (isinstance(n_draws, (int, np.integer)) and n_draws >= 1):
-        raise ValueError(f"n_draws must be an integer >= 1, got {n_draws!r}")
-    labels = range_labels(edges)
-    out = {"draws": int(n_draws), "by_range": {}}
-    for _ in range(int(n_draws)):
-        e = estimate(reference_pixels(obs, rng, rho=rho, phi=phi), method, rig, landmarks,
-                     sigma_u2=None, sigma_theta2=sigma_theta2)
-        bins = _by_range(e.range, edges)
-        for i, lab in enumerate(labels):
-            m = e.valid & (bins == i)
-            if not m.any():
-                continue
-            # The position's figures as the run's own (error_stats on x, y: a 2-dof gate).
-            st = error_stats(e.err[m][:, :2], e.err_cov[m][:, :2, :2], e.valid[m])
-            cell = out["by_range"].setdefault(lab, {"within_1sigma": [], "within_2sigma": [],
-                                                    "gate": [], "n": st["estimates"]})
-            cell["within_1sigma"].append(st["within_1sigma"])
-            cell["within_2sigma"].append(st["within_2sigma"])
-            cell["gate"].append(st["nees_within_95"])
     return out
