@@ -32,7 +32,8 @@ DETECTION_FIELDS = ("ul", "vl", "ur", "vr")
 #: The name that selects the scene's own detector.
 BUILTIN = "builtin"
 
-__all__ = ["DETECTION_FIELDS", "BUILTIN", "load_detector", "detector_name", "CheckedDetector"]
+__all__ = ["DETECTION_FIELDS", "BUILTIN", "load_detector", "detector_name", "as_detections",
+           "CheckedDetector"]
 
 
 def load_detector(detect):
@@ -80,10 +81,53 @@ def detector_name(detect) -> str:
     return f"{mod}:{name}" if mod else name
 
 
-def _field(record, key):
-    if isinstance(record, Mapping):
-        return record[key]
-    return getattr(record, key)
+def _field_of(det, name):
+    if isinstance(det, Mapping):
+        return det[name]
+    return getattr(det, name)
+
+
+def _expected_fields() -> str:
+    return (f"{', '.join(DETECTION_FIELDS)} (numbers, pixels) and optionally cov ((4, 4) px^2), "
+            "as attributes or keys")
+
+
+def as_detections(out, landmark_names) -> dict:
+    """``{name: (uv (4,), cov (4, 4) or None)}`` of one call's result ``out`` of a detector.
+
+    Raises:
+        TypeError: ``out`` is not a Mapping, or a record lacks numbers ``ul, vl, ur, vr``
+            (the message names the expected fields).
+        ValueError: a name is not one of ``landmark_names`` (the message lists them), a
+            pixel is not finite, or ``cov`` is not a finite ``(4, 4)`` array.
+    """
+    if not isinstance(out, Mapping):
+        raise TypeError(f"a detector must return a Mapping name -> detection record with "
+                        f"{_expected_fields()}; got {type(out).__name__}")
+    names = list(landmark_names)
+    parsed = {}
+    for name, det in out.items():
+        if name not in names:
+            raise ValueError(f"the detector returned the landmark name {name!r}, which the "
+                             f"scene does not have; its landmarks are {names}")
+        try:
+            uv = np.array([float(_field_of(det, k)) for k in DETECTION_FIELDS])
+        except (TypeError, ValueError, KeyError, AttributeError):
+            raise TypeError(f"detection {name!r} must be a Detection-like record with "
+                            f"{_expected_fields()}; got {det!r}") from None
+        if not np.all(np.isfinite(uv)):
+            raise ValueError(f"detection {name!r} has non-finite pixels {uv}")
+        try:
+            cov = _field_of(det, "cov")
+        except (KeyError, AttributeError):
+            cov = None
+        if cov is not None:
+            cov = np.asarray(cov, dtype=float)
+            if cov.shape != (4, 4) or not np.all(np.isfinite(cov)):
+                raise ValueError(f"detection {name!r}: cov must be a finite (4, 4) array (px^2) "
+                                 f"of (u_l, v_l, u_r, v_r), got shape {cov.shape}")
+        parsed[str(name)] = (uv, cov)
+    return parsed
 
 
 class CheckedDetector:
@@ -98,12 +142,8 @@ class CheckedDetector:
         rig: the rig the robot believes (e.g. a calibrated one) for the apparent size of a
             record without ``cov``; None: the scene's.
 
-    Raises (at call time):
-        TypeError: the detector returned something that is not a mapping, or a record
-            without numbers ``ul, vl, ur, vr``.
-        ValueError: a landmark name the scene does not have (the message lists the scene's
-            names), non-finite pixels, or a ``cov`` that is not a finite ``(4, 4)``
-            symmetric matrix.
+    Raises (at call time): what :func:`as_detections` raises, and ValueError for a ``cov``
+    that is not symmetric.
     """
 
     #: The pixel errors of two landmarks in one frame are unknown for a user's detector.
@@ -125,44 +165,18 @@ class CheckedDetector:
                                                      getattr(scene.config, "world", "plain"))
 
     def __call__(self, left, right, **_):
-        found = self.detect(left, right)
-        if not isinstance(found, Mapping):
-            raise TypeError(f"detector {self.__name__} must return a mapping landmark name "
-                            f"-> detection, got {type(found).__name__}")
-        unknown = sorted(set(found) - set(self.names))
-        if unknown:
-            raise ValueError(f"detector {self.__name__} returned unknown landmark names "
-                             f"{unknown}; the scene's landmarks are {list(self.names)}")
-        return {name: self._detection(name, rec) for name, rec in found.items()}
-
-    def _detection(self, name, record):
         from localization.vision import Detection  # lazy: OpenCV
 
-        try:
-            ul, vl, ur, vr = (float(_field(record, k)) for k in DETECTION_FIELDS)
-        except (KeyError, AttributeError, TypeError, ValueError):
-            raise TypeError(f"detector {self.__name__}: the detection of {name!r} must have "
-                            f"numbers {', '.join(DETECTION_FIELDS)} (attributes or keys; "
-                            f"optional cov (4, 4)), got {type(record).__name__}") from None
-        if not all(math.isfinite(c) for c in (ul, vl, ur, vr)):
-            raise ValueError(f"detector {self.__name__}: the detection of {name!r} has "
-                             f"non-finite pixels {(ul, vl, ur, vr)}")
-        try:
-            cov = _field(record, "cov")
-        except (KeyError, AttributeError):
-            cov = None
-        area = self._apparent_area(name, ul - ur)
-        if cov is not None:
-            cov = np.array(cov, dtype=float)
-            if (cov.shape != (4, 4) or not np.all(np.isfinite(cov))
-                    or not np.allclose(cov, cov.T)):
-                raise ValueError(f"detector {self.__name__}: the cov of {name!r} must be a "
-                                 f"finite symmetric (4, 4) matrix (px^2), got shape "
-                                 f"{cov.shape}")
-        det = Detection(ul, vl, ur, vr, area, area)
-        if cov is None and self.noise_model is not None and area > 0:
-            cov = self.noise_model.predict(det)
-        return det._replace(cov=cov)
+        out = {}
+        for name, (uv, cov) in as_detections(self.detect(left, right), self.names).items():
+            if cov is not None and not np.allclose(cov, cov.T):
+                raise ValueError(f"detection {name!r}: cov must be symmetric, got {cov}")
+            area = self._apparent_area(name, uv[0] - uv[2])
+            det = Detection(*(float(c) for c in uv), area, area)
+            if cov is None and self.noise_model is not None and area > 0:
+                cov = self.noise_model.predict(det)
+            out[name] = det._replace(cov=cov)
+        return out
 
     def _apparent_area(self, name, disparity) -> int:
         """Whole pixels of the landmark's sphere at ``disparity`` (0 where d <= 0)."""

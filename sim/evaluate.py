@@ -59,6 +59,7 @@ from localization.constants import SIGMA_U2_PAPER
 from localization.geometry import angle_residual, world_to_robot
 
 from .config import WORLDS
+from .detectors import DETECTION_FIELDS, as_detections
 
 VERSION = "views-v1"
 CLUTTER_VERSION = "clutter-v1"
@@ -78,7 +79,6 @@ CHI2_95 = {2: 5.991, 3: 7.815}
 #: Meta keys the card keeps for its methods but does not report.
 _INTERNAL_META = ("view_kinds", "landmarks")
 #: The fields of a Detection-like record (``cov`` optional).
-DETECTION_FIELDS = ("ul", "vl", "ur", "vr")
 _COORDS = {name: i for i, name in enumerate(DETECTION_FIELDS)}
 #: Each protocol's recall convention: ``(min_visible, count landmarks at the image border)``.
 _RECALL = {VERSION: (0.9, True), CLUTTER_VERSION: (0.8, False)}
@@ -423,56 +423,6 @@ def _kind_at(ids, kinds, u, v):
     k = kinds[np.where(patch >= 0, patch, len(kinds) - 1)]
     vals, cnt = np.unique(k, return_counts=True)
     return str(vals[np.argmax(cnt)])
-
-
-# --------------------------------------------------------------------------- detections
-def _field_of(det, name):
-    if isinstance(det, Mapping):
-        return det[name]
-    return getattr(det, name)
-
-
-def _expected_fields() -> str:
-    return (f"{', '.join(DETECTION_FIELDS)} (numbers, pixels) and optionally cov ((4, 4) px^2), "
-            "as attributes or keys")
-
-
-def as_detections(out, landmark_names) -> dict:
-    """``{name: (uv (4,), cov (4, 4) or None)}`` of one call's result ``out`` of a detector.
-
-    Raises:
-        TypeError: ``out`` is not a Mapping, or a record lacks numbers ``ul, vl, ur, vr``
-            (the message names the expected fields).
-        ValueError: a name is not one of ``landmark_names`` (the message lists them), a
-            pixel is not finite, or ``cov`` is not a finite ``(4, 4)`` array.
-    """
-    if not isinstance(out, Mapping):
-        raise TypeError(f"detect must return a Mapping name -> detection record with "
-                        f"{_expected_fields()}; got {type(out).__name__}")
-    names = list(landmark_names)
-    parsed = {}
-    for name, det in out.items():
-        if name not in names:
-            raise ValueError(f"detect returned the landmark name {name!r}, which the scene does "
-                             f"not have; its landmarks are {names}")
-        try:
-            uv = np.array([float(_field_of(det, k)) for k in DETECTION_FIELDS])
-        except (TypeError, ValueError, KeyError, AttributeError):
-            raise TypeError(f"detection {name!r} must be a Detection-like record with "
-                            f"{_expected_fields()}; got {det!r}") from None
-        if not np.all(np.isfinite(uv)):
-            raise ValueError(f"detection {name!r} has non-finite pixels {uv}")
-        try:
-            cov = _field_of(det, "cov")
-        except (KeyError, AttributeError):
-            cov = None
-        if cov is not None:
-            cov = np.asarray(cov, dtype=float)
-            if cov.shape != (4, 4) or not np.all(np.isfinite(cov)):
-                raise ValueError(f"detection {name!r}: cov must be a finite (4, 4) array (px^2) "
-                                 f"of (u_l, v_l, u_r, v_r), got shape {cov.shape}")
-        parsed[str(name)] = (uv, cov)
-    return parsed
 
 
 # --------------------------------------------------------------------------- the card
@@ -856,11 +806,10 @@ def _clean(obj):
 
 # --------------------------------------------------------------------------- evaluation
 def builtin_detector(scene) -> Callable:
-    """The built-in detector as the rendered sensor runs it
-    (:func:`sim.vision_presets.scene_detector`: palette, rig, landmark shapes and the camera's
-    pixel-noise model bound), wrapped like anyone's."""
-    from .vision_presets import scene_detector
-    return scene_detector(scene)
+    """The built-in detector as the rendered sensor runs it: :attr:`sim.scene.SoccerScene.detector`
+    (palette, rig, landmark shapes and the camera's pixel-noise model bound), wrapped like
+    anyone's."""
+    return scene.detector
 
 
 

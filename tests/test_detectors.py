@@ -109,7 +109,7 @@ def test_checked_detector_refuses_unknown_names_and_bad_records(scene, pair):
         CheckedDetector(lambda l, r: {names[0]: (1.0, 2.0)}, scene)(*pair)
     with pytest.raises(TypeError, match="ul, vl, ur, vr"):
         CheckedDetector(lambda l, r: {names[0]: {"ul": 1.0}}, scene)(*pair)
-    with pytest.raises(TypeError, match="mapping"):
+    with pytest.raises(TypeError, match="Mapping"):
         CheckedDetector(lambda l, r: [1, 2], scene)(*pair)
     with pytest.raises(ValueError, match="cov"):
         CheckedDetector(lambda l, r: {names[0]: {"ul": 9, "vl": 1, "ur": 1, "vr": 1,
@@ -224,3 +224,12 @@ def test_async_vector_env_workers_run_the_users_detector():
         assert list(info["estimate_method"]) == ["none", "none"]
     finally:
         envs.close()
+
+
+def test_evaluate_command_refuses_a_detector_that_names_nothing(tmp_path, capsys):
+    from sim.cli.evaluate import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--detector", "os:no_such_fn", "--out", str(tmp_path / "cards")])
+    assert exc.value.code == 2 and "no attribute 'no_such_fn'" in capsys.readouterr().err
+    assert not (tmp_path / "cards").exists()

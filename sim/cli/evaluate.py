@@ -17,7 +17,6 @@ names among the scene's landmarks); see :mod:`sim.evaluate`.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 import time
@@ -27,24 +26,9 @@ from pathlib import Path
 import sim  # noqa: E402,F401  (chooses the GL backend before mujoco is imported)
 from sim.camera import PRESETS  # noqa: E402
 from sim.config import WORLDS  # noqa: E402
+from sim.detectors import BUILTIN, load_detector  # noqa: E402
 from sim.evaluate import (CLUTTER_VERSION, PROTOCOLS, builtin_detector, evaluate,  # noqa: E402
                           make_scene)
-
-
-def load_detector(ref: str):
-    """``"module:function"`` -> the callable; ``"builtin"`` is returned as is."""
-    if ref == "builtin":
-        return ref
-    mod, sep, fn = ref.partition(":")
-    if not sep or not mod or not fn:
-        raise SystemExit(f"--detector must be 'module:function' or 'builtin', got {ref!r}")
-    try:
-        obj = getattr(importlib.import_module(mod), fn)
-    except (ImportError, AttributeError) as err:
-        raise SystemExit(f"--detector {ref!r}: {err}") from None
-    if not callable(obj):
-        raise SystemExit(f"--detector {ref!r} is not callable")
-    return obj
 
 
 def run_one(detector, camera, world, views, seed, out: Path, quiet=False, protocol=None,
@@ -122,7 +106,10 @@ def main(argv=None, prog=None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--out", required=True, type=Path)
     a = ap.parse_args(argv)
-    detector = load_detector(a.detector)
+    try:
+        detector = load_detector(a.detector) or BUILTIN  # ValueError: names nothing
+    except ValueError as err:
+        ap.error(f"--detector: {err}")
     if a.views < 1 or a.seed < 0:
         ap.error("need --views >= 1 and --seed >= 0")
     opts = {"protocol": a.protocol, "fixed_lighting": a.fixed_lighting}
