@@ -29,10 +29,10 @@ from .lighting import LightingRandomization
 from .robot import KinematicRobot, RobotState
 from .sensors import (HeadingSensor, LazyScene, OdometrySensor, RenderedStereoSensor,
                       StereoSensor, SyntheticStereoSensor)
-from .tasks import ActiveLocalizationTask, Task
+from .tasks import ActiveLocalizationTask, Task, make_task
 
 SENSORS = ("rendered", "synthetic", "custom")
-OBS_MODES = ("stereo", "features")
+OBS_MODES = ("stereo", "features", "agent")
 #: Keywords renamed in round 2 (one name per quantity): old -> new. Still accepted, with a
 #: DeprecationWarning.
 RENAMED = {"pixel_var": "sigma_u2", "heading_var": "sigma_theta2",
@@ -60,7 +60,9 @@ class EnvConfig:
         sensor: ``"rendered"`` (MuJoCo images through the camera model -> vision ->
             estimators) or ``"synthetic"`` (exact projection + Gaussian pixel noise, no
             rendering, ignores occlusion); ``"custom"`` when a sensor object was given.
-        obs_mode: ``"stereo"`` (the images) or ``"features"`` (pixel coordinates + mask).
+        obs_mode: ``"stereo"`` (the images), ``"features"`` (pixel coordinates + mask) or
+            ``"agent"`` (one flat float32 vector in ``[-1, 1]`` of what the robot knows:
+            :mod:`sim.agent_obs`).
         max_episode_steps: the env truncates the episode after this many steps; ``None``
             (default) leaves it to gymnasium's ``TimeLimit`` wrapper, which
             ``gym.make("sim:StereoSoccer-v0", max_episode_steps=N)`` adds (N = 200 unless
@@ -199,6 +201,10 @@ class StereoSoccerEnv(gym.Env):
                             encoder angle (rad), ``heading`` the *noisy* absolute heading
                             (rad, variance ``sigma_theta2``) that the single-landmark
                             method uses.
+                            ``obs_mode="agent"``: ``Box(-1, 1, (D,), float32)``
+                            (:class:`sim.agent_obs.AgentObservation`: fix, track,
+                            heading, pan, target from the estimate, landmarks in view,
+                            time left; never the true pose).
     Reward                  the sum of the task's terms, each in ``info["reward_<term>"]``.
                             Default :class:`sim.tasks.ActiveLocalizationTask`: ``error``
                             (position error / 0.25 m, capped at 1, negated), ``uncertainty``
@@ -212,7 +218,11 @@ class StereoSoccerEnv(gym.Env):
                             task); truncated after 200 steps (``gym.make(...,
                             max_episode_steps=N)``: gymnasium's ``TimeLimit``).
     Arguments               ``render_mode`` (None or ``"rgb_array"``), ``config``
-                            (:class:`EnvConfig`), ``task`` (:class:`sim.tasks.Task`),
+                            (:class:`EnvConfig`), ``task`` (:class:`sim.tasks.Task` or
+                            a name in :data:`sim.tasks.TASKS`: ``"active"``, the default,
+                            or ``"waypoints"``, which also sets the task's
+                            ``env_defaults`` unless given: ``tracking=True``,
+                            ``max_episode_steps=300``, a slipping base's odometry),
                             ``sensor`` (``"rendered"``, ``"synthetic"`` or a
                             :class:`sim.sensors.StereoSensor` object), and any field of
                             :class:`EnvConfig` or :class:`sim.config.SceneConfig` as a
@@ -281,8 +291,14 @@ class StereoSoccerEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, render_mode: str | None = None, *, config: EnvConfig | None = None,
-                 task: Task | None = None, sensor: str | StereoSensor | None = None,
+                 task: Task | str | None = None, sensor: str | StereoSensor | None = None,
                  **overrides):
+        if task is not None and not isinstance(task, Task):
+            task = make_task(task)  # ValueError for an unknown name
+            for key, value in getattr(task, "env_defaults", {}).items():
+                if key not in overrides and (config is None or getattr(config, key) ==
+                                             getattr(EnvConfig, key)):
+                    overrides[key] = value
         if config is None:
             config = EnvConfig()
         if not isinstance(config, EnvConfig):
@@ -371,6 +387,10 @@ class StereoSoccerEnv(gym.Env):
             img = spaces.Box(0, 255, (rig.height, rig.width, 3), np.uint8)
             return spaces.Dict({"left": img, "right": img, **common})
         n = len(self.landmark_names)
+        if self.config.obs_mode == "agent":
+            from .agent_obs import AgentObservation
+            self._agent_obs = AgentObservation.from_config(self.config, rig)
+            return self._agent_obs.space
         self._feat_low = np.tile(np.array([-1, -1, -1, -1], np.float32), (n, 1))
         self._feat_high = np.tile(np.array([rig.width, rig.height, rig.width, rig.height],
                                            np.float32), (n, 1))
@@ -396,6 +416,7 @@ class StereoSoccerEnv(gym.Env):
             if not math.isfinite(pan):
                 raise ValueError(f"options['pan'] must be a finite angle, got {options['pan']!r}")
         self._state = self.robot.reset(pose, pan)
+        self.task.begin(self.robot, self._state.pose, self.np_random)
         # Draws only where enabled, so a plain env's random stream is what it always was.
         if self.config.lighting_randomization is not None:
             self._lighting = self.config.lighting_randomization.sample(self.np_random)
@@ -426,6 +447,9 @@ class StereoSoccerEnv(gym.Env):
         for name, value in terms.items():
             info[f"reward_{name}"] = float(value)
         reward = float(sum(terms.values()))
+        info.update(self.task.info())  # after the reward: the task may have moved on
+        if self.config.obs_mode == "agent":
+            obs = self.agent_observation()
         terminated = bool(self.task.terminated(self._state, self._fix))
         limit = self.config.max_episode_steps
         truncated = limit is not None and self._steps >= limit
@@ -454,8 +478,11 @@ class StereoSoccerEnv(gym.Env):
         self._reading, self._fix = reading, fix
         self._images = None if reading.left is None else (reading.left, reading.right)
 
+        self._heading = heading
         obs = {"pan": np.array([st.pan], np.float32), "heading": np.array([heading], np.float32)}
-        if self.config.obs_mode == "stereo":
+        if self.config.obs_mode == "agent":
+            obs = self.agent_observation()
+        elif self.config.obs_mode == "stereo":
             if self._images is None:  # synthetic sensor: render for the observation only
                 self._images = self._scene.get().render_stereo(
                     st.pose, st.pan, rng=self.np_random, motion=self._motion(st), **actors)
@@ -479,12 +506,28 @@ class StereoSoccerEnv(gym.Env):
                 "detections": dict(reading.detections)}
         if self.config.tracking:
             info.update(self._track_info(st))
+        info.update(self.task.info())
         if actors:
             info["robots"] = actors["robots"].copy()
             info["ball"] = actors["ball"].copy()
         if self._lighting is not None:
             info["lighting"] = self._lighting
         return obs, info
+
+    def agent_observation(self) -> np.ndarray:
+        """The ``obs_mode="agent"`` vector ``(D,)`` of the current step, from the robot's own
+        quantities only: this step's fix and detections, the track, the measured heading, the
+        pan, the task's target and the step count (:mod:`sim.agent_obs`)."""
+        fix = self._fix
+        track = self.pipeline.track if self.config.tracking else Fix.none()
+        visible = np.array([n in self._reading.detections for n in self.landmark_names])
+        target = np.asarray(self.task.info().get("target", (np.nan, np.nan)), dtype=float)
+        horizon = (self.config.max_episode_steps
+                   or getattr(self.task, "max_episode_steps", None) or 200)
+        return self._agent_obs(fix.mean[None], fix.cov[None], track.mean[None],
+                               track.cov[None], [self._heading], [self._state.pan],
+                               visible[None], target[None],
+                               [1.0 - self._steps / horizon])[0]
 
     def _track_info(self, st: RobotState) -> dict:
         tr, track = self.pipeline.tracker, self.pipeline.track

@@ -22,6 +22,9 @@ from localization.active import best_pan, nearest_landmark_pan
 from .trajectories import CATEGORIES, paper_trials
 
 POLICIES = ("random", "track", "active") + CATEGORIES
+#: Baselines of the waypoints task (``task="waypoints"``), by name; ``goto_true`` is the
+#: upper bound (it steers by the true pose), not a baseline.
+GOTO_POLICIES = ("goto", "goto_active", "goto_true", "zero")
 
 
 def _env_parts(env):
@@ -182,9 +185,94 @@ class TrackingWander:
         return np.array([v, w, self.pan(info)], dtype=np.float32)
 
 
+class ZeroPolicy:
+    """Stand still, head still: the zero action."""
+
+    def reset(self, env):
+        pass
+
+    def __call__(self, obs, info):
+        return np.zeros(3, dtype=np.float32)
+
+
+def best_estimate(info) -> np.ndarray | None:
+    """The robot's best pose estimate in ``info``: the EKF track when it exists, else this
+    step's global fix, else None (``(3,)``)."""
+    for key in ("track_mean", "estimate_mean"):
+        mean = info.get(key)
+        if mean is not None and np.all(np.isfinite(mean)):
+            return np.asarray(mean, dtype=float)
+    return None
+
+
+class GotoPolicy:
+    """Drive at the task's current target (``info["target"]``) from the robot's estimate
+    (:func:`best_estimate`), turning toward it and driving forward as the heading error
+    allows; the head follows a :class:`PanTracker` (nearest landmark, ``pan="nearest"``)
+    or an :class:`ActivePanTracker` (``pan="active"``; needs ``tracking=True``).
+
+    ``reverse=True`` backs up to a target behind the robot instead of turning round.
+    ``pose="true"`` steers by the true pose ``info["pose"]`` instead: an upper bound of
+    what perfect localization gives, for measuring, not a policy a robot could run.
+    Without an estimate the base turns slowly on the spot while the head searches.
+    """
+
+    def __init__(self, pan: str = "nearest", pose: str = "estimate", search_turn: float = 0.3,
+                 reverse: bool = False):
+        if pan not in ("nearest", "active"):
+            raise ValueError(f"pan must be 'nearest' or 'active', got {pan!r}")
+        if pose not in ("estimate", "true"):
+            raise ValueError(f"pose must be 'estimate' or 'true', got {pose!r}")
+        self.pose = pose
+        self.search_turn = float(search_turn)
+        self.reverse = bool(reverse)
+        self.pan = ActivePanTracker() if pan == "active" else PanTracker()
+
+    def reset(self, env):
+        self.robot, _, _, self.dt = _env_parts(env)
+        self.pan.reset(env)
+
+    def __call__(self, obs, info):
+        est = (np.asarray(info["pose"], dtype=float) if self.pose == "true"
+               else best_estimate(info))
+        pan_info = dict(info)
+        if est is not None:
+            pan_info["estimate_mean"] = est
+        p = self.pan(pan_info)
+        target = np.asarray(info.get("target", (np.nan, np.nan)), dtype=float)
+        if est is None or not np.all(np.isfinite(target)):
+            return np.array([0.0, self.search_turn, p], dtype=np.float32)
+        d = target - est[:2]
+        dist = float(np.hypot(*d))
+        err = float(angle_residual(math.atan2(d[1], d[0]), est[2]))
+        sign = 1.0
+        if self.reverse and abs(err) > math.pi / 2:  # target behind: back up to it
+            err, sign = float(wrap_angle(err + math.pi)), -1.0
+        w = float(np.clip(err / (self.robot.max_turn_rate * self.dt), -1.0, 1.0))
+        v = float(np.clip(dist / (self.robot.max_speed * self.dt), 0.0, 1.0)
+                  * max(0.0, math.cos(err)))
+        return np.array([sign * v, w, p], dtype=np.float32)
+
+
 def make_policy(name: str, *, seed: int | None = 0, trial: int = 0):
-    """A policy by name: one of :data:`POLICIES`. For a trajectory category, ``trial``
-    picks which of the paper's trials of that category to follow."""
+    """A policy by name: one of :data:`POLICIES` or :data:`GOTO_POLICIES`, or
+    ``"model:PATH"`` (a saved agent, :class:`sim.agents.ModelPolicy`). For a trajectory
+    category, ``trial`` picks which of the paper's trials of that category to follow."""
+    if name.startswith("model:"):
+        from .agents import ModelPolicy  # lazy: stable-baselines3 (extra .[agents])
+        return ModelPolicy(name[len("model:"):])
+    if name == "goto":
+        return GotoPolicy()
+    if name == "goto_active":
+        return GotoPolicy(pan="active")
+    if name == "goto_true":
+        return GotoPolicy(pose="true")
+    if name == "goto_true_reverse":
+        return GotoPolicy(pose="true", reverse=True)
+    if name == "goto_reverse":
+        return GotoPolicy(reverse=True)
+    if name == "zero":
+        return ZeroPolicy()
     if name == "random":
         return RandomPolicy(seed)
     if name == "track":
@@ -194,4 +282,5 @@ def make_policy(name: str, *, seed: int | None = 0, trial: int = 0):
     if name in CATEGORIES:
         trials = [t for t in paper_trials() if t.category == name]
         return WaypointPolicy(trials[trial % len(trials)].poses)
-    raise ValueError(f"unknown policy {name!r}; choose one of {POLICIES}")
+    raise ValueError(f"unknown policy {name!r}; choose one of {POLICIES + GOTO_POLICIES} or "
+                     "model:PATH")

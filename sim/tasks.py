@@ -53,6 +53,15 @@ class Task:
     def terminated(self, state: RobotState, estimate: Fix) -> bool:
         return False
 
+    def begin(self, robot: KinematicRobot, pose: np.ndarray, rng: np.random.Generator) -> None:
+        """Called by the env once the episode's start ``pose (3,)`` is set (after the reset
+        options): a task with an episode state of its own draws it here. Default: nothing
+        (draws nothing)."""
+
+    def info(self) -> dict:
+        """Extra ``info`` entries of the current step (default: none)."""
+        return {}
+
     # --- batched twins (sim.vector) -----------------------------------------------------
     def initial_states(self, robot: KinematicRobot, landmarks_xy: np.ndarray,
                        rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -79,6 +88,15 @@ class Task:
                              fixes.fix(k)) for k in range(len(poses))]
         names = list(terms[0]) if terms else list(self.reward_terms)
         return {name: np.array([float(t[name]) for t in terms]) for name in names}
+
+    def begin_batch(self, robot: KinematicRobot, idx: np.ndarray, poses: np.ndarray,
+                    rng: np.random.Generator, num_envs: int) -> None:
+        """:meth:`begin` of the native vector env's envs ``idx (k,)`` (of ``num_envs``), now
+        at ``poses (k, 3)``. Default: nothing."""
+
+    def infos(self, num_envs: int) -> dict[str, np.ndarray]:
+        """:meth:`info` of every env of the native vector env: key -> ``(num_envs, ...)``."""
+        return {}
 
     def terminations(self, poses: np.ndarray, pans: np.ndarray, commands: np.ndarray,
                      fixes: FixBatch) -> np.ndarray:
@@ -163,3 +181,177 @@ class ActiveLocalizationTask(Task):
             sigma = np.where(valid, -np.minimum(fixes.position_sigma / self.sigma_scale, 1.0),
                              -1.0)
         return {"error": error, "uncertainty": sigma, "motion": motion}
+
+
+class WaypointsTask(ActiveLocalizationTask):
+    """Drive through a seeded sequence of targets on the field.
+
+    Each episode draws ``n_waypoints`` targets ``(x, y)`` uniform on the field shrunk by
+    ``target_margin``, each at least ``min_separation`` from the one before (and the first
+    from the start). Only the current target counts; it is *reached* when the **true**
+    position comes within ``reach_radius`` of it, and the next one becomes current.
+    The agent has to stay localized to get there: the target is in field coordinates.
+
+    Reward terms (their sum is the reward):
+
+    =============== ===================================================================
+    ``progress``    ``progress_scale x`` (distance to the current target before the
+                    step - after it), on the true pose (m; one full-speed step straight
+                    at it is ``progress_scale x max_speed x dt``)
+    ``reached``     ``reach_bonus`` on the step the target is reached, else 0
+    =============== ===================================================================
+
+    Start: as :class:`ActiveLocalizationTask` (uniform, nearest landmark ahead of the head).
+    Terminates when the last target is reached; otherwise the episode ends by truncation
+    after :attr:`max_episode_steps` (300) steps. ``task="waypoints"`` sets the env's
+    :attr:`env_defaults` unless given: ``tracking=True``, 300 steps, odometry errors
+    ``odometry_sigma_v=0.1``, ``odometry_sigma_omega=0.4``. ``info``: ``target (2,)`` (the current target)
+    and ``waypoints_reached`` (int, this episode).
+    """
+
+    reward_terms = ("progress", "reached")
+    #: episode length that ``task="waypoints"`` gives the env
+    max_episode_steps = 300
+    #: env settings that ``task="waypoints"`` implies unless they are given: the EKF track,
+    #: 300 steps, and a slipping base (odometry errors 5x and 8x the defaults). With the
+    #: default odometry the track stays within ~1 cm and driving from it scores what driving
+    #: from the true pose does (goto 79.6 vs 79.4, 10 seeds): nothing to gain by localizing.
+    env_defaults = {"tracking": True, "max_episode_steps": 300, "odometry_sigma_v": 0.1,
+                    "odometry_sigma_omega": 0.4}
+
+    def __init__(self, n_waypoints: int = 20, reach_radius: float = 0.05,
+                 progress_scale: float = 10.0, reach_bonus: float = 2.0,
+                 target_margin: float = 0.25, min_separation: float = 0.6):
+        super().__init__()
+        if not (isinstance(n_waypoints, (int, np.integer)) and n_waypoints >= 1):
+            raise ValueError(f"n_waypoints must be an integer >= 1, got {n_waypoints!r}")
+        for name, v in (("reach_radius", reach_radius), ("progress_scale", progress_scale)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        for name, v in (("reach_bonus", reach_bonus), ("target_margin", target_margin),
+                        ("min_separation", min_separation)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        self.n_waypoints = int(n_waypoints)
+        self.reach_radius = float(reach_radius)
+        self.progress_scale = float(progress_scale)
+        self.reach_bonus = float(reach_bonus)
+        self.target_margin = float(target_margin)
+        self.min_separation = float(min_separation)
+        # one-robot episode state (env); the batched state lives in self._batch
+        self.waypoints = np.full((self.n_waypoints, 2), np.nan)
+        self.index = 0
+        self._dist = math.nan
+        self._batch = None
+
+    # --- drawing ----------------------------------------------------------------------
+    def _target_bounds(self, robot: KinematicRobot) -> np.ndarray:
+        b = np.array([[-robot.field_length / 2, robot.field_length / 2],
+                      [-robot.field_width / 2, robot.field_width / 2]])
+        m = min(self.target_margin, 0.49 * robot.field_width, 0.49 * robot.field_length)
+        return b + np.array([[m, -m], [m, -m]])
+
+    def draw_waypoints(self, start_xy: np.ndarray, rng: np.random.Generator,
+                       bounds: np.ndarray) -> np.ndarray:
+        """``(k, n_waypoints, 2)`` targets for ``k`` starts ``start_xy (k, 2)``, each at
+        least ``min_separation`` from its predecessor (redrawn until it is; after 50 tries
+        the last draw stands)."""
+        start_xy = np.asarray(start_xy, dtype=float).reshape(-1, 2)
+        k = len(start_xy)
+        out = np.empty((k, self.n_waypoints, 2))
+        prev = start_xy
+        for j in range(self.n_waypoints):
+            pts = rng.uniform(bounds[:, 0], bounds[:, 1], (k, 2))
+            for _ in range(50):
+                close = np.hypot(*(pts - prev).T) < self.min_separation
+                if not close.any():
+                    break
+                pts[close] = rng.uniform(bounds[:, 0], bounds[:, 1], (int(close.sum()), 2))
+            out[:, j] = pts
+            prev = pts
+        return out
+
+    # --- one robot ----------------------------------------------------------------------
+    def begin(self, robot, pose, rng):
+        pose = np.asarray(pose, dtype=float)
+        bounds = self._target_bounds(robot)
+        self.waypoints = self.draw_waypoints(pose[None, :2], rng, bounds)[0]
+        self.index = 0
+        self._dist = float(np.hypot(*(self.waypoints[0] - pose[:2])))
+
+    @property
+    def target(self) -> np.ndarray:
+        """``(2,)`` the current target (the last one once all are reached)."""
+        return self.waypoints[min(self.index, self.n_waypoints - 1)].copy()
+
+    def reward(self, state, estimate):
+        d = float(np.hypot(*(self.target - state.pose[:2])))
+        progress = self.progress_scale * (self._dist - d)
+        reached = 0.0
+        if self.index < self.n_waypoints and d <= self.reach_radius:
+            reached = self.reach_bonus
+            self.index += 1
+            d = float(np.hypot(*(self.target - state.pose[:2])))
+        self._dist = d
+        return {"progress": progress, "reached": reached}
+
+    def terminated(self, state, estimate):
+        return self.index >= self.n_waypoints
+
+    def info(self):
+        return {"target": self.target, "waypoints_reached": int(self.index)}
+
+    # --- batched twins --------------------------------------------------------------------
+    def begin_batch(self, robot, idx, poses, rng, num_envs):
+        b = self._batch
+        if b is None or len(b["index"]) != num_envs:
+            b = self._batch = {"waypoints": np.full((num_envs, self.n_waypoints, 2), np.nan),
+                               "index": np.zeros(num_envs, np.int64),
+                               "dist": np.full(num_envs, np.nan)}
+        idx = np.asarray(idx)
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        b["waypoints"][idx] = self.draw_waypoints(poses[:, :2], rng,
+                                                 self._target_bounds(robot))
+        b["index"][idx] = 0
+        b["dist"][idx] = np.hypot(*(b["waypoints"][idx, 0] - poses[:, :2]).T)
+
+    def _targets(self) -> np.ndarray:
+        b = self._batch
+        k = np.minimum(b["index"], self.n_waypoints - 1)
+        return b["waypoints"][np.arange(len(k)), k]
+
+    def rewards(self, poses, pans, commands, fixes):
+        if not _mirrors(self, "reward", WaypointsTask):
+            return Task.rewards(self, poses, pans, commands, fixes)
+        b = self._batch
+        d = np.hypot(*(self._targets() - poses[:, :2]).T)
+        progress = self.progress_scale * (b["dist"] - d)
+        hit = (b["index"] < self.n_waypoints) & (d <= self.reach_radius)
+        b["index"][hit] += 1
+        d = np.where(hit, np.hypot(*(self._targets() - poses[:, :2]).T), d)
+        b["dist"] = d
+        return {"progress": progress, "reached": np.where(hit, self.reach_bonus, 0.0)}
+
+    def terminations(self, poses, pans, commands, fixes):
+        if not _mirrors(self, "terminated", WaypointsTask):
+            return Task.terminations(self, poses, pans, commands, fixes)
+        return self._batch["index"] >= self.n_waypoints
+
+    def infos(self, num_envs):
+        if self._batch is None:
+            return {}
+        return {"target": self._targets(), "waypoints_reached": self._batch["index"].copy()}
+
+
+#: ``task=`` names of the env: name -> Task class
+TASKS = {"active": ActiveLocalizationTask, "waypoints": WaypointsTask}
+
+
+def make_task(task) -> Task:
+    """A :class:`Task` from a name in :data:`TASKS` (or a Task, returned as it is);
+    anything else raises ValueError."""
+    if isinstance(task, Task):
+        return task
+    if isinstance(task, str) and task in TASKS:
+        return TASKS[task]()
+    raise ValueError(f"task must be a sim.tasks.Task or one of {sorted(TASKS)}, got {task!r}")
