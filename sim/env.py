@@ -569,6 +569,9 @@ class StereoSoccerEnv(gym.Env):
                                    track_mean=None if track is None else track.mean,
                                    track_cov=None if track is None else track.cov,
                                    **self._actor_kwargs())
+        target = self.task.info().get("target")
+        if target is not None:  # the task's target, e.g. the waypoints task's
+            overlay.draw_target(top, view, target, getattr(self.task, "reach_radius", 0.05))
         colors = {n: lm.rgba for n, lm in scene.landmarks.items()}
         true_uv = scene.true_pixels(st.pose, st.pan)
         dets = self._reading.detections

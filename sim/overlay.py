@@ -196,3 +196,16 @@ def compose_frame(panels, text: str = "") -> np.ndarray:
         cv2.putText(frame, text, (6, H - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.45, LINE_WHITE, 1,
                     cv2.LINE_AA)
     return frame
+
+
+def draw_target(img: np.ndarray, view: TopdownView, target, radius: float = 0.05) -> np.ndarray:
+    """Mark a task's target ``(2,)`` (world, m) on a top-down image in place: a white ring of
+    the reach ``radius`` (m, at least 3 px) with a cross. NaN: nothing drawn."""
+    target = np.asarray(target, dtype=float)
+    if target.shape != (2,) or not np.all(np.isfinite(target)):
+        return img
+    c = tuple(int(v) for v in view.to_px(target))
+    r = max(3, int(round(radius * view.scale)))
+    cv2.circle(img, c, r, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.drawMarker(img, c, (255, 255, 255), cv2.MARKER_CROSS, 2 * r, 1, cv2.LINE_AA)
+    return img

@@ -23,7 +23,7 @@ from localization.globalfix import METHODS, FixBatch, global_fix_batch
 
 from .env import EnvConfig, StereoSoccerEnv
 from .robot import KinematicRobot
-from .tasks import Task
+from .tasks import Task, make_task
 
 #: Info keys of every observation (reset and step); a step adds ``reward_<term>``.
 INFO_KEYS = ("pose", "pan", "heading", "estimate_mean", "estimate_cov", "estimate_method",
@@ -68,7 +68,8 @@ class StereoSoccerVectorEnv(VectorEnv):
 
     Arguments: ``num_envs``; ``config``, ``task`` (a :class:`sim.tasks.Task`; its batched
     twins are used) and the single env's keywords; ``autoreset_mode`` (below). Only
-    ``sensor="synthetic"``, ``obs_mode="features"``, ``tracking=False`` and
+    ``sensor="synthetic"``, ``obs_mode="features"`` or ``"agent"`` (the single env's flat
+    vector, :mod:`sim.agent_obs`; here always without a track), ``tracking=False`` and
     ``render_mode=None``; anything else raises ValueError (use ``gym.make_vec(...,
     vectorization_mode="sync")`` or ``"async"``, which run single envs).
 
@@ -129,14 +130,21 @@ class StereoSoccerVectorEnv(VectorEnv):
                                  "sensor object: vectorise a custom sensor with gym.make_vec("
                                  "..., vectorization_mode='sync') or 'async'")
             overrides["sensor"] = sensor
+        if task is not None and not isinstance(task, Task):
+            task = make_task(task)  # a name; its env defaults, but no tracking here
+            for key, value in getattr(task, "env_defaults", {}).items():
+                if key != "tracking" and key not in overrides and (
+                        config is None or getattr(config, key) == getattr(EnvConfig, key)):
+                    overrides[key] = value
         config = (EnvConfig() if config is None else config)
         if not isinstance(config, EnvConfig):
             raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
         config = config.updated(**overrides)  # ValueError for unknown keywords
         wrong = [f"{k}={v!r} (need {need!r})" for k, v, need in (
-            ("sensor", config.sensor, "synthetic"), ("obs_mode", config.obs_mode, "features"),
-            ("tracking", config.tracking, False), ("render_mode", render_mode, None))
-            if v != need]
+            ("sensor", config.sensor, "synthetic"), ("tracking", config.tracking, False),
+            ("render_mode", render_mode, None)) if v != need]
+        if config.obs_mode not in ("features", "agent"):
+            wrong.append(f"obs_mode={config.obs_mode!r} (need 'features' or 'agent')")
         if wrong:
             raise ValueError(
                 "StereoSoccerVectorEnv steps sensor='synthetic', obs_mode='features' robots "
@@ -160,8 +168,15 @@ class StereoSoccerVectorEnv(VectorEnv):
         p = single.pipeline
         self._noise = dict(sigma_u2=p.sigma_u2, sigma_theta2=p.sigma_theta2,
                            sigma_pan2=p.sigma_pan2)
-        feats = single.observation_space["features"]
-        self._feat_low, self._feat_high = feats.low, feats.high
+        if config.obs_mode == "agent":
+            self._agent_obs = single._agent_obs
+            n_lm = len(self.landmark_names)
+            self._feat_low = np.full((n_lm, 4), -1, np.float32)
+            self._feat_high = np.tile(np.array([single.rig.width, single.rig.height] * 2,
+                                               np.float32), (n_lm, 1))
+        else:
+            feats = single.observation_space["features"]
+            self._feat_low, self._feat_high = feats.low, feats.high
         single.close()
 
         self.num_envs = int(num_envs)
@@ -180,6 +195,7 @@ class StereoSoccerVectorEnv(VectorEnv):
         self._commands = np.zeros((n, 3))
         self._steps = np.zeros(n, np.int64)
         self._done = np.zeros(n, bool)
+        self._seen = np.zeros((n, len(self.landmark_names)), bool)
         self._obs = None
         self._action_scale = np.array([config.max_speed, config.max_turn_rate,
                                        config.max_pan_rate])
@@ -212,8 +228,7 @@ class StereoSoccerVectorEnv(VectorEnv):
         if self._obs is None:
             self._obs = obs
         else:
-            for key in self._obs:
-                self._obs[key][idx] = obs[key]
+            _assign(self._obs, idx, obs)
         return _copy(self._obs), _masked(info, idx, self.num_envs)
 
     def step(self, actions):
@@ -249,6 +264,9 @@ class StereoSoccerVectorEnv(VectorEnv):
         reward[restart], terminated[restart], truncated[restart] = 0.0, False, False
         has_reward = ~restart
         self._done = terminated | truncated
+        info.update(self.task.infos(n))  # after the rewards: the task may have moved on
+        if self.config.obs_mode == "agent":
+            obs = self._agent(np.arange(n), info, fixes)
         info = _masked(info, np.arange(n), n)
         for name in terms:
             if has_reward.any():
@@ -272,15 +290,15 @@ class StereoSoccerVectorEnv(VectorEnv):
         ended = np.flatnonzero(done)
         final_obs = np.full(n, None, dtype=object)
         for k in ended:
-            final_obs[k] = {key: value[k].copy() for key, value in obs.items()}
+            final_obs[k] = (obs[k].copy() if isinstance(obs, np.ndarray)
+                            else {key: value[k].copy() for key, value in obs.items()})
         final_info = {key: value & done if key.startswith("_") else value.copy()
                       for key, value in info.items()}
         self._start(ended, *self._initial_states(len(ended), ended, {}))
         new_obs, new_info = self._sense(ended)
         new_info.pop("_fixes", None)
-        for key in obs:
-            obs[key][ended] = new_obs[key]
-        for key in INFO_KEYS:
+        _assign(obs, ended, new_obs)
+        for key in INFO_KEYS + tuple(self.task.infos(n)):
             info[key][ended] = new_info[key]
         for name in terms:
             info[f"_reward_{name}"][ended] = False
@@ -330,6 +348,8 @@ class StereoSoccerVectorEnv(VectorEnv):
         self._commands[idx] = 0.0
         self._steps[idx] = 0
         self._done[idx] = False
+        self.task.begin_batch(self.robot, np.asarray(idx), self._poses[idx], self.np_random,
+                              self.num_envs)
 
     def _sense(self, idx):
         """Observe envs ``idx`` at their current state: heading measurement, synthetic
@@ -354,7 +374,29 @@ class StereoSoccerVectorEnv(VectorEnv):
                 "estimate_method": np.asarray(METHODS)[fixes.method],
                 "estimate_landmarks": fixes.landmarks, "position_error": error,
                 "position_sigma": fixes.position_sigma, "_fixes": fixes}
+        task_info = self.task.infos(self.num_envs)
+        info.update({key: value[idx] for key, value in task_info.items()})
+        if self.config.obs_mode == "agent":
+            obs = self._agent(idx, info, fixes, seen)
         return obs, info
+
+    def _agent(self, idx, info, fixes, seen=None) -> np.ndarray:
+        """The ``obs_mode="agent"`` vectors ``(k, D)`` of envs ``idx`` from their ``info``
+        (the measured heading, pans, the task's targets) and ``fixes``; no track here.
+        ``seen (k, L)``: the detections (None: those of this step's observation)."""
+        idx = np.asarray(idx)
+        k = len(idx)
+        if seen is None:
+            seen = self._seen[idx]
+        else:
+            self._seen[idx] = seen
+        limit = self.config.max_episode_steps or getattr(self.task, "max_episode_steps",
+                                                         None) or 200
+        target = info.get("target", np.full((k, 2), np.nan))
+        nan3 = np.full((k, 3), np.nan)
+        return self._agent_obs(fixes.mean, fixes.cov, nan3, np.full((k, 3, 3), np.nan),
+                               info["heading"], info["pan"], seen, target,
+                               1.0 - self._steps[idx] / limit)
 
 
 def _masked(info: dict, idx, n: int) -> dict:
@@ -377,5 +419,16 @@ def _masked(info: dict, idx, n: int) -> dict:
     return out
 
 
-def _copy(obs: dict) -> dict:
+def _copy(obs):
+    if isinstance(obs, np.ndarray):
+        return obs.copy()
     return {key: value.copy() for key, value in obs.items()}
+
+
+def _assign(dst, idx, src) -> None:
+    """``dst[idx] = src`` for a batched observation (an array or a dict of arrays)."""
+    if isinstance(dst, np.ndarray):
+        dst[idx] = src
+    else:
+        for key in dst:
+            dst[key][idx] = src[key]
