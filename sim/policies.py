@@ -22,9 +22,11 @@ from localization.active import best_pan, nearest_landmark_pan
 from .trajectories import CATEGORIES, paper_trials
 
 POLICIES = ("random", "track", "active") + CATEGORIES
-#: Baselines of the waypoints task (``task="waypoints"``), by name; ``goto_true`` is the
-#: upper bound (it steers by the true pose), not a baseline.
-GOTO_POLICIES = ("goto", "goto_active", "goto_true", "zero")
+#: Policies of the waypoints task (``task="waypoints"``), by name: the baselines ``goto``,
+#: ``goto_active``, ``zero`` (and ``random``); ``goto_reverse`` also backs up to a target
+#: behind it; ``goto_true*`` steer by the true pose (upper bounds, not baselines).
+GOTO_POLICIES = ("goto", "goto_active", "goto_reverse", "goto_true", "goto_true_reverse",
+                 "zero")
 
 
 def _env_parts(env):

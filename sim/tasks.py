@@ -205,8 +205,8 @@ class WaypointsTask(ActiveLocalizationTask):
     Terminates when the last target is reached; otherwise the episode ends by truncation
     after :attr:`max_episode_steps` (300) steps. ``task="waypoints"`` sets the env's
     :attr:`env_defaults` unless given: ``tracking=True``, 300 steps, odometry errors
-    ``odometry_sigma_v=0.1``, ``odometry_sigma_omega=0.4``. ``info``: ``target (2,)`` (the current target)
-    and ``waypoints_reached`` (int, this episode).
+    ``odometry_sigma_v=0.1``, ``odometry_sigma_omega=0.4``. ``info``: ``target (2,)`` (the
+    current target) and ``waypoints_reached`` (int, this episode).
     """
 
     reward_terms = ("progress", "reached")

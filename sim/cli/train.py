@@ -253,6 +253,7 @@ def main(argv=None, prog=None) -> int:
                      seed=args.seed, n_steps=args.n_steps, batch_size=args.batch_size,
                      learning_rate=args.learning_rate, progress=progress)
         model_path = out / "model.zip"
+        meta["command"] = f"{prog or 'stereo-soccer train'} {shlex.join(argv)}".strip()
         (out / "train.json").write_text(json.dumps(meta, indent=1) + "\n")
     else:
         model_path = Path(args.model)
@@ -292,6 +293,7 @@ def main(argv=None, prog=None) -> int:
                for p in [LEARNED] + baselines}
         gap["learned"] = abs(r_syn - r_ren) / abs(r_ren) if r_ren else None
     report = {"command": f"{prog or 'stereo-soccer train'} {shlex.join(argv)}".strip(),
+              "train_command": meta.get("command"),
               "train_wall_s": meta["train_wall_s"], "timesteps": meta["timesteps"],
               "results": results, "learned": LEARNED, "paired": paired,
               "transfer_gap": gap, "references": references,
