@@ -272,6 +272,8 @@ class StereoSoccerEnv(gym.Env):
     fused / gated out this step) and the episode's counts ``track_n_accepted``,
     ``track_n_rejected`` (landmark updates), ``track_n_heading_accepted``,
     ``track_n_heading_rejected`` and ``track_n_reinit`` (re-initialisations).
+    The task's own entries (:meth:`sim.tasks.Task.info`; ``task="waypoints"``: ``target
+    (2,)``, the current target, and ``waypoints_reached``).
     In the robocup world also ``robots`` (``(n_robots, 3)`` poses) and ``ball`` (``(2,)``);
     with ``lighting_randomization`` also ``lighting`` (the episode's
     :class:`sim.lighting.Lighting`).

@@ -110,9 +110,11 @@ class StereoSoccerVectorEnv(VectorEnv):
     ``pose (N, 3)``, ``pan (N,)``, ``heading (N,)``, ``estimate_mean (N, 3)``,
     ``estimate_cov (N, 3, 3)``, ``estimate_method (N,)`` str, ``position_error (N,)``,
     ``position_sigma (N,)`` as in the single env, and on steps ``reward_<term> (N,)`` for
-    each task term. Unlike the single env, ``estimate_landmarks`` is ``(N, 2)`` int indices
-    into :attr:`landmark_names` (``-1`` unused) and there is no ``detections`` (the
-    observation's ``features`` and ``visible`` hold them).
+    each task term, and the task's entries (:meth:`sim.tasks.Task.infos`; waypoints:
+    ``target (N, 2)``, ``waypoints_reached (N,)``). Unlike the single env,
+    ``estimate_landmarks`` is ``(N, 2)`` int indices into :attr:`landmark_names` (``-1``
+    unused) and there is no ``detections`` (the observation's ``features`` and ``visible``
+    hold them).
     """
 
     metadata = {"render_modes": [], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}

@@ -3,6 +3,7 @@ task, its baselines, PPO through it, and the train command (synthetic sensor onl
 import json
 from dataclasses import replace
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -149,6 +150,10 @@ def test_check_env_and_space_from_config():
     assert space.shape == (24 + 3 * len(env.landmark_names),)
     assert env.config.tracking and env.config.max_episode_steps == 300
     assert StereoSoccerEnv(**AGENT, tracking=False).config.tracking is False  # given: kept
+    made = gym.make("sim:StereoSoccer-v0", **AGENT, max_episode_steps=300)
+    assert made.observation_space == space and made.unwrapped.config.scene is not None
+    assert made.unwrapped.config.dt == pytest.approx(0.1) and made.unwrapped.robot is not None
+    made.close()
 
 
 def test_agent_observation_holds_no_ground_truth():
