@@ -261,7 +261,7 @@ def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("agent")
     rc = main(["--out", str(out), "--timesteps", "256", "--num-envs", "2", "--n-steps", "128",
                "--batch-size", "64", "--eval-episodes", "2", "--envs", "synthetic",
-               "--baselines", "zero", "--quiet"], prog="stereo-soccer train")
+               "--baselines", "zero,goto_true", "--quiet"], prog="stereo-soccer train")
     assert rc == 0
     return out
 
@@ -275,6 +275,9 @@ def test_train_command_writes_model_and_eval(trained):
     assert set(r) >= {"episodes", "return_mean", "return_sem", "waypoints_mean",
                       "position_error_median"} and r["episodes"] == 2
     assert set(report["paired"]["synthetic"]["zero"]) >= {"mean", "se"}
+    # a reference asked for as a baseline is evaluated once, as a baseline
+    assert report["results"]["goto_true"]["synthetic"]["episodes"] == 2
+    assert "goto_true" not in report["references"]
     assert (out / "model.zip").is_file() and (out / "learning_curve.png").is_file()
     policy = make_policy(f"model:{out / 'model.zip'}")
     assert policy.env_kwargs == {"obs_mode": "agent", "task": "waypoints"}

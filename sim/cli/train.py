@@ -166,7 +166,7 @@ def evaluate(model_path: Path, env_kwargs: dict, *, policies, envs, references, 
     """``{policy: {env: [episode dicts]}}`` for every (policy, env) pair, plus the
     references on the synthetic env."""
     jobs = [(p, e) for e in envs for p in policies]
-    jobs += [(p, "synthetic") for p in references if "synthetic" in envs]
+    jobs += [(p, "synthetic") for p in references if "synthetic" in envs and p not in policies]
     chunks = max(1, workers)
     split = [list(c) for c in np.array_split(np.asarray(seeds), chunks) if len(c)]
     tasks = [(p, e, c) for p, e in jobs for c in split]
@@ -279,7 +279,7 @@ def main(argv=None, prog=None) -> int:
     results = {p: {e: summarize(episodes[p][e]) for e in envs}
                for p in [LEARNED] + baselines}
     references = {p: {"synthetic": summarize(episodes[p]["synthetic"])}
-                  for p in REFERENCES if p in episodes}
+                  for p in REFERENCES if p in episodes and p not in results}
     paired = {e: {b: paired_difference(results[LEARNED][e]["returns"], results[b][e]["returns"])
                   for b in baselines} for e in envs}
     gap = None
