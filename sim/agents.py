@@ -19,6 +19,7 @@
 """
 from __future__ import annotations
 
+import copy
 from typing import Any, Sequence
 
 import gymnasium as gym
@@ -282,13 +283,15 @@ def make_vector_env(num_envs: int, *, vectorization: str = "auto",
 
 
 class _EnvFactory:
-    """A picklable ``() -> StereoSoccerEnv(**env_kwargs)`` (for async workers)."""
+    """A picklable ``() -> StereoSoccerEnv(**env_kwargs)`` (for async workers). Each env gets
+    its own copy of the keywords, so a ``task=`` object (which holds the episode's state) is
+    never shared between envs."""
 
     def __init__(self, env_kwargs: dict):
         self.env_kwargs = dict(env_kwargs)
 
     def __call__(self):
-        return _single_env(self.env_kwargs)
+        return _single_env(copy.deepcopy(self.env_kwargs))
 
 
 def make_sb3_vec_env(num_envs: int, seed: int | None = 0, *, vectorization: str = "auto",

@@ -104,6 +104,16 @@ def test_async_vector_env():
     venv.close()
 
 
+def test_sync_envs_get_their_own_task():
+    venv = make_vector_env(2, vectorization="sync", sensor="synthetic", obs_mode="agent",
+                           task=WaypointsTask())
+    tasks = [env.unwrapped.task for env in venv.envs]
+    assert tasks[0] is not tasks[1]
+    _, info = venv.reset(seed=0)
+    assert not np.array_equal(info["target"][0], info["target"][1])
+    venv.close()
+
+
 def test_list_infos_masks_and_nesting():
     info = {"a": np.array([1, 2]), "_a": np.array([True, False]),
             "f": {"b": np.array([3.0, 4.0]), "_b": np.array([False, True])},
