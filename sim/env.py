@@ -29,6 +29,7 @@ from .lighting import LightingRandomization
 from .robot import KinematicRobot, RobotState
 from .sensors import (HeadingSensor, LazyScene, OdometrySensor, RenderedStereoSensor,
                       StereoSensor, SyntheticStereoSensor)
+from .synthetic_noise import check_mode as check_synthetic_noise
 from .tasks import ActiveLocalizationTask, Task
 
 SENSORS = ("rendered", "synthetic", "custom")
@@ -90,6 +91,11 @@ class EnvConfig:
             default range is intensity x0.7-1.3, 3500-6500 K, key light tilted up to 30
             deg), or ``None`` (default): the scene's ``lighting`` throughout. Rendered
             images only (the synthetic sensor sees no light).
+        synthetic_noise: synthetic sensor only: ``"camera"`` (default), the pixel errors,
+            dropouts, their correlation in time and the reported covariances fitted to the
+            rendered camera (:mod:`sim.synthetic_noise`, ``assets/synthetic_noise/<camera>
+            .json``; the AR(1) states start afresh at ``reset``), or ``"paper"``: exactly
+            ``N(0, sigma_u2)`` on every pixel, no dropouts, ``cov = sigma_u2 I``.
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -110,6 +116,7 @@ class EnvConfig:
     propagation: str = "gauss_hermite"
     pixel_noise: str = "detection"
     lighting_randomization: LightingRandomization | None = None
+    synthetic_noise: str = "camera"
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -139,6 +146,7 @@ class EnvConfig:
             raise ValueError("lighting_randomization must be a sim.lighting."
                              "LightingRandomization or None, got "
                              f"{type(self.lighting_randomization).__name__}")
+        check_synthetic_noise(self.synthetic_noise)
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -325,8 +333,9 @@ class StereoSoccerEnv(gym.Env):
         elif config.sensor == "rendered":
             self.sensor = RenderedStereoSensor(self._scene)
         else:
-            self.sensor = SyntheticStereoSensor(self.rig, sc.landmarks, config.sigma_u2,
-                                                config.border_margin_px)
+            self.sensor = SyntheticStereoSensor.from_config(sc, config.synthetic_noise,
+                                                            config.sigma_u2,
+                                                            config.border_margin_px)
         # The robocup world's other robots and ball (None: a world without actors).
         self.actors = (RandomWalkActors(sc.field_length, sc.field_width, sc.robot_count,
                                         ball=True, margin=config.field_margin)
@@ -405,6 +414,8 @@ class StereoSoccerEnv(gym.Env):
         self._render_rng = self.np_random.spawn(1)[0]  # spawning draws nothing from the stream
         self._steps = 0
         self.pipeline.reset()
+        if isinstance(self.sensor, SyntheticStereoSensor):
+            self.sensor.reset()  # the camera noise's AR(1) states start afresh
         obs, info = self._observe(None)
         return obs, info
 

@@ -148,15 +148,15 @@ def _poses_pans(poses, pans):
 
 def _detections(names, pixels, areas, cov=None):
     """name -> Detection for the finite rows of ``pixels (L, 4)``; ``cov (4, 4)`` (the same
-    for each) or None."""
+    for each), ``(L, 4, 4)`` (one per landmark) or None."""
     from localization.vision import Detection  # lazy: OpenCV
 
     out = {}
     for i in np.flatnonzero(np.all(np.isfinite(pixels), axis=-1)):
         ul, vl, ur, vr = (float(c) for c in pixels[i])
         a = int(round(areas[i]))
-        out[names[i]] = Detection(ul, vl, ur, vr, a, a,
-                                  cov=None if cov is None else cov.copy())
+        c = None if cov is None else (cov[i] if cov.ndim == 3 else cov)  # (L, 4, 4): its own
+        out[names[i]] = Detection(ul, vl, ur, vr, a, a, cov=None if c is None else c.copy())
     return out
 
 
@@ -170,7 +170,10 @@ class SyntheticStereoSensor:
         landmarks: the scene's landmark specs (``name``, ``position``: the feature point,
             ``radius``).
         noise: the corruptor, a callable ``noise(uv, rng) -> uv``; a number is taken as the
-            ``sigma_u2`` of :class:`GaussianPixelNoise`.
+            ``sigma_u2`` of :class:`GaussianPixelNoise`. A corruptor with ``draw(true, seen,
+            rng, rows) -> (measured, cov)`` (:class:`sim.synthetic_noise.CameraPixelNoise`,
+            ``synthetic_noise="camera"``) also drops detections, reports each one's ``cov``
+            and carries a state per robot row between steps (:meth:`reset`).
         border_margin_px: the visibility rule's margin (:func:`localization.visibility.visible`).
     """
 
@@ -182,7 +185,7 @@ class SyntheticStereoSensor:
                  noise=GaussianPixelNoise(), border_margin_px: float = BORDER_MARGIN_PX):
         if isinstance(noise, (int, float)):
             noise = GaussianPixelNoise(noise)
-        if not callable(noise):
+        if not (callable(noise) or hasattr(noise, "draw")):
             raise ValueError(f"noise must be a corruptor noise(uv, rng) -> uv or a variance, "
                              f"got {noise!r}")
         if not (math.isfinite(border_margin_px) and border_margin_px >= 0):
@@ -202,15 +205,37 @@ class SyntheticStereoSensor:
         uv = self.rig.project_world(poses[..., None, :], self.positions, pans[..., None])
         return uv, visible(self.rig, uv, self.border_margin_px)
 
+    @classmethod
+    def from_config(cls, scene_config: SceneConfig, synthetic_noise: str = "camera",
+                    sigma_u2: float = SIGMA_U2_PAPER, border_margin_px: float = BORDER_MARGIN_PX):
+        """The sensor of a scene config with the corruptor of ``synthetic_noise``
+        (``"camera"`` or ``"paper"``, :func:`sim.synthetic_noise.make_corruptor`)."""
+        from .synthetic_noise import make_corruptor
+        rig = scene_config.make_rig()
+        noise = make_corruptor(synthetic_noise, scene_config, rig, sigma_u2)
+        return cls(rig, scene_config.landmarks, noise, border_margin_px)
+
+    def reset(self, rows=None, n_rows: int | None = None) -> None:
+        """Start the corruptor's state afresh (all rows, or ``rows`` of ``n_rows`` robots);
+        nothing for a corruptor without state."""
+        reset = getattr(self.noise, "reset", None)
+        if reset is not None:
+            reset(rows, n_rows)
+
     def observe(self, poses, pans, rng: np.random.Generator, motions=None, *,
-                return_cov: bool = False):
+                return_cov: bool = False, rows=None):
         """Batched observation: ``(true (n, L, 4), measured (n, L, 4))``, measured NaN where
         unseen. Draws the noise of every landmark, seen or not, so the random stream does not
         depend on what is in view. ``motions`` is ignored (no exposure). ``return_cov``: also
         the ``(n, L, 4, 4)`` pixel covariance the corruptor stands for (``sigma_u2 I`` for
-        :class:`GaussianPixelNoise`, NaN for another corruptor or where unseen)."""
+        :class:`GaussianPixelNoise`, NaN for another corruptor or where unseen; a corruptor
+        with ``draw``: the covariance each detection reports). ``rows``: for a corruptor
+        with a state, which robots the ``n`` poses are (None: ``0..n-1``)."""
         poses, pans = _poses_pans(poses, pans)
         true, seen = self.exact(poses, pans)
+        if hasattr(self.noise, "draw"):
+            measured, cov = self.noise.draw(true, seen, rng, rows)
+            return (true, measured, cov) if return_cov else (true, measured)
         noisy = self.noise(true, rng)
         measured = np.where(seen[..., None], noisy, np.nan)
         if not return_cov:
@@ -226,7 +251,8 @@ class SyntheticStereoSensor:
         ``cov`` the covariance of the noise it was given (``sigma_u2 I`` for
         :class:`GaussianPixelNoise`; None for a corruptor without a ``sigma_u2``)."""
         check_motion(motion)
-        _, measured = self.observe(np.asarray(pose, dtype=float)[None], pan, rng)
+        _, measured, covs = self.observe(np.asarray(pose, dtype=float)[None], pan, rng,
+                                         return_cov=True)
         measured = measured[0]
         # Apparent sphere area pi (f r / depth)^2 in whole pixels, like the vision's blobs.
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -235,6 +261,8 @@ class SyntheticStereoSensor:
                         math.pi * (self.rig.f * self.radii / depth) ** 2, 0.0)
         s2 = getattr(self.noise, "sigma_u2", None)
         cov = None if s2 is None else float(s2) * np.eye(4)
+        if hasattr(self.noise, "draw"):
+            cov = covs[0]
         return SensorReading(_detections(self.names, measured, area, cov))
 
 

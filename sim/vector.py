@@ -330,6 +330,7 @@ class StereoSoccerVectorEnv(VectorEnv):
         self._commands[idx] = 0.0
         self._steps[idx] = 0
         self._done[idx] = False
+        self.sensor.reset(np.asarray(idx), self.num_envs)  # per-robot noise states afresh
 
     def _sense(self, idx):
         """Observe envs ``idx`` at their current state: heading measurement, synthetic
@@ -338,7 +339,7 @@ class StereoSoccerVectorEnv(VectorEnv):
         poses, pans = self._poses[idx], self._pans[idx]
         rng = self.np_random
         heading = self.heading_sensor.measure(poses[:, 2], rng)
-        _, measured = self.sensor.observe(poses, pans, rng)          # (n, L, 4), NaN unseen
+        _, measured = self.sensor.observe(poses, pans, rng, rows=idx)  # (n, L, 4), NaN unseen
         fixes = FixBatch(*global_fix_batch(self.rig, measured, self._landmark_xy, heading, pans,
                                            **self._noise), names=self.landmark_names)
         seen = ~np.isnan(measured[..., 0])  # the sensor blanks a whole unseen row

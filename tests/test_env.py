@@ -172,9 +172,10 @@ def test_pixel_noise_option_and_synthetic_detections_carry_their_noise():
     """The synthetic sensor's detections carry the covariance of the noise they were given,
     so ``pixel_noise="detection"`` (the default) and ``"constant"`` give the same fixes; a
     detection with its own ``cov`` is what the env's pipeline propagates."""
-    env = StereoSoccerEnv(sensor="synthetic", obs_mode="features", sigma_u2=0.5)
+    env = StereoSoccerEnv(sensor="synthetic", obs_mode="features", sigma_u2=0.5,
+                          synthetic_noise="paper")
     const = StereoSoccerEnv(sensor="synthetic", obs_mode="features", sigma_u2=0.5,
-                            pixel_noise="constant")
+                            pixel_noise="constant", synthetic_noise="paper")
     assert env.config.pixel_noise == "detection" and env.pipeline.pixel_noise == "detection"
     assert const.pipeline.pixel_noise == "constant"
     _, a = env.reset(seed=5)
@@ -385,7 +386,8 @@ def test_rendered_and_synthetic_sensors_agree_at_short_range():
     inside the synthetic estimate's covariance as often as the truth does (the rendered
     pixel error is far below the paper's 0.9 px^2), and it is at least as accurate."""
     kw = dict(sigma_theta2=1e-12, obs_mode="features")
-    syn, ren = make(sensor="synthetic", **kw), make(sensor="rendered", **kw)
+    syn = make(sensor="synthetic", synthetic_noise="paper", **kw)
+    ren = make(sensor="rendered", **kw)
     poses = _aimed_poses(np.random.default_rng(7), 160, syn)
     rows = []
     for k, (pose, pan) in enumerate(poses):

@@ -21,7 +21,7 @@ def _two_landmark_nees(propagation, steps=1200, seed=0):
     near-degenerate pairs (the robot close to the line through both landmarks, where the
     range circles barely meet and many of the rule's nodes have no intersection)."""
     env = gym.make("sim:StereoSoccer-v0", sensor="synthetic", obs_mode="features",
-                   sigma_theta2=1.0, propagation=propagation, max_episode_steps=200)
+                   synthetic_noise="paper", sigma_theta2=1.0, propagation=propagation, max_episode_steps=200)
     u = env.unwrapped
     lm = u.config.scene.landmark_positions()[:, :2]
     limit = math.radians(u.config.scene.pan_limit_deg)

@@ -22,7 +22,7 @@ from sim.tasks import ActiveLocalizationTask, Task
 from sim.vector import StereoSoccerVectorEnv, clip_pans, clip_poses, unicycle_step
 
 ENV_ID = "sim:StereoSoccer-v0"
-FAST = dict(sensor="synthetic", obs_mode="features")
+FAST = dict(sensor="synthetic", obs_mode="features", synthetic_noise="paper")
 SC = SceneConfig()
 RIG = SC.make_rig()
 NAMES = tuple(lm.name for lm in SC.landmarks)

@@ -1,0 +1,866 @@
+"""A synthetic stereo sensor matched to a rendered camera: pixel errors, dropouts, their
+correlation in time and the covariance the detector reports, fitted on rendered episodes.
+
+The paper's synthetic sensor (``synthetic_noise="paper"``) adds ``N(0, sigma_u2)`` to every
+pixel of every landmark the visibility rule (:func:`localization.visibility.visible`)
+admits. The rendered camera differs in four ways, and ``synthetic_noise="camera"`` models
+each of them (:class:`SyntheticNoiseModel`, shipped as ``assets/synthetic_noise/<preset>.json``
+and fitted by ``stereo-soccer fit-noise --synthetic``):
+
+* **error covariance by range and image position**: the rendered detector reports each
+  detection's covariance from its blob (:class:`localization.pixelnoise.PixelNoiseModel`:
+  radius, disparity, position off the axis, the common mode of the two images). The
+  synthetic detection gets the same model's prediction for the blob it would have (radius
+  ``f R / depth`` times a fitted ``area_scale``, the camera's typical image noise), and its
+  error is drawn from that covariance with the disparity, bearing ``(u_l + u_r) / 2`` and
+  ``v`` parts scaled by what the rendered errors showed against it in each range bin
+  (``scale_d``, ``scale_m``, ``scale_v``). The reported ``Detection.cov`` is the prediction
+  itself, unscaled, as the rendered detector would report it.
+* **dropouts**: the rendered detector misses far landmarks and spheres cut by the image
+  border (and occluded ones, which the synthetic sensor does not know about: they are in
+  the rates). ``detect_prob`` is a table over range bins and the border clearance ``q`` (the
+  distance of the projected centre to the nearest border of either image, in apparent
+  sphere radii).
+* **correlation in time**: the whitened errors of one landmark are a white part plus an
+  AR(1) (``z = sqrt(1 - a) w + sqrt(a) s``, ``s_k = phi s_(k-1) + sqrt(1 - phi^2) n_k``,
+  ``a = rho / phi``): the correlation at lag ``k`` is ``rho phi^(k-1)``, the form of
+  :func:`sim.experiment.statistics.pixel_error_decay`. Dropouts are correlated in time too:
+  a landmark is detected where ``Phi(g) < p`` with ``g`` an AR(1) of lag-1 correlation
+  ``drop_rho`` (a Gaussian copula; the marginal rate stays ``p``).
+* **the frame term** is not drawn (two landmarks' errors are independent here); the sensor
+  reports ``frame_corr = 0``.
+
+State: :class:`CameraPixelNoise` carries the AR(1) states per robot row and landmark; they
+start afresh (a stationary draw) at the first step after :meth:`CameraPixelNoise.reset`.
+Random stream: every step draws ``(n, L, 9)`` normals (4 white, 4 AR innovations and the
+dropout's innovation per landmark) from the ``rng`` passed in, whatever is in view.
+
+Worlds: the model is fitted in the plain world. In another world the plain model of the
+camera is used with a warning (the robocup world's clutter occludes and confuses more). A
+camera without a shipped model (a custom ``CameraModel``) falls back to ``"paper"`` with a
+warning naming the command that fits one.
+"""
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from localization.pixelnoise import PixelNoiseModel, _common_columns, _disparity_columns
+
+from ._assets import assets_dir
+
+__all__ = ["NOISE_MODES", "SyntheticNoiseModel", "CameraPixelNoise", "synthetic_noise_path",
+           "shipped_synthetic_model", "make_corruptor", "predict_cov", "border_clearance",
+           "landmark_depth", "collect_episodes", "fit_synthetic_model", "compare_sensors",
+           "comparison_table"]
+
+#: Values of ``EnvConfig.synthetic_noise``.
+NOISE_MODES = ("camera", "paper")
+_FORMAT = "synthetic_noise/1"
+#: Normals drawn per landmark and step by :class:`CameraPixelNoise`.
+DRAWS_PER_LANDMARK = 9
+
+
+def check_mode(mode) -> str:
+    """``mode`` if it is one of :data:`NOISE_MODES`, else ValueError naming them."""
+    if not isinstance(mode, str) or mode not in NOISE_MODES:
+        raise ValueError(f"synthetic_noise must be one of {NOISE_MODES}, got {mode!r}")
+    return mode
+
+
+def synthetic_noise_path(preset: str) -> Path:
+    """``assets/synthetic_noise/<preset>.json``: the shipped model of a camera preset."""
+    if not isinstance(preset, str) or not preset or "/" in preset or preset.startswith("."):
+        raise ValueError(f"preset must be a camera preset name, got {preset!r}")
+    return assets_dir() / "synthetic_noise" / f"{preset}.json"
+
+
+# ----------------------------------------------------------------------------- geometry
+def landmark_depth(rig, uv) -> np.ndarray:
+    """``(...,)`` depth (m) ``f b / d`` of exact projections ``uv (..., 4)`` (NaN where the
+    disparity is not positive)."""
+    uv = np.asarray(uv, dtype=float)
+    d = uv[..., 0] - uv[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(d > 0, rig.f * rig.baseline / d, np.nan)
+
+
+def border_clearance(rig, uv, radius_px) -> np.ndarray:
+    """``(...,)`` ``q``: the distance (px) of the projected centre ``uv (..., 4)`` to the
+    nearest border of either image, in apparent sphere radii ``radius_px (...)`` (``q < 1``:
+    the sphere is cut by the border)."""
+    uv = np.asarray(uv, dtype=float)
+    lo = uv + 0.5
+    hi = np.array([rig.width, rig.height, rig.width, rig.height]) - 0.5 - uv
+    dist = np.minimum(lo, hi).min(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return dist / np.asarray(radius_px, dtype=float)
+
+
+def predict_cov(pm: PixelNoiseModel, uv, radius_px) -> np.ndarray:
+    """``(..., 4, 4)`` :meth:`PixelNoiseModel.predict` of detections at ``uv (..., 4)`` whose
+    blobs have radius ``radius_px (...)`` in both images and the model's typical image noise
+    and core fraction, vectorised (equal to ``predict`` of such a detection)."""
+    uv = np.asarray(uv, dtype=float)
+    r = np.asarray(radius_px, dtype=float)[..., None]            # (..., 1)
+    a = np.asarray(pm.noise)
+    s2, weak = pm.typical_noise ** 2, 1.0 - pm.typical_core
+    c = np.asarray(pm.systematic)
+    var = (a[:, 0] + a[:, 1] * s2 + a[:, 2] * weak) / r + c[:, 0] + c[:, 1] / r ** 2
+    ang = None
+    if pm.intrinsics is not None:
+        f, ou, ov = pm.intrinsics
+        ang = (uv - np.array([ou, ov, ou, ov])) / f
+    if pm.offaxis is not None:
+        var = var + np.asarray(pm.offaxis)[[0, 1, 0, 1]] * ang ** 2
+    cov = np.zeros(uv.shape[:-1] + (4, 4))
+    for k in range(4):
+        cov[..., k, k] = var[..., k]
+    rr = r[..., 0]
+    for k, (i, j) in enumerate(((0, 2), (1, 3))):
+        vi = c[i, 0] + c[i, 1] / rr ** 2
+        vj = c[j, 0] + c[j, 1] / rr ** 2
+        bound = np.sqrt(vi * vj)
+        if k == 0 and pm.disparity is not None:
+            rho2 = 0.0
+            if ang is not None:
+                rho2 = (0.5 * (ang[..., 0] + ang[..., 2])) ** 2 \
+                    + (0.5 * (ang[..., 1] + ang[..., 3])) ** 2
+            vd = _disparity_columns(rr, uv[..., 0] - uv[..., 2], pm.disparity[5]) \
+                @ np.asarray(pm.disparity[:5])
+            if pm.disparity_edge is not None:
+                vd = vd + pm.disparity_edge * np.square(rho2)
+            cij = np.clip(0.5 * (vi + vj - vd), -bound, bound)
+        else:
+            cij = pm.rho[k] * bound
+        if pm.offaxis is not None:
+            cij = cij + pm.offaxis[k] * ang[..., i] * ang[..., j]
+        cov[..., i, j] = cov[..., j, i] = cij
+    if pm.common is not None:
+        f, ou, _ = pm.intrinsics
+        x = (0.5 * (uv[..., 0] + uv[..., 2]) - ou) / f
+        vm = _common_columns(rr, x) @ np.asarray(pm.common)
+        c00, c22, c02 = cov[..., 0, 0], cov[..., 2, 2], cov[..., 0, 2]
+        vd = c00 + c22 - 2.0 * c02
+        lim = 0.99 * np.sqrt(np.maximum(vm * vd, 0.0))
+        half = np.clip(0.5 * (c00 - c22), -lim, lim)
+        s, cc = vm + 0.25 * vd, vm - 0.25 * vd
+        cov[..., 0, 0], cov[..., 2, 2] = s + half, s - half
+        cov[..., 0, 2] = cov[..., 2, 0] = cc
+    return cov
+
+
+def _bin(values, edges) -> np.ndarray:
+    """Bin index in ``[0, len(edges) - 2]`` of each value (clipped to the outer bins)."""
+    idx = np.searchsorted(np.asarray(edges, dtype=float), np.asarray(values, dtype=float),
+                          side="right") - 1
+    return np.clip(idx, 0, len(edges) - 2)
+
+
+def _ndtri(p):
+    from scipy.special import ndtri
+    return ndtri(p)
+
+
+def _ndtr(x):
+    from scipy.special import ndtr
+    return ndtr(x)
+
+
+# ----------------------------------------------------------------------------- the model
+@dataclass(frozen=True)
+class SyntheticNoiseModel:
+    """The fitted pixel-error and dropout model of one camera (module docstring).
+
+    Attributes:
+        camera: the camera preset it was fitted on.
+        pixel_noise: the detector's per-detection model (predicts the reported ``cov``).
+        range_edges: ``(B + 1,)`` range-bin edges (m; depth ``f b / d``); values beyond the
+            outer edges use the outer bins.
+        scale_d, scale_m, scale_v: ``(B,)`` rendered error second moment over the predicted
+            variance, per range bin, of the disparity, of the bearing ``(u_l + u_r) / 2`` and
+            of ``v_l``, ``v_r``.
+        clearance_edges: ``(E + 1,)`` edges of the border clearance ``q`` (apparent radii).
+        detect_prob: ``(B, E)`` probability that the detector reports a landmark the
+            visibility rule admits.
+        rho: lag-1 correlation of a landmark's whitened errors; ``phi``: its decay
+            (``rho phi^(k-1)`` at lag ``k``, ``rho <= phi < 1``).
+        drop_rho: lag-1 correlation of the dropout's latent AR(1).
+        area_scale: rendered blob area over ``pi (f R / depth)^2`` (median).
+        fitted_on: what it was fitted on (camera parameters, rig, counts, command).
+    """
+
+    camera: str
+    pixel_noise: PixelNoiseModel
+    range_edges: tuple
+    scale_d: tuple
+    scale_m: tuple
+    scale_v: tuple
+    clearance_edges: tuple
+    detect_prob: tuple
+    rho: float
+    phi: float
+    drop_rho: float
+    area_scale: float = 1.0
+    fitted_on: dict | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.pixel_noise, PixelNoiseModel):
+            raise ValueError("SyntheticNoiseModel.pixel_noise must be a PixelNoiseModel")
+        edges = np.asarray(self.range_edges, dtype=float)
+        if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0):
+            raise ValueError(f"range_edges must increase, got {self.range_edges!r}")
+        nb = len(edges) - 1
+        for name in ("scale_d", "scale_m", "scale_v"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (nb,) or not np.all(np.isfinite(v)) or (v <= 0).any():
+                raise ValueError(f"{name} must be {nb} numbers > 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(v.tolist()))
+        ce = np.asarray(self.clearance_edges, dtype=float)
+        if ce.ndim != 1 or len(ce) < 2 or np.any(np.diff(ce) <= 0):
+            raise ValueError(f"clearance_edges must increase, got {self.clearance_edges!r}")
+        p = np.asarray(self.detect_prob, dtype=float)
+        if p.shape != (nb, len(ce) - 1) or not np.all((p >= 0) & (p <= 1)):
+            raise ValueError(f"detect_prob must be ({nb}, {len(ce) - 1}) probabilities, got "
+                             f"shape {p.shape}")
+        object.__setattr__(self, "range_edges", tuple(edges.tolist()))
+        object.__setattr__(self, "clearance_edges", tuple(ce.tolist()))
+        object.__setattr__(self, "detect_prob", tuple(map(tuple, p.tolist())))
+        for name, lo in (("rho", 0.0), ("drop_rho", 0.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and lo <= v < 1):
+                raise ValueError(f"{name} must be in [0, 1), got {v!r}")
+        if not (isinstance(self.phi, (int, float)) and self.rho <= self.phi < 1):
+            raise ValueError(f"phi must be in [rho, 1) = [{self.rho}, 1), got {self.phi!r}")
+        if not (math.isfinite(self.area_scale) and self.area_scale > 0):
+            raise ValueError(f"area_scale must be > 0, got {self.area_scale!r}")
+
+    @property
+    def ar_weight(self) -> float:
+        """``a = rho / phi``: the AR(1) part's share of the whitened error's variance."""
+        return 0.0 if self.phi == 0 else self.rho / self.phi
+
+    def correlation(self, lag) -> np.ndarray:
+        """The whitened errors' correlation at ``lag`` (steps, >= 1): ``rho phi^(lag-1)``."""
+        lag = np.asarray(lag, dtype=float)
+        return self.rho * self.phi ** (lag - 1.0)
+
+    def radius_px(self, rig, depth, radius_m) -> np.ndarray:
+        """Apparent blob radius (px) ``sqrt(area_scale) f R / depth``."""
+        return math.sqrt(self.area_scale) * rig.f * np.asarray(radius_m) / np.asarray(depth)
+
+    def probability(self, depth, clearance) -> np.ndarray:
+        """``(...,)`` detection probability at ``depth`` (m) and border ``clearance``."""
+        p = np.asarray(self.detect_prob)
+        return p[_bin(depth, self.range_edges), _bin(clearance, self.clearance_edges)]
+
+    def scale_matrix(self, depth) -> np.ndarray:
+        """``(..., 4, 4)`` ``T``: the error drawn from the predicted covariance ``C`` is
+        ``T L z`` (``L L^T = C``), so that the disparity's variance is ``scale_d`` times
+        ``C``'s, the bearing's ``scale_m`` times and ``v``'s ``scale_v`` times."""
+        b = _bin(np.where(np.isfinite(depth), depth, 1.0), self.range_edges)
+        sd = np.sqrt(np.asarray(self.scale_d)[b])
+        sm = np.sqrt(np.asarray(self.scale_m)[b])
+        sv = np.sqrt(np.asarray(self.scale_v)[b])
+        # (u_l, u_r) = M^-1 (m, d): m = (u_l + u_r) / 2, d = u_l - u_r.
+        T = np.zeros(np.shape(depth) + (4, 4))
+        # T_u = M^-1 diag(sm, sd) M with M = [[.5, .5], [1, -1]], M^-1 = [[1, .5], [1, -.5]].
+        T[..., 0, 0] = 0.5 * sm + 0.5 * sd
+        T[..., 0, 2] = 0.5 * sm - 0.5 * sd
+        T[..., 2, 0] = 0.5 * sm - 0.5 * sd
+        T[..., 2, 2] = 0.5 * sm + 0.5 * sd
+        T[..., 1, 1] = T[..., 3, 3] = sv
+        return T
+
+    def error_cov(self, rig, uv, radius_m) -> np.ndarray:
+        """``(..., 4, 4)`` the covariance of the drawn errors at exact ``uv (..., 4)`` of
+        spheres of radius ``radius_m (...)``: ``T C T^T`` (:meth:`scale_matrix`)."""
+        depth = landmark_depth(rig, uv)
+        C = predict_cov(self.pixel_noise, uv, self.radius_px(rig, depth, radius_m))
+        T = self.scale_matrix(depth)
+        return T @ C @ np.swapaxes(T, -1, -2)
+
+    # --- files ------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"format": _FORMAT, "camera": self.camera,
+                "pixel_noise": self.pixel_noise.to_dict(),
+                "range_edges": list(self.range_edges), "scale_d": list(self.scale_d),
+                "scale_m": list(self.scale_m), "scale_v": list(self.scale_v),
+                "clearance_edges": list(self.clearance_edges),
+                "detect_prob": [list(r) for r in self.detect_prob],
+                "rho": self.rho, "phi": self.phi, "drop_rho": self.drop_rho,
+                "area_scale": self.area_scale, "fitted_on": self.fitted_on}
+
+    @classmethod
+    def from_dict(cls, d) -> "SyntheticNoiseModel":
+        if not isinstance(d, dict) or d.get("format") != _FORMAT:
+            raise ValueError(f"not a synthetic noise model (need format {_FORMAT})")
+        try:
+            return cls(camera=str(d["camera"]),
+                       pixel_noise=PixelNoiseModel.from_dict(d["pixel_noise"]),
+                       range_edges=d["range_edges"], scale_d=d["scale_d"],
+                       scale_m=d["scale_m"], scale_v=d["scale_v"],
+                       clearance_edges=d["clearance_edges"], detect_prob=d["detect_prob"],
+                       rho=float(d["rho"]), phi=float(d["phi"]),
+                       drop_rho=float(d["drop_rho"]), area_scale=float(d["area_scale"]),
+                       fitted_on=d.get("fitted_on"))
+        except KeyError as exc:
+            raise ValueError(f"synthetic noise model: missing field {exc}") from None
+
+    def save(self, path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path) -> "SyntheticNoiseModel":
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"no synthetic noise model at {path}") from None
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not JSON ({exc})") from None
+        return cls.from_dict(d)
+
+
+def shipped_synthetic_model(preset) -> SyntheticNoiseModel | None:
+    """The shipped model of a camera preset (a name or a ``CameraModel`` of that name), or
+    None where none is shipped."""
+    name = getattr(preset, "name", preset)
+    if not isinstance(name, str):
+        return None
+    path = synthetic_noise_path(name)
+    return SyntheticNoiseModel.load(path) if path.is_file() else None
+
+
+# ----------------------------------------------------------------------------- the corruptor
+class CameraPixelNoise:
+    """The ``"camera"`` corruptor of :class:`sim.sensors.SyntheticStereoSensor`: draws the
+    errors, dropouts and reported covariances of :class:`SyntheticNoiseModel` with its AR(1)
+    states carried per robot row and landmark between calls (module docstring).
+
+    Args:
+        model: the fitted model.
+        rig: the stereo rig (the same as the sensor's).
+        radii: ``(L,)`` the landmarks' sphere radii (m).
+    """
+
+    def __init__(self, model: SyntheticNoiseModel, rig, radii):
+        if not isinstance(model, SyntheticNoiseModel):
+            raise ValueError(f"model must be a SyntheticNoiseModel, got {type(model).__name__}")
+        self.model = model
+        self.rig = rig
+        self.radii = np.asarray(radii, dtype=float)
+        self._s = None        # (N, L, 4) AR(1) states of the whitened errors
+        self._g = None        # (N, L) the dropouts' latent AR(1)
+        self._started = None  # (N,) bool: the row has a state to carry
+
+    def reset(self, rows=None, n_rows: int | None = None) -> None:
+        """Start afresh: every row (``rows=None``), or rows ``rows`` of ``n_rows``."""
+        if rows is None:
+            self._s = self._g = self._started = None
+            return
+        self._ensure(int(n_rows) if n_rows is not None else int(np.max(rows)) + 1)
+        self._started[np.asarray(rows)] = False
+
+    def _ensure(self, n: int) -> None:
+        L = len(self.radii)
+        if self._started is None:
+            self._s, self._g = np.zeros((n, L, 4)), np.zeros((n, L))
+            self._started = np.zeros(n, bool)
+        elif len(self._started) < n:
+            k = n - len(self._started)
+            self._s = np.concatenate([self._s, np.zeros((k, L, 4))])
+            self._g = np.concatenate([self._g, np.zeros((k, L))])
+            self._started = np.concatenate([self._started, np.zeros(k, bool)])
+
+    def draw(self, true, seen, rng: np.random.Generator, rows=None):
+        """One step of robots ``rows`` (None: rows ``0..n-1``).
+
+        Args:
+            true: ``(n, L, 4)`` exact projections; seen: ``(n, L)`` the visibility rule.
+            rng: draws ``(n, L, 9)`` normals, whatever is in view.
+        Returns:
+            ``(measured (n, L, 4), cov (n, L, 4, 4))``: NaN where unseen or dropped; ``cov``
+            the covariance the rendered detector would report.
+        """
+        m = self.model
+        true = np.asarray(true, dtype=float)
+        n, L = true.shape[:2]
+        rows = np.arange(n) if rows is None else np.asarray(rows)
+        self._ensure(int(rows.max()) + 1 if len(rows) else 0)
+        z = rng.standard_normal((n, L, DRAWS_PER_LANDMARK))
+        started = self._started[rows][:, None, None]
+        s_prev, g_prev = self._s[rows], self._g[rows]
+        s = np.where(started, m.phi * s_prev + math.sqrt(1 - m.phi ** 2) * z[..., 4:8],
+                     z[..., 4:8])
+        g = np.where(started[..., 0], m.drop_rho * g_prev
+                     + math.sqrt(1 - m.drop_rho ** 2) * z[..., 8], z[..., 8])
+        self._s[rows], self._g[rows] = s, g
+        self._started[rows] = True
+        a = m.ar_weight
+        white = math.sqrt(1.0 - a) * z[..., :4] + math.sqrt(a) * s         # (n, L, 4)
+
+        safe = np.where(seen[..., None], true, np.array([200.0, 120.0, 190.0, 120.0]))
+        depth = landmark_depth(self.rig, safe)
+        radius = m.radius_px(self.rig, depth, self.radii)
+        C = predict_cov(m.pixel_noise, safe, radius)
+        T = m.scale_matrix(depth)
+        chol = np.linalg.cholesky(C + 1e-12 * np.eye(4))
+        err = np.einsum("...ij,...jk,...k->...i", T, chol, white)
+        p = m.probability(depth, border_clearance(self.rig, safe, radius))
+        detected = seen & (_ndtr(g) < p)
+        measured = np.where(detected[..., None], true + err, np.nan)
+        cov = np.where(detected[..., None, None], C, np.nan)
+        return measured, cov
+
+    def __call__(self, uv, rng):
+        raise TypeError("CameraPixelNoise needs the visibility mask: use draw(true, seen, rng)")
+
+
+def make_corruptor(mode: str, scene_config, rig=None, sigma_u2: float | None = None):
+    """The pixel-noise corruptor of ``synthetic_noise=mode`` for a scene config: ``"paper"``
+    -> :class:`sim.sensors.GaussianPixelNoise` ``(sigma_u2)``; ``"camera"`` ->
+    :class:`CameraPixelNoise` of the model shipped for the config's camera (module
+    docstring: another world uses the plain model with a warning; a camera without a model
+    falls back to ``"paper"`` with a warning)."""
+    from localization.constants import SIGMA_U2_PAPER
+    from .sensors import GaussianPixelNoise
+
+    check_mode(mode)
+    s2 = SIGMA_U2_PAPER if sigma_u2 is None else sigma_u2
+    if mode == "paper":
+        return GaussianPixelNoise(s2)
+    camera = scene_config.camera
+    name = getattr(camera, "name", str(camera))
+    model = shipped_synthetic_model(camera)
+    if model is None:
+        have = sorted(p.stem for p in (assets_dir() / "synthetic_noise").glob("*.json"))
+        warnings.warn(f"synthetic_noise='camera': no synthetic noise model shipped for camera "
+                      f"{name!r} (have {have}; fit one with stereo-soccer fit-noise "
+                      f"--synthetic --preset {name}); using 'paper' (sigma_u2 {s2} px^2)",
+                      UserWarning, stacklevel=3)
+        return GaussianPixelNoise(s2)
+    world = getattr(scene_config, "world", "plain")
+    if world != "plain":
+        warnings.warn(f"synthetic_noise='camera': the model of camera {name!r} was fitted in "
+                      f"the plain world; using it in world {world!r} (its clutter occludes "
+                      "and confuses more than the model knows)", UserWarning, stacklevel=3)
+    rig = scene_config.make_rig() if rig is None else rig
+    return CameraPixelNoise(model, rig, [lm.radius for lm in scene_config.landmarks])
+
+
+# ----------------------------------------------------------------------------- episodes
+class ScanDrivePolicy:
+    """The measurement's trajectories: drive and turn by piecewise-constant commands, and
+    point the head at the nearest landmark plus an offset of up to ``offset`` of the half
+    field of view (so landmarks land across the whole image, edges included), all from the
+    **true** pose and the policy's own generator seeded per episode: the same seed gives the
+    same trajectory whatever the sensor sees. ``policy(info) -> action (3,)``."""
+
+    def __init__(self, offset: float = 0.9, hold: int = 15):
+        self.offset, self.hold = float(offset), int(hold)
+
+    def reset(self, env, seed: int) -> None:
+        from localization.active import nearest_landmark_pan  # noqa: F401 (checked here)
+        u = env.unwrapped
+        self._rng = np.random.default_rng([int(seed), 7])
+        self._robot, self._rig = u.robot, u.rig
+        self._landmarks = u.config.scene.landmark_positions()
+        self._dt, self._k = u.config.dt, 0
+        self._cmd = self._off = None
+
+    def __call__(self, info) -> np.ndarray:
+        from localization.active import nearest_landmark_pan
+        if self._k % self.hold == 0:
+            self._cmd = np.array([self._rng.uniform(-0.3, 1.0), self._rng.uniform(-0.7, 0.7)])
+            self._off = self._rng.uniform(-self.offset, self.offset) * 0.5 * self._rig.hfov
+        self._k += 1
+        lim = self._robot.pan_limit
+        target = nearest_landmark_pan(np.asarray(info["pose"]), self._rig, self._landmarks, lim)
+        target = float(np.clip(target + self._off, -lim, lim))
+        pan_action = (target - float(info["pan"])) / (self._robot.max_pan_rate * self._dt)
+        return np.array([*self._cmd, np.clip(pan_action, -1.0, 1.0)], dtype=np.float32)
+
+
+def collect_episodes(seeds, steps: int = 100, *, sensor: str = "rendered",
+                     synthetic_noise: str = "camera", progress=None, **env_kwargs) -> dict:
+    """Run one env episode per seed (``tracking=True``, ``obs_mode="features"``, driven by
+    :class:`ScanDrivePolicy` from the true pose) and record what it saw.
+
+    Returns:
+        a dict of arrays over episodes ``E``, steps ``S = steps + 1`` (the reset's included)
+        and landmarks ``L``: ``true (E, S, L, 4)`` exact pixels, ``seen (E, S, L)`` the
+        visibility rule, ``measured (E, S, L, 4)`` (NaN where not detected), ``cov (E, S, L,
+        4, 4)`` (the detections' reported covariances, NaN where none), ``area (E, S, L)``
+        (the left blob's area), ``pose (E, S, 3)``, ``fix_mean``, ``fix_cov``, ``track_mean``,
+        ``track_cov`` ``(E, S, 3[, 3])`` (NaN where none), ``track_on (E, S)``; plus
+        ``radii (L,)``, ``names``, ``rig``.
+    """
+    from localization.visibility import visible
+    from .env import StereoSoccerEnv
+
+    seeds = [int(s) for s in seeds]
+    env = StereoSoccerEnv(sensor=sensor, obs_mode="features", tracking=True,
+                          synthetic_noise=synthetic_noise, **env_kwargs)
+    rig, names = env.rig, env.landmark_names
+    lms = env.config.scene.landmark_positions()
+    L, S, E = len(names), steps + 1, len(seeds)
+    out = {"true": np.full((E, S, L, 4), np.nan), "seen": np.zeros((E, S, L), bool),
+           "measured": np.full((E, S, L, 4), np.nan), "cov": np.full((E, S, L, 4, 4), np.nan),
+           "area": np.full((E, S, L), np.nan), "pose": np.full((E, S, 3), np.nan)}
+    for key in ("fix_mean", "track_mean"):
+        out[key] = np.full((E, S, 3), np.nan)
+    for key in ("fix_cov", "track_cov"):
+        out[key] = np.full((E, S, 3, 3), np.nan)
+    out["track_on"] = np.zeros((E, S), bool)
+    policy = ScanDrivePolicy()
+    try:
+        for e, seed in enumerate(seeds):
+            _, info = env.reset(seed=seed)
+            policy.reset(env, seed)
+            for k in range(S):
+                if k:
+                    _, _, _, _, info = env.step(policy(info))
+                pose, pan = info["pose"], info["pan"]
+                true = rig.project_world(pose[None], lms, pan)
+                out["true"][e, k], out["seen"][e, k] = true, visible(rig, true)
+                out["pose"][e, k] = pose
+                for i, name in enumerate(names):
+                    d = info["detections"].get(name)
+                    if d is not None:
+                        out["measured"][e, k, i] = d[:4]
+                        out["area"][e, k, i] = d.area_left
+                        if d.cov is not None:
+                            out["cov"][e, k, i] = d.cov
+                out["fix_mean"][e, k], out["fix_cov"][e, k] = info["estimate_mean"], \
+                    info["estimate_cov"]
+                out["track_on"][e, k] = info["track_initialized"]
+                if info["track_initialized"]:
+                    out["track_mean"][e, k], out["track_cov"][e, k] = info["track_mean"], \
+                        info["track_cov"]
+            if progress is not None:
+                progress(e)
+    finally:
+        env.close()
+    out["radii"] = np.array([lm.radius for lm in env.config.scene.landmarks])
+    out["names"], out["rig"] = names, rig
+    return out
+
+
+# ----------------------------------------------------------------------------- fitting
+RANGE_EDGES = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
+CLEARANCE_EDGES = (0.0, 0.75, 1.25, 2.0, 3.0, 1e9)
+#: Pixel errors beyond this (px, any coordinate) are taken as a wrong blob, not noise.
+GROSS_PX = 3.0
+
+
+def _lag_corr(z, ok, lag: int):
+    """Pooled correlation of ``z (E, S, L, c)`` with itself ``lag`` steps earlier, over the
+    pairs where ``ok (E, S, L)`` holds at both; (value, pairs)."""
+    a, b = z[:, lag:], z[:, :-lag]
+    m = ok[:, lag:] & ok[:, :-lag]
+    if not m.any():
+        return math.nan, 0
+    a, b = a[m], b[m]
+    return float(np.sum(a * b) / math.sqrt(np.sum(a * a) * np.sum(b * b))), int(m.sum())
+
+
+def _fit_decay(c) -> tuple[float, float]:
+    """``(rho, phi)`` of ``c(k) = rho phi^(k-1)`` fitted to correlations ``c`` at lags
+    ``1..K`` (least squares over a grid of ``phi``, ``rho`` in closed form), ``rho <= phi``."""
+    c = np.asarray(c, dtype=float)
+    k = np.arange(1, len(c) + 1)
+    ok = np.isfinite(c)
+    best = (math.inf, 0.0, 0.0)
+    for phi in np.linspace(0.0, 0.98, 197):
+        basis = phi ** (k[ok] - 1.0)
+        rho = float(np.clip(basis @ c[ok] / (basis @ basis), 0.0, phi))
+        err = float(np.sum((c[ok] - rho * basis) ** 2))
+        if err < best[0]:
+            best = (err, rho, float(phi))
+    return best[1], best[2]
+
+
+def _fit_drop_rho(p1, p2, d1, d2) -> float:
+    """Lag-1 correlation of the dropouts' Gaussian copula: maximum likelihood over a grid,
+    from consecutive pairs' probabilities ``p1, p2`` and outcomes ``d1, d2`` (bool)."""
+    from scipy.stats import multivariate_normal
+
+    p1, p2 = np.clip(p1, 1e-4, 1 - 1e-4), np.clip(p2, 1e-4, 1 - 1e-4)
+    keys, inv = np.unique(np.round(np.stack([p1, p2], 1), 3), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    outcome = 2 * d1.astype(int) + d2.astype(int)
+    counts = np.zeros((len(keys), 4))
+    np.add.at(counts, (inv, outcome), 1)
+    best = (-math.inf, 0.0)
+    for r in np.linspace(0.0, 0.95, 20):
+        mvn = multivariate_normal([0.0, 0.0], [[1.0, r], [r, 1.0]])
+        p11 = mvn.cdf(_ndtri(keys)).reshape(-1)
+        q1, q2 = keys[:, 0], keys[:, 1]
+        probs = np.stack([1 - q1 - q2 + p11, q2 - p11, q1 - p11, p11], 1)
+        ll = float(np.sum(counts * np.log(np.maximum(probs, 1e-12))))
+        if ll > best[0]:
+            best = (ll, float(r))
+    return best[1]
+
+
+def fit_synthetic_model(data: dict, pixel_noise: PixelNoiseModel, *, camera: str,
+                        fitted_on: dict | None = None) -> SyntheticNoiseModel:
+    """Fit :class:`SyntheticNoiseModel` to rendered episodes (:func:`collect_episodes` with
+    ``sensor="rendered"``) around the detector's ``pixel_noise`` model (module docstring):
+    the blob area scale (median over uncut blobs), the per-range scales of the disparity,
+    bearing and ``v`` second moments against the model's prediction (errors within
+    :data:`GROSS_PX`), the whitened errors' decay ``rho phi^(k-1)`` over lags 1-10, the
+    detection table (with 4 pseudo-counts at the range bin's own rate) and the dropouts'
+    copula correlation."""
+    rig, radii = data["rig"], data["radii"]
+    true, seen, meas = data["true"], data["seen"], data["measured"]
+    det = seen & np.isfinite(meas[..., 0])
+    depth = landmark_depth(rig, true)
+    r_nom = rig.f * radii / depth                                    # (E, S, L)
+    q_nom = border_clearance(rig, true, r_nom)
+    uncut = det & (q_nom > 2.0)
+    ratio = data["area"][uncut] / (math.pi * r_nom[uncut] ** 2)
+    area_scale = float(np.median(ratio)) if ratio.size else 1.0
+    r_mod = math.sqrt(area_scale) * r_nom
+    q = border_clearance(rig, true, r_mod)
+
+    err = meas - true
+    good = det & np.all(np.abs(np.nan_to_num(err, nan=1e9)) < GROSS_PX, axis=-1)
+    C = predict_cov(pixel_noise, np.where(seen[..., None], true, 100.0),
+                    np.where(seen, r_mod, 5.0))
+    vd = C[..., 0, 0] + C[..., 2, 2] - 2 * C[..., 0, 2]
+    vm = 0.25 * (C[..., 0, 0] + C[..., 2, 2] + 2 * C[..., 0, 2])
+    ed, em = err[..., 0] - err[..., 2], 0.5 * (err[..., 0] + err[..., 2])
+    b = _bin(np.where(np.isfinite(depth), depth, 1.0), RANGE_EDGES)
+    nb = len(RANGE_EDGES) - 1
+    scales = {"d": [], "m": [], "v": []}
+    counts = []
+    for j in range(nb):
+        m = good & (b == j)
+        counts.append(int(m.sum()))
+        if m.sum() < 20:
+            for key in scales:
+                scales[key].append(math.nan)
+            continue
+        scales["d"].append(float(np.mean(ed[m] ** 2 / vd[m])))
+        scales["m"].append(float(np.mean(em[m] ** 2 / vm[m])))
+        scales["v"].append(float(np.mean(np.concatenate([err[..., 1][m] ** 2 / C[..., 1, 1][m],
+                                                         err[..., 3][m] ** 2 / C[..., 3, 3][m]]
+                                                        ))))
+    for key, v in scales.items():  # bins without data take the nearest bin's scale
+        v = np.array(v)
+        have = np.flatnonzero(np.isfinite(v))
+        if not len(have):
+            v[:] = 1.0
+        else:
+            v = v[have[np.argmin(np.abs(np.arange(nb)[:, None] - have[None]), axis=1)]]
+        scales[key] = v
+
+    # The whitened errors (under the scaled covariance) and their decay over lags 1-10.
+    model0 = SyntheticNoiseModel(camera=camera, pixel_noise=pixel_noise,
+                                 range_edges=RANGE_EDGES, scale_d=scales["d"],
+                                 scale_m=scales["m"], scale_v=scales["v"],
+                                 clearance_edges=CLEARANCE_EDGES,
+                                 detect_prob=np.ones((nb, len(CLEARANCE_EDGES) - 1)),
+                                 rho=0.0, phi=0.0, drop_rho=0.0, area_scale=area_scale)
+    T = model0.scale_matrix(depth)
+    chol = np.linalg.cholesky(T @ C @ np.swapaxes(T, -1, -2) + 1e-12 * np.eye(4))
+    z = np.linalg.solve(chol, np.nan_to_num(err)[..., None])[..., 0]
+    z = np.where(good[..., None], z, 0.0)[..., [0, 2]]  # (u_l, u_r): what the estimators use
+    lags = [_lag_corr(z, good, k) for k in range(1, 11)]
+    rho, phi = _fit_decay([c for c, _ in lags])
+
+    # Detection probability per (range, clearance) cell, shrunk to the range bin's rate.
+    bq = _bin(np.nan_to_num(q, nan=0.0), CLEARANCE_EDGES)
+    ne = len(CLEARANCE_EDGES) - 1
+    prob = np.zeros((nb, ne))
+    n_cell = np.zeros((nb, ne), int)
+    for j in range(nb):
+        mj = seen & (b == j)
+        base = float(det[mj].mean()) if mj.any() else 1.0
+        for i in range(ne):
+            m = mj & (bq == i)
+            n_cell[j, i] = int(m.sum())
+            prob[j, i] = (det[m].sum() + 4.0 * base) / (m.sum() + 4.0)
+    pcell = prob[b, bq]
+    pair = seen[:, 1:] & seen[:, :-1]
+    drop_rho = _fit_drop_rho(pcell[:, 1:][pair], pcell[:, :-1][pair], det[:, 1:][pair],
+                             det[:, :-1][pair])
+    extra = ~seen & np.isfinite(meas[..., 0])
+    info = dict(fitted_on or {})
+    info.update({"episodes": int(true.shape[0]), "steps_per_episode": int(true.shape[1]),
+                 "detections": int(det.sum()), "gross_errors": int((det & ~good).sum()),
+                 "detections_outside_rule": int(extra.sum()),
+                 "detections_per_range_bin": counts, "landmark_steps_per_cell":
+                 n_cell.tolist(), "lag_correlations": [None if not math.isfinite(c) else
+                                                       round(c, 4) for c, _ in lags]})
+    return SyntheticNoiseModel(camera=camera, pixel_noise=pixel_noise, range_edges=RANGE_EDGES,
+                               scale_d=scales["d"], scale_m=scales["m"], scale_v=scales["v"],
+                               clearance_edges=CLEARANCE_EDGES, detect_prob=prob, rho=rho,
+                               phi=max(phi, rho), drop_rho=drop_rho, area_scale=area_scale,
+                               fitted_on=info)
+
+
+# ----------------------------------------------------------------------------- measuring
+#: Range bins (m) of the comparison's detection rates.
+COMPARE_EDGES = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
+
+
+def _episode_stats(data: dict, edges=COMPARE_EDGES) -> dict:
+    """Per-episode sums of :func:`compare_sensors`' quantities (so that they pool and
+    bootstrap over episodes)."""
+    from localization import wrap_angle
+
+    rig = data["rig"]
+    E = data["true"].shape[0]
+    pose = data["pose"]
+    terr = np.hypot(*(data["track_mean"][..., :2] - pose[..., :2]).transpose(2, 0, 1))
+    res = data["track_mean"] - pose
+    res[..., 2] = wrap_angle(res[..., 2])
+    on = data["track_on"] & np.all(np.isfinite(data["track_cov"]), axis=(-1, -2))
+    P = np.where(on[..., None, None], data["track_cov"], np.eye(3))
+    nees = np.einsum("...i,...ij,...j->...", np.nan_to_num(res),
+                     np.linalg.inv(P), np.nan_to_num(res))
+    fe = data["fix_mean"][..., :2] - pose[..., :2]
+    fs = np.sqrt(np.stack([data["fix_cov"][..., 0, 0], data["fix_cov"][..., 1, 1]], -1))
+    fvalid = np.all(np.isfinite(fe), -1) & np.all(np.isfinite(fs), -1)
+    within = np.abs(np.nan_to_num(fe)) <= np.nan_to_num(fs)
+    depth = landmark_depth(rig, data["true"])
+    b = np.searchsorted(np.asarray(edges), np.nan_to_num(depth, nan=-1.0), side="right") - 1
+    det = data["seen"] & np.isfinite(data["measured"][..., 0])
+    nb = len(edges) - 1
+    seen_b = np.stack([(data["seen"] & (b == j)).sum(axis=(1, 2)) for j in range(nb)], 1)
+    det_b = np.stack([(det & (b == j)).sum(axis=(1, 2)) for j in range(nb)], 1)
+    return {"track_errors": [terr[e][on[e]] for e in range(E)],
+            "nees_in_gate": (on & (nees <= 7.815)).sum(1), "nees_sum": np.where(on, nees, 0)
+            .sum(1), "track_steps": on.sum(1), "fix_within": (within & fvalid[..., None])
+            .sum(axis=(1, 2)), "fix_axes": 2 * fvalid.sum(1), "fix_steps": fvalid.sum(1),
+            "steps": np.full(E, data["true"].shape[1]), "seen_bins": seen_b, "det_bins": det_b}
+
+
+def _pooled(st: dict, idx) -> dict:
+    """The comparison's quantities pooled over episodes ``idx``."""
+    te = np.concatenate([st["track_errors"][i] for i in idx])
+    ts = st["track_steps"][idx].sum()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {"track_error_median": float(np.median(te)) if te.size else math.nan,
+                "track_nees_in_95_gate": float(st["nees_in_gate"][idx].sum() / ts),
+                "track_nees_mean": float(st["nees_sum"][idx].sum() / ts),
+                "fix_within_1sigma": float(st["fix_within"][idx].sum()
+                                           / st["fix_axes"][idx].sum()),
+                "fix_rate": float(st["fix_steps"][idx].sum() / st["steps"][idx].sum()),
+                "detection_rate": (st["det_bins"][idx].sum(0)
+                                   / st["seen_bins"][idx].sum(0)).tolist(),
+                "landmark_steps": st["seen_bins"][idx].sum(0).tolist()}
+
+
+def compare_sensors(seeds, steps: int = 100, *, camera: str = "robot_qvga",
+                    sensors=("rendered", "camera", "paper"), n_boot: int = 1000,
+                    boot_seed: int = 0, data: dict | None = None, progress=None) -> dict:
+    """The rendered and the synthetic sensors on the same trajectories: one episode per
+    seed for each (:func:`collect_episodes`: the same start, the same
+    :class:`ScanDrivePolicy` path from the true pose, ``tracking=True``).
+
+    Quantities (pooled over episodes): the EKF track's median position error, its 3-DOF
+    NEES within the 95 % gate (7.81) and mean NEES; the global fix's within-1-sigma fraction
+    (``|e_x| <= sigma_x`` and the same for y, both axes pooled) and the share of steps with
+    a fix; the detection rate (detections of the landmarks the visibility rule admits) per
+    range bin of :data:`COMPARE_EDGES`. For each synthetic sensor the ratios to the rendered
+    one (and the detection rates' differences, points) with 5-95 % bootstrap bands over
+    episodes (resampled in pairs: the same episodes for both).
+
+    Args:
+        seeds: the episodes' seeds; steps: steps per episode after the reset.
+        sensors: ``"rendered"`` and any of :data:`NOISE_MODES` (synthetic).
+        data: already collected episodes by sensor name (skips collecting those).
+    Returns:
+        ``{"seeds", "steps", "camera", "range_edges", "results": {sensor: pooled}, "vs_rendered":
+        {sensor: {quantity: {"value", "band"}}}}``.
+    """
+    seeds = [int(s) for s in seeds]
+    data = dict(data or {})
+    for name in sensors:
+        if name not in data:
+            kw = ({"sensor": "rendered"} if name == "rendered"
+                  else {"sensor": "synthetic", "synthetic_noise": check_mode(name)})
+            data[name] = collect_episodes(seeds, steps, camera=camera, progress=progress, **kw)
+    stats = {name: _episode_stats(data[name]) for name in sensors}
+    E = len(seeds)
+    out = {"seeds": seeds, "steps": int(steps), "camera": camera,
+           "range_edges": list(COMPARE_EDGES),
+           "results": {n: _pooled(stats[n], np.arange(E)) for n in sensors}, "vs_rendered": {}}
+    if "rendered" not in sensors:
+        return out
+    rng = np.random.default_rng(boot_seed)
+    boots = [rng.integers(0, E, E) for _ in range(n_boot)]
+    ref = out["results"]["rendered"]
+    for name in sensors:
+        if name == "rendered":
+            continue
+        res = out["results"][name]
+        cmp = {}
+        for key in ("track_error_median", "fix_within_1sigma", "track_nees_in_95_gate"):
+            band = []
+            for idx in boots:
+                a, r = _pooled(stats[name], idx)[key], _pooled(stats["rendered"], idx)[key]
+                band.append(a / r)
+            cmp[key + "_ratio"] = {"value": res[key] / ref[key],
+                                   "band": np.nanpercentile(band, [5, 95]).tolist()}
+        diff = 100 * (np.array(res["detection_rate"]) - np.array(ref["detection_rate"]))
+        bands = []
+        for idx in boots:
+            bands.append(100 * (np.array(_pooled(stats[name], idx)["detection_rate"])
+                                - np.array(_pooled(stats["rendered"], idx)["detection_rate"])))
+        with np.errstate(invalid="ignore"):
+            lo, hi = np.nanpercentile(np.array(bands), [5, 95], axis=0)
+        cmp["detection_rate_points"] = {"value": diff.tolist(),
+                                        "band": [lo.tolist(), hi.tolist()]}
+        out["vs_rendered"][name] = cmp
+    return out
+
+
+def _f(x, fmt="{:.3f}"):
+    return "—" if x is None or not math.isfinite(x) else fmt.format(x)
+
+
+def comparison_table(result: dict) -> str:
+    """A markdown table of :func:`compare_sensors`' result."""
+    sensors = list(result["results"])
+    lines = ["| quantity | " + " | ".join(sensors) + " |",
+             "|---|" + "---|" * len(sensors)]
+    rows = (("EKF median position error (m)", "track_error_median", "{:.4f}"),
+            ("EKF NEES in 95 % gate", "track_nees_in_95_gate", "{:.3f}"),
+            ("EKF mean NEES (3-DOF)", "track_nees_mean", "{:.2f}"),
+            ("fix within 1 sigma (x, y pooled)", "fix_within_1sigma", "{:.3f}"),
+            ("steps with a fix", "fix_rate", "{:.3f}"))
+    for label, key, fmt in rows:
+        cells = []
+        for n in sensors:
+            cell = _f(result["results"][n][key], fmt)
+            v = result["vs_rendered"].get(n, {}).get(key + "_ratio")
+            if v is not None:
+                cell += f" (x{v['value']:.2f}, {v['band'][0]:.2f}-{v['band'][1]:.2f})"
+            cells.append(cell)
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    edges = result["range_edges"]
+    ref = result["results"].get("rendered")
+    for j in range(len(edges) - 1):
+        cells = []
+        for n in sensors:
+            r = result["results"][n]
+            cell = f"{_f(100 * r['detection_rate'][j], '{:.1f}')} %"
+            v = result["vs_rendered"].get(n, {}).get("detection_rate_points")
+            if v is not None and math.isfinite(v["value"][j]):
+                cell += (f" ({v['value'][j]:+.1f}, {v['band'][0][j]:+.1f} to "
+                         f"{v['band'][1][j]:+.1f})")
+            cells.append(cell)
+        n_ls = ref["landmark_steps"][j] if ref else ""
+        lines.append(f"| detected, {edges[j]:g}-{edges[j + 1]:g} m (n = {n_ls}) | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)
