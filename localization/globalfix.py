@@ -236,7 +236,7 @@ METHOD_CODES = {name: code for code, name in enumerate(METHODS)}
 
 
 def global_fix_batch(rig: StereoRig, pixels, landmarks_xy, heading, pan, *, sigma_u2: float,
-                     sigma_theta2: float, sigma_pan2: float = 0.0):
+                     sigma_theta2: float, sigma_pan2: float = 0.0, pixel_cov=None):
     """:func:`global_fix` of ``N`` observations at once, with the same rule and candidates.
 
     The single-landmark candidates (of the ``N x L`` observation-landmark slots) are one
@@ -256,6 +256,9 @@ def global_fix_batch(rig: StereoRig, pixels, landmarks_xy, heading, pan, *, sigm
         heading: ``(N,)`` measured headings (rad), or None (then no single-landmark fixes).
         pan: ``(N,)`` head pans (rad) (a scalar broadcasts).
         sigma_u2, sigma_theta2, sigma_pan2: as for :func:`global_fix`.
+        pixel_cov: ``(N, L, 2, 2)`` each detection's own ``(u_l, u_r)`` covariance (px^2),
+            used in place of ``sigma_u2 I`` (``pixel_noise="detection"``; finite where
+            detected), or None (default): ``sigma_u2`` for every pixel.
 
     Returns:
         ``(mean (N, 3), cov (N, 3, 3), method (N,) int8, landmarks (N, 2) int)``: ``method``
@@ -289,18 +292,21 @@ def global_fix_batch(rig: StereoRig, pixels, landmarks_xy, heading, pan, *, sigm
     r, c = np.nonzero(seen[:, i] & seen[:, j])                     # (M,) rows, pair columns
     if len(r):
         a, b = i[c], j[c]
+        noise = ({"sigma_u2": sigma_u2} if pixel_cov is None else
+                 {"pixel_cov1": pixel_cov[r, a], "pixel_cov2": pixel_cov[r, b]})
         ests.append(two_landmark_pose(rig, ul[r, a], ur[r, a], ul[r, b], ur[r, b], lm[a],
-                                      lm[b], sigma_u2=sigma_u2, pan=pan[r],
-                                      sigma_pan2=sigma_pan2))
+                                      lm[b], pan=pan[r], sigma_pan2=sigma_pan2, **noise))
         rows.append(r), cols.append(c)
     if heading is not None:
         heading = np.broadcast_to(np.asarray(heading, dtype=float), (n,))
         used.append(np.stack([np.arange(n_lm), np.full(n_lm, -1)], axis=1))
         r, k = np.nonzero(seen)
         if len(r):
+            noise = ({"sigma_u2": sigma_u2} if pixel_cov is None
+                     else {"pixel_cov": pixel_cov[r, k]})
             ests.append(single_landmark_pose(rig, ul[r, k], ur[r, k], heading[r], lm[k],
-                                             sigma_u2=sigma_u2, sigma_theta2=sigma_theta2,
-                                             pan=pan[r], sigma_pan2=sigma_pan2))
+                                             sigma_theta2=sigma_theta2, pan=pan[r],
+                                             sigma_pan2=sigma_pan2, **noise))
             rows.append(r), cols.append(len(i) + k)
     used = np.concatenate(used)                                    # (C, 2)
     if not ests:

@@ -339,9 +339,14 @@ class StereoSoccerVectorEnv(VectorEnv):
         poses, pans = self._poses[idx], self._pans[idx]
         rng = self.np_random
         heading = self.heading_sensor.measure(poses[:, 2], rng)
-        _, measured = self.sensor.observe(poses, pans, rng, rows=idx)  # (n, L, 4), NaN unseen
+        own = {}  # a corruptor that reports each detection's cov: the fix propagates it
+        if hasattr(self.sensor.noise, "draw") and self.config.pixel_noise == "detection":
+            _, measured, cov = self.sensor.observe(poses, pans, rng, rows=idx, return_cov=True)
+            own = {"pixel_cov": np.nan_to_num(cov[..., [0, 2], :][..., [0, 2]], nan=1.0)}
+        else:
+            _, measured = self.sensor.observe(poses, pans, rng, rows=idx)  # (n, L, 4), NaN unseen
         fixes = FixBatch(*global_fix_batch(self.rig, measured, self._landmark_xy, heading, pans,
-                                           **self._noise), names=self.landmark_names)
+                                           **self._noise, **own), names=self.landmark_names)
         seen = ~np.isnan(measured[..., 0])  # the sensor blanks a whole unseen row
         feats = np.where(seen[..., None], measured, 0.0).astype(np.float32)
         obs = {"features": np.clip(feats, self._feat_low, self._feat_high),

@@ -23,6 +23,15 @@ views (the same draws, so the same result as the full fit, in a fifth of the tim
     stereo-soccer fit-noise --preset robot_qvga --preset low_light \
         --views 600 --trajectory-every 4   # the shipped plain-world files (format 7)
     stereo-soccer fit-noise --world robocup --preset robot_qvga
+
+``--synthetic`` fits the synthetic sensor matched to the camera instead
+(:mod:`sim.synthetic_noise`, ``assets/synthetic_noise/<preset>.json``, plain world): it runs
+``--episodes`` rendered env episodes of ``--steps`` steps (tracking on, the head scanning
+around the nearest landmark) and fits the error scales per range, the errors' decay in time,
+the dropout table and its correlation around the preset's shipped pixel-noise model; the file
+records the camera, the rig and the command.
+
+    stereo-soccer fit-noise --synthetic --preset robot_qvga --episodes 40
 """
 from __future__ import annotations
 
@@ -74,7 +83,16 @@ def main(argv=None, prog=None) -> int:
     ap.add_argument("--out-dir", type=Path, default=None,
                     help="where the JSON files go (default: the shipped folder of the world)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--synthetic", action="store_true",
+                    help="fit the synthetic sensor matched to the camera "
+                         "(assets/synthetic_noise/<preset>.json) on rendered env episodes")
+    ap.add_argument("--episodes", type=int, default=40,
+                    help="--synthetic: rendered episodes per preset (seeds 1000 + seed * "
+                         "episodes + i, apart from the comparison's 0-99)")
+    ap.add_argument("--steps", type=int, default=100, help="--synthetic: steps per episode")
     args = ap.parse_args(argv)
+    if args.synthetic:
+        return _fit_synthetic(ap, args, argv)
     if args.views < 4 or args.seeds < 2:
         ap.error("need --views >= 4 and --seeds >= 2")
     if args.frame_only and (args.world != "plain" or args.trajectory_every < 1):
@@ -138,6 +156,54 @@ def main(argv=None, prog=None) -> int:
         err2 = np.mean((np.array([d[:4] for d in dets]) - truth) ** 2, axis=0)
         print(f"{preset}: {len(dets)} detections of {len(np.unique(ids))} views -> {path}; "
               f"error second moment (u_l, v_l, u_r, v_r) {np.round(err2, 4).tolist()} px^2")
+    return 0
+
+
+def _fit_synthetic(ap, args, argv) -> int:
+    """``--synthetic``: fit and write the synthetic sensor's model of each preset."""
+    import dataclasses
+    import json
+    import shlex
+
+    from tqdm import tqdm
+
+    from sim.synthetic_noise import (collect_episodes, fit_synthetic_model,
+                                     synthetic_noise_path)
+    from sim.vision_presets import default_pixel_noise_model
+
+    if args.world != "plain":
+        ap.error("--synthetic fits in the plain world only (other worlds use the plain model)")
+    if args.episodes < 4 or args.steps < 20:
+        ap.error("--synthetic needs --episodes >= 4 and --steps >= 20")
+    command = "stereo-soccer fit-noise " + " ".join(
+        shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+    for preset in args.preset or ["robot_qvga"]:
+        cfg = SceneConfig(camera=preset)
+        try:
+            pm = default_pixel_noise_model(preset)
+        except ValueError as err:
+            ap.error(str(err))
+        seeds = [1000 + args.seed * args.episodes + i for i in range(args.episodes)]
+        with tqdm(total=len(seeds), desc=f"{preset} episodes", file=sys.stderr,
+                  disable=args.quiet) as bar:
+            data = collect_episodes(seeds, args.steps, sensor="rendered", camera=preset,
+                                    progress=lambda i: bar.update())
+        rig = cfg.make_rig()
+        camera = json.loads(json.dumps(dataclasses.asdict(cfg.camera), default=float))
+        fitted_on = {"camera": camera, "world": "plain",
+                     "rig": {"f": rig.f, "baseline": rig.baseline, "ou": rig.ou, "ov": rig.ov,
+                             "width": rig.width, "height": rig.height},
+                     "pixel_noise": f"assets/pixel_noise/{preset}.json", "seeds": seeds,
+                     "command": command}
+        model = fit_synthetic_model(data, pm, camera=preset, fitted_on=fitted_on)
+        path = (args.out_dir / f"{preset}.json" if args.out_dir is not None
+                else synthetic_noise_path(preset))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+        print(f"{preset}: {model.fitted_on['detections']} detections in {len(seeds)} episodes "
+              f"-> {path}; rho {model.rho:.3f} phi {model.phi:.3f} drop_rho "
+              f"{model.drop_rho:.2f} area_scale {model.area_scale:.2f}; scale_d "
+              f"{[round(v, 2) for v in model.scale_d]}")
     return 0
 
 
