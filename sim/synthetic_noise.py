@@ -456,14 +456,16 @@ def make_corruptor(mode: str, scene_config, rig=None, sigma_u2: float | None = N
 
 # ----------------------------------------------------------------------------- episodes
 class ScanDrivePolicy:
-    """The measurement's trajectories: drive and turn by piecewise-constant commands, and
-    point the head at the nearest landmark plus an offset of up to ``offset`` of the half
-    field of view (so landmarks land across the whole image, edges included), all from the
-    **true** pose and the policy's own generator seeded per episode: the same seed gives the
-    same trajectory whatever the sensor sees. ``policy(info) -> action (3,)``."""
+    """The measurement's trajectories: drive and turn by piecewise-constant commands (new ones
+    every ``hold`` steps), and point the head at a landmark plus an offset of up to ``offset``
+    of the half field of view (so landmarks land across the whole image, edges included): the
+    nearest landmark, or with probability ``far`` (drawn every ``hold`` steps) one chosen at
+    random (so far ranges are seen too). All from the **true** pose and the policy's own
+    generator seeded per episode: the same seed gives the same trajectory whatever the sensor
+    sees. ``policy(info) -> action (3,)``."""
 
-    def __init__(self, offset: float = 0.9, hold: int = 15):
-        self.offset, self.hold = float(offset), int(hold)
+    def __init__(self, offset: float = 0.9, hold: int = 15, far: float = 0.4):
+        self.offset, self.hold, self.far = float(offset), int(hold), float(far)
 
     def reset(self, env, seed: int) -> None:
         from localization.active import nearest_landmark_pan  # noqa: F401 (checked here)
@@ -472,16 +474,24 @@ class ScanDrivePolicy:
         self._robot, self._rig = u.robot, u.rig
         self._landmarks = u.config.scene.landmark_positions()
         self._dt, self._k = u.config.dt, 0
-        self._cmd = self._off = None
+        self._cmd = self._off = self._which = None
 
     def __call__(self, info) -> np.ndarray:
         from localization.active import nearest_landmark_pan
+        from localization.geometry import world_to_robot
         if self._k % self.hold == 0:
             self._cmd = np.array([self._rng.uniform(-0.3, 1.0), self._rng.uniform(-0.7, 0.7)])
             self._off = self._rng.uniform(-self.offset, self.offset) * 0.5 * self._rig.hfov
+            pick = int(self._rng.integers(len(self._landmarks)))
+            self._which = pick if self._rng.uniform() < self.far else None
         self._k += 1
         lim = self._robot.pan_limit
-        target = nearest_landmark_pan(np.asarray(info["pose"]), self._rig, self._landmarks, lim)
+        pose = np.asarray(info["pose"])
+        if self._which is None:
+            target = nearest_landmark_pan(pose, self._rig, self._landmarks, lim)
+        else:
+            head = self._rig.robot_to_head(world_to_robot(pose, self._landmarks[self._which]), 0.0)
+            target = math.atan2(head[1], head[0])
         target = float(np.clip(target + self._off, -lim, lim))
         pan_action = (target - float(info["pan"])) / (self._robot.max_pan_rate * self._dt)
         return np.array([*self._cmd, np.clip(pan_action, -1.0, 1.0)], dtype=np.float32)
@@ -554,7 +564,9 @@ def collect_episodes(seeds, steps: int = 100, *, sensor: str = "rendered",
 
 # ----------------------------------------------------------------------------- fitting
 RANGE_EDGES = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
-CLEARANCE_EDGES = (0.0, 0.75, 1.25, 2.0, 3.0, 1e9)
+#: Border clearance edges (apparent radii): the rendered detector drops a sphere cut by the
+#: border, a step at ``q ~ 1`` (robot_qvga below 0.5 m: 15 % detected at 0.75-1, all at 1-1.25).
+CLEARANCE_EDGES = (0.0, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.25, 2.0, 1e9)
 #: Pixel errors beyond this (px, any coordinate) are taken as a wrong blob, not noise.
 GROSS_PX = 3.0
 
@@ -676,16 +688,17 @@ def fit_synthetic_model(data: dict, pixel_noise: PixelNoiseModel, *, camera: str
     lags = [_lag_corr(z, good, k) for k in range(1, 11)]
     rho, phi = _fit_decay([c for c, _ in lags])
 
-    # Detection probability per (range, clearance) cell, shrunk to the range bin's rate.
+    # Detection probability per (range, clearance) cell, shrunk (4 pseudo-counts) to the
+    # clearance bin's rate over all ranges (the border's step is the same at every range).
     bq = _bin(np.nan_to_num(q, nan=0.0), CLEARANCE_EDGES)
     ne = len(CLEARANCE_EDGES) - 1
     prob = np.zeros((nb, ne))
     n_cell = np.zeros((nb, ne), int)
-    for j in range(nb):
-        mj = seen & (b == j)
-        base = float(det[mj].mean()) if mj.any() else 1.0
-        for i in range(ne):
-            m = mj & (bq == i)
+    for i in range(ne):
+        mi = seen & (bq == i)
+        base = float(det[mi].mean()) if mi.any() else 1.0
+        for j in range(nb):
+            m = mi & (b == j)
             n_cell[j, i] = int(m.sum())
             prob[j, i] = (det[m].sum() + 4.0 * base) / (m.sum() + 4.0)
     pcell = prob[b, bq]
@@ -864,3 +877,50 @@ def comparison_table(result: dict) -> str:
         lines.append(f"| detected, {edges[j]:g}-{edges[j + 1]:g} m (n = {n_ls}) | "
                      + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _seed_list(text: str) -> list[int]:
+    """``"0-29"`` or ``"1,4,7"`` -> seeds."""
+    out = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out.extend(range(int(a), int(b) + 1) if b else [int(a)])
+    return out
+
+
+def main(argv=None) -> int:
+    """``python -m sim.synthetic_noise --seeds 0-59``: :func:`compare_sensors` on the
+    rendered camera and the synthetic sensors, printed as a markdown table (and saved with
+    ``--json``)."""
+    import argparse
+    import shlex
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m sim.synthetic_noise",
+                                 description="rendered vs synthetic sensors on the same "
+                                             "trajectories")
+    ap.add_argument("--seeds", default="0-59", help="episode seeds, e.g. 0-59 or 1,2,3")
+    ap.add_argument("--steps", type=int, default=100, help="steps per episode")
+    ap.add_argument("--camera", default="robot_qvga", help="camera preset")
+    ap.add_argument("--json", default=None, help="also write the result here")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    try:
+        seeds = _seed_list(args.seeds)
+    except ValueError:
+        ap.error(f"--seeds: need e.g. 0-59 or 1,2,3, got {args.seeds!r}")
+    from tqdm import tqdm
+
+    with tqdm(total=3 * len(seeds), file=sys.stderr, disable=args.quiet) as bar:
+        res = compare_sensors(seeds, args.steps, camera=args.camera,
+                              progress=lambda i: bar.update())
+    res["command"] = "python -m sim.synthetic_noise " + " ".join(
+        shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+    print(comparison_table(res))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
