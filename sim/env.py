@@ -56,11 +56,12 @@ class EnvConfig:
         sigma_theta2: heading-sensor noise variance (rad^2); default
             :data:`localization.constants.SIGMA_THETA2_FIG3`, the text's value is
             :data:`localization.constants.SIGMA_THETA2_TEXT`.
-        sigma_u2: sigma_u^2 (px^2) the estimators assume; the synthetic sensor also adds
-            exactly this noise.
+        sigma_u2: sigma_u^2 (px^2) the estimators assume; the synthetic sensor with
+            ``synthetic_noise="paper"`` also adds exactly this noise.
         sensor: ``"rendered"`` (MuJoCo images through the camera model -> vision ->
-            estimators) or ``"synthetic"`` (exact projection + Gaussian pixel noise, no
-            rendering, ignores occlusion); ``"custom"`` when a sensor object was given.
+            estimators) or ``"synthetic"`` (exact projection + pixel noise of
+            ``synthetic_noise``, no rendering, ignores occlusion); ``"custom"`` when a
+            sensor object was given.
         obs_mode: ``"stereo"`` (the images) or ``"features"`` (pixel coordinates + mask).
         max_episode_steps: the env truncates the episode after this many steps; ``None``
             (default) leaves it to gymnasium's ``TimeLimit`` wrapper, which

@@ -263,6 +263,7 @@ class SyntheticStereoSensor:
         cov = None if s2 is None else float(s2) * np.eye(4)
         if hasattr(self.noise, "draw"):
             cov = covs[0]
+            area = area * getattr(getattr(self.noise, "model", None), "area_scale", 1.0)
         return SensorReading(_detections(self.names, measured, area, cov))
 
 

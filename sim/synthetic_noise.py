@@ -56,8 +56,8 @@ from ._assets import assets_dir
 
 __all__ = ["NOISE_MODES", "SyntheticNoiseModel", "CameraPixelNoise", "synthetic_noise_path",
            "shipped_synthetic_model", "make_corruptor", "predict_cov", "border_clearance",
-           "landmark_depth", "collect_episodes", "fit_synthetic_model", "compare_sensors",
-           "comparison_table"]
+           "landmark_depth", "ScanDrivePolicy", "collect_episodes", "fit_synthetic_model",
+           "compare_sensors", "comparison_table"]
 
 #: Values of ``EnvConfig.synthetic_noise``.
 NOISE_MODES = ("camera", "paper")
@@ -468,7 +468,6 @@ class ScanDrivePolicy:
         self.offset, self.hold, self.far = float(offset), int(hold), float(far)
 
     def reset(self, env, seed: int) -> None:
-        from localization.active import nearest_landmark_pan  # noqa: F401 (checked here)
         u = env.unwrapped
         self._rng = np.random.default_rng([int(seed), 7])
         self._robot, self._rig = u.robot, u.rig

@@ -289,3 +289,24 @@ def test_batch_fix_with_detection_covariances_is_the_single_fix(model):
         np.testing.assert_allclose(fcov[k], ref.cov, rtol=1e-9, atol=1e-15, equal_nan=True)
         n_two += ref.method == "two"
     assert n_two >= 3
+
+
+def test_fit_recovers_the_model_it_is_given(model):
+    """Fitted on episodes of the ``"camera"`` sensor itself (the known truth), the fit gives
+    back its area scale, its error scales where the data are, its time correlation and its
+    border step."""
+    from sim.synthetic_noise import collect_episodes, fit_synthetic_model
+
+    data = collect_episodes(range(24), 80, sensor="synthetic", synthetic_noise="camera")
+    fit = fit_synthetic_model(data, model.pixel_noise, camera="robot_qvga")
+    assert fit.area_scale == pytest.approx(model.area_scale, rel=0.03)
+    n = np.array(fit.fitted_on["detections_per_range_bin"])
+    for key in ("scale_d", "scale_m"):
+        for j in np.flatnonzero(n > 200):
+            assert getattr(fit, key)[j] == pytest.approx(getattr(model, key)[j], rel=0.3), key
+    assert fit.correlation(1) == pytest.approx(model.correlation(1), abs=0.08)
+    assert fit.correlation(5) == pytest.approx(model.correlation(5), abs=0.1)
+    p, q = np.array(fit.detect_prob), np.array(model.detect_prob)
+    cells = np.array(fit.fitted_on["landmark_steps_per_cell"]) > 150
+    assert np.abs(p - q)[cells].max() < 0.1
+    assert p[0, 0] < 0.1 and p[1, -1] > 0.95  # cut by the border / well inside, near
