@@ -405,17 +405,22 @@ class CameraPixelNoise:
         a = m.ar_weight
         white = math.sqrt(1.0 - a) * z[..., :4] + math.sqrt(a) * s         # (n, L, 4)
 
-        safe = np.where(seen[..., None], true, np.array([200.0, 120.0, 190.0, 120.0]))
-        depth = landmark_depth(self.rig, safe)
-        radius = m.radius_px(self.rig, depth, self.radii)
-        C = predict_cov(m.pixel_noise, safe, radius)
-        T = m.scale_matrix(depth)
+        # Covariances, errors and dropouts of the seen entries only (the draws above are
+        # the same whatever is seen).
+        seen = np.asarray(seen, dtype=bool)
+        tv = true[seen]                                                    # (k, 4)
+        depth = landmark_depth(self.rig, tv)
+        radius = m.radius_px(self.rig, depth, np.broadcast_to(self.radii, seen.shape)[seen])
+        C = predict_cov(m.pixel_noise, tv, radius)
         chol = np.linalg.cholesky(C + 1e-12 * np.eye(4))
-        err = np.einsum("...ij,...jk,...k->...i", T, chol, white)
-        p = m.probability(depth, border_clearance(self.rig, safe, radius))
-        detected = seen & (_ndtr(g) < p)
-        measured = np.where(detected[..., None], true + err, np.nan)
-        cov = np.where(detected[..., None, None], C, np.nan)
+        err = (m.scale_matrix(depth) @ (chol @ white[seen][..., None]))[..., 0]
+        p = m.probability(depth, border_clearance(self.rig, tv, radius))
+        keep = _ndtr(g[seen]) < p
+        measured = np.full(true.shape, np.nan)
+        cov = np.full(true.shape + (4,), np.nan)
+        rows_k, cols_k = np.nonzero(seen)
+        measured[rows_k[keep], cols_k[keep]] = tv[keep] + err[keep]
+        cov[rows_k[keep], cols_k[keep]] = C[keep]
         return measured, cov
 
     def __call__(self, uv, rng):
