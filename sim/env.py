@@ -31,6 +31,7 @@ from .lighting import LightingRandomization
 from .robot import KinematicRobot, RobotState
 from .sensors import (HeadingSensor, LazyScene, OdometrySensor, RenderedStereoSensor,
                       StereoSensor, SyntheticStereoSensor)
+from .synthetic_noise import check_mode as check_synthetic_noise
 from .tasks import ActiveLocalizationTask, Task, make_task
 
 SENSORS = ("rendered", "synthetic", "custom")
@@ -57,11 +58,12 @@ class EnvConfig:
         sigma_theta2: heading-sensor noise variance (rad^2); default
             :data:`localization.constants.SIGMA_THETA2_FIG3`, the text's value is
             :data:`localization.constants.SIGMA_THETA2_TEXT`.
-        sigma_u2: sigma_u^2 (px^2) the estimators assume; the synthetic sensor also adds
-            exactly this noise.
+        sigma_u2: sigma_u^2 (px^2) the estimators assume; the synthetic sensor with
+            ``synthetic_noise="paper"`` also adds exactly this noise.
         sensor: ``"rendered"`` (MuJoCo images through the camera model -> vision ->
-            estimators) or ``"synthetic"`` (exact projection + Gaussian pixel noise, no
-            rendering, ignores occlusion); ``"custom"`` when a sensor object was given.
+            estimators) or ``"synthetic"`` (exact projection + pixel noise of
+            ``synthetic_noise``, no rendering, ignores occlusion); ``"custom"`` when a
+            sensor object was given.
         obs_mode: ``"stereo"`` (the images), ``"features"`` (pixel coordinates + mask) or
             ``"agent"`` (one flat float32 vector in ``[-1, 1]`` of what the robot knows:
             :mod:`sim.agent_obs`).
@@ -107,6 +109,11 @@ class EnvConfig:
             (:meth:`localization.StereoRig.with_calibration`: the mounting ``xc``,
             ``cam_height`` and ``min_disparity`` come from the scene where the file has
             none; an image size other than the scene's is an error).
+        synthetic_noise: synthetic sensor only: ``"camera"`` (default), the pixel errors,
+            dropouts, their correlation in time and the reported covariances fitted to the
+            rendered camera (:mod:`sim.synthetic_noise`, ``assets/synthetic_noise/<camera>
+            .json``; the AR(1) states start afresh at ``reset``), or ``"paper"``: exactly
+            ``N(0, sigma_u2)`` on every pixel, no dropouts, ``cov = sigma_u2 I``.
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -129,6 +136,7 @@ class EnvConfig:
     lighting_randomization: LightingRandomization | None = None
     detect: object = None
     calibration: str | os.PathLike | None = None
+    synthetic_noise: str = "camera"
 
     def __post_init__(self):
         if not isinstance(self.scene, SceneConfig):
@@ -166,6 +174,7 @@ class EnvConfig:
                 raise ValueError(f"calibration must be None or the path of a rig.json, got "
                                  f"{type(self.calibration).__name__}")
             self.scene.make_rig().with_calibration(self.calibration)  # fail early and clearly
+        check_synthetic_noise(self.synthetic_noise)
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
         if self.max_episode_steps is not None and not (
@@ -369,8 +378,9 @@ class StereoSoccerEnv(gym.Env):
         elif config.sensor == "rendered":
             self.sensor = RenderedStereoSensor(self._scene, config.detect, rig=self.rig)
         else:
-            self.sensor = SyntheticStereoSensor(self.true_rig, sc.landmarks, config.sigma_u2,
-                                                config.border_margin_px)
+            self.sensor = SyntheticStereoSensor.from_config(sc, config.synthetic_noise,
+                                                            config.sigma_u2,
+                                                            config.border_margin_px)
         # The robocup world's other robots and ball (None: a world without actors).
         self.actors = (RandomWalkActors(sc.field_length, sc.field_width, sc.robot_count,
                                         ball=True, margin=config.field_margin)
@@ -454,6 +464,8 @@ class StereoSoccerEnv(gym.Env):
         self._render_rng = self.np_random.spawn(1)[0]  # spawning draws nothing from the stream
         self._steps = 0
         self.pipeline.reset()
+        if isinstance(self.sensor, SyntheticStereoSensor):
+            self.sensor.reset()  # the camera noise's AR(1) states start afresh
         obs, info = self._observe(None)
         return obs, info
 
