@@ -69,6 +69,7 @@ __all__ = ["CameraModel", "PRESETS", "BAYER_TO_RGB"]
 BAYER_TO_RGB = cv2.COLOR_BayerBG2RGB
 _NORMAL_BITS = 16  # noise draws: inverse normal CDF on 16-bit uniforms (tails to 4.4 sigma)
 _RGGB = ((0, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 2))  # (row, column, colour) of the 2x2 sites
+_NO_DRAWS = np.zeros(0, np.uint16)
 _STAGES_3_5 = ("dist_coeffs", "psf_sigma_px", "bayer", "full_well_e", "white_fill",
                "read_noise_e", "gain", "raw_bits", "gamma", "yuv422", "jpeg_quality")
 
@@ -274,6 +275,27 @@ class CameraModel:
         return self._stages_3_5(planes, self.white_fill * self.gain * self._full_scale, m, H,
                                 W, k, rng, work)
 
+    def process_planes(self, planes: np.ndarray, rng: np.random.Generator | None = None, *,
+                       camera_matrix=None, margin: int = 0, work: Workspace | None = None
+                       ) -> np.ndarray:
+        """:meth:`process_linear` for linear light as colour planes: ``planes`` float32
+        ``(3, H + 2 margin, W + 2 margin)`` in [0, 1] (R, G, B), which it overwrites (the
+        scene's stage 1 writes its pixels like this). The same result as
+        ``process_linear(planes.transpose(1, 2, 0))`` without the split into planes."""
+        if not isinstance(planes, np.ndarray) or planes.dtype != np.float32 \
+                or planes.ndim != 3 or planes.shape[0] != 3 or not planes.flags.c_contiguous:
+            raise ValueError(f"planes must be a C-contiguous float32 array (3, H, W), got "
+                             f"{getattr(planes, 'dtype', type(planes).__name__)} "
+                             f"{getattr(planes, 'shape', '')}")
+        m, H, W, k = self._check_process(planes.transpose(1, 2, 0), rng, camera_matrix,
+                                         margin)
+        if self._identity:
+            return cv2.convertScaleAbs(cv2.merge(list(planes[:, m:m + H, m:m + W])),
+                                       alpha=255.0)
+        work = Workspace() if work is None else work
+        return self._stages_3_5(planes, self.white_fill * self.gain * self._full_scale, m, H,
+                                W, k, rng, work)
+
     def _check_process(self, image, rng, camera_matrix, margin) -> tuple:
         """Validate process()'s arguments; ``(margin, H, W, key)``: the output's size and
         the camera matrix as a key of the map caches (None without distortion)."""
@@ -329,13 +351,8 @@ class CameraModel:
             sig = cv2.merge([cv2.remap(p, *maps, cv2.INTER_LINEAR) for p in planes])
         else:
             sig = cv2.merge([p[m:m + H, m:m + W] for p in planes])
-        if scale != 1.0:
-            cv2.multiply(sig, scale, dst=sig)
-        if self.has_noise:
-            sig = self._add_noise(sig, rng, work)
-        raw = _quantise(sig, self.raw_bits, min(1.0, self.gain) * self._full_scale)
-        # Stage 5.
-        out = _encode(raw, self.gamma, self.raw_bits)
+        out = self._noise_encode(sig, scale, rng, work)
+        # Stage 5 (the transfer curve came with the quantisation).
         if self.bayer:
             out = _demosaic(out)
         if self.yuv422:
@@ -344,21 +361,29 @@ class CameraModel:
             out = _jpeg(out, self.jpeg_quality)
         return out
 
-    def _add_noise(self, sig: np.ndarray, rng: np.random.Generator,
-                   work: Workspace) -> np.ndarray:
-        """Shot + read noise added to the raw signal ``sig`` (float32 DN, ``(H, W)`` or
-        ``(H, W, 3)``), in place."""
-        g = self.gain * self._full_scale / self.full_well_e  # DN per electron
-        # 16-bit uniforms: the raw 64-bit output of the Generator's bit generator (its
-        # cheapest path here), four per draw.
-        count = sig.size
-        u = rng.bit_generator.random_raw(-(-count // 4))
-        n = _normal_table().take(u.view(np.uint16)[:count].reshape(sig.shape))
-        # cv2 element-wise ops: several times faster than numpy's on these small images.
-        var = cv2.max(sig, (0.0,) * 4, dst=work.get("var", sig.shape))
-        cv2.addWeighted(var, g, sig, 0.0, (self.read_noise_e * g) ** 2, dst=var)
-        cv2.accumulateProduct(cv2.sqrt(var, dst=var), n, sig)  # in place: sig is process()'s own array
-        return sig
+    def _noise_encode(self, sig: np.ndarray, scale: float, rng, work: Workspace
+                      ) -> np.ndarray:
+        """Stage 4's noise and quantisation and stage 5's transfer curve in one pass:
+        the raw signal ``sig * scale`` (float32 DN, ``(H, W)`` or ``(H, W, 3)``) plus shot
+        and read noise, rounded, clipped to the ADC range, encoded to 8 bits."""
+        from . import _camera_kernels as ck  # lazy: compiled on first use
+
+        top = int(math.floor(min(1.0, self.gain) * self._full_scale))
+        top = min(top, (1 << self.raw_bits) - 1)
+        if self.has_noise:
+            g = self.gain * self._full_scale / self.full_well_e  # DN per electron
+            # 16-bit uniforms: the raw 64-bit output of the Generator's bit generator (its
+            # cheapest path here), four per draw.
+            count = sig.size
+            draws = rng.bit_generator.random_raw(-(-count // 4)).view(np.uint16)[:count]
+            r2 = (self.read_noise_e * g) ** 2
+        else:
+            draws, g, r2 = _NO_DRAWS, 0.0, 0.0
+        out = np.empty(sig.shape, np.uint8)
+        ck.noise_encode(sig.reshape(-1), np.float32(scale), draws, _normal_table(),
+                        np.float32(g), np.float32(r2), top,
+                        _encode_lut(self.gamma, self.raw_bits), out.reshape(-1))
+        return out
 
 
 class Workspace:
@@ -487,21 +512,6 @@ def _encode_lut(gamma: float, raw_bits: int) -> np.ndarray:
     lut = np.rint(255.0 * _oetf(np.arange(fs + 1) / fs, gamma)).astype(np.uint8)
     lut.flags.writeable = False
     return lut
-
-
-def _quantise(sig: np.ndarray, raw_bits: int, clip: float) -> np.ndarray:
-    """Round and clip the raw signal to ``[0, clip]``: uint8 for 8 bits, else uint16."""
-    raw = cv2.add(sig, 0.0, dtype=cv2.CV_8U if raw_bits == 8 else cv2.CV_16U)  # saturating
-    top = int(math.floor(clip))
-    # A bare number is cv2.Scalar(top, 0, 0, 0): pass it for every channel.
-    return cv2.min(raw, (top,) * 4) if raw_bits != 8 or top < 255 else raw
-
-
-def _encode(raw: np.ndarray, gamma: float, raw_bits: int) -> np.ndarray:
-    """Raw DN -> 8-bit display values (the same shape)."""
-    if raw_bits == 8:
-        return raw if gamma == 1.0 else cv2.LUT(raw, _encode_lut(gamma, 8))
-    return _encode_lut(gamma, raw_bits).take(raw)
 
 
 @lru_cache(maxsize=16)

@@ -480,14 +480,15 @@ class SoccerScene:
             return self._render_pair(pose, pan, False, actors)
         self._place_actors(actors)
         m, K, ws = self._margin, self._camera_matrix, self._work
-        # Integrated exposures come as linear light, a plain render as it is.
-        return tuple((cam.process if img.dtype == np.uint8 else cam.process_linear)(
+        # Integrated exposures come as linear light in colour planes, a plain render as it is.
+        return tuple((cam.process if img.dtype == np.uint8 else cam.process_planes)(
             img, rng, camera_matrix=K, margin=m, work=ws) for img in self._expose(pose, pan, motion))
 
     def _expose(self, pose, pan, motion):
-        """Stages 1-2: ``(left, right)`` ``(H + 2m, W + 2m, 3)`` with the margin: the
-        uint8 render where there was nothing to integrate, else float32 linear light (the
-        scene's scratch arrays: valid until the next call)."""
+        """Stages 1-2: ``(left, right)`` with the margin: the uint8 render ``(H + 2m,
+        W + 2m, 3)`` where there was nothing to integrate, else float32 linear light as
+        colour planes ``(3, H + 2m, W + 2m)`` (the scene's scratch arrays: valid until the
+        next call)."""
         cam, rig = self.config.camera, self.rig
         T, off = cam.exposure_s, cam.stereo_offset_s
         rows = rig.height + 2 * self._margin
@@ -501,20 +502,22 @@ class SoccerScene:
         weights = xp.row_weights(times, t_rows, T)  # (rows, n)
         global_shutter = readout == 0  # then every row has the same weights
         ws = self._work
-        acc = [ws.get(("acc", i), (rows, rig.width + 2 * self._margin, 3)) for i in (0, 1)]
+        cols = rig.width + 2 * self._margin
+        acc = [ws.get(("acc", i), (3, rows, cols)) for i in (0, 1)]
         for j, t in enumerate(times):
             self._set_state(*xp.state_at(pose, pan, motion, t), data=self._data)
             self._set_state(*xp.state_at(pose, pan, motion, t + off), data=self._data_right)
             for i, img in enumerate(self._render_colour()):
-                lin = self._integrate_pixels(img, i)
+                lin = self._integrate_pixels(img, i).reshape(3 * rows, cols)  # cv2: 2-D
+                a = acc[i].reshape(3 * rows, cols)
                 if global_shutter:
                     if j == 0:
-                        cv2.multiply(lin, float(weights[0, 0]), dst=acc[i])
+                        cv2.multiply(lin, float(weights[0, 0]), dst=a)
                     else:
-                        cv2.scaleAdd(lin, float(weights[0, j]), acc[i], dst=acc[i])
+                        cv2.scaleAdd(lin, float(weights[0, j]), a, dst=a)
                 else:
-                    tmp = np.multiply(lin, weights[:, j, None, None],
-                                      out=ws.get(("weighted", i), lin.shape))
+                    tmp = np.multiply(lin.reshape(3, rows, cols), weights[None, :, j, None],
+                                      out=ws.get(("weighted", i), (3, rows, cols)))
                     if j == 0:
                         np.copyto(acc[i], tmp)
                     else:
@@ -538,8 +541,14 @@ class SoccerScene:
             lin = self._integrate_pixels(img, i)
             if motion is not None:
                 speed = xp.image_speed(self.rig, phi, motion, 1.0 - 2.0 * i)  # left: +1
-                lin = xp.blur_and_shear(lin, speed, cam.exposure_s, t_rows,
-                                        scratch=self._work.get(("blurred", i), lin.shape))
+                blurred = self._work.get(("blurred", i), lin.shape)
+                for c in range(3):  # each colour plane on its own, as one 3-channel image
+                    dst = blurred[c]
+                    plane = xp.blur_and_shear(lin[c], speed, cam.exposure_s, t_rows,
+                                              scratch=dst)
+                    if plane is not dst:
+                        np.copyto(dst, plane)
+                lin = blurred
             out.append(lin)
         return tuple(out)
 
@@ -554,13 +563,22 @@ class SoccerScene:
 
     def _integrate_pixels(self, img, i):
         """Stage 1: camera ``i``'s ``k``-times render -> float32 linear light at the
-        sensor's pixels (with the margin)."""
+        sensor's pixels (with the margin) as colour planes ``(3, h, w)``."""
         ws, k, gamma = self._work, self._scale, self.config.camera.gamma
+        h, w = img.shape[0] // k, img.shape[1] // k
+        planes = ws.get(("planes", i), (3, h, w))
+        if k == 2:  # the presets' factor: one compiled pass (sim._camera_kernels)
+            from . import _camera_kernels as ck
+            ck.area_planes(img, xp._decode_lut16(float(gamma)), np.float32(1.0 / xp._U16),
+                           planes)
+            return planes
         if k == 1:
-            return xp.to_linear(img, gamma, out=ws.get(("linear", i), img.shape))
-        small = (img.shape[0] // k, img.shape[1] // k, 3)
-        return xp.area_downsample_linear(img, gamma, k, out=ws.get(("pixels", i), small),
-                                         work=ws)
+            lin = xp.to_linear(img, gamma, out=ws.get(("linear", i), img.shape))
+        else:
+            lin = xp.area_downsample_linear(img, gamma, k, out=ws.get(("pixels", i), (h, w, 3)),
+                                            work=ws)
+        cv2.split(lin, list(planes))
+        return planes
 
     def segment_stereo(self, pose, pan=0.0, *, robots=None, ball=None):
         """Ground-truth landmark labels from MuJoCo's segmentation rendering (with the
