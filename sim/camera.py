@@ -327,7 +327,22 @@ class CameraModel:
     def _stages_3_5(self, planes, scale, m, H, W, k, rng, work) -> np.ndarray:
         """Stages 3-5 from the colour planes ``planes`` float32 ``(3, H + 2m, W + 2m)``
         (overwritten) of linear light times ``1 / scale`` in raw DN; ``k``: the camera
-        matrix key (None: no distortion)."""
+        matrix key (None: no distortion).
+
+        OpenCV runs single-threaded meanwhile: on images this small its thread pool's
+        waiting workers cost more CPU than they save time (measured: 1.4 against 0.9 ms of
+        CPU per default-camera pair on 2 cores, the same wall time), and the renderer's
+        threads want the other cores. The setting is restored on return."""
+        threads = cv2.getNumThreads()
+        if threads == 1:
+            return self._stages_3_5_now(planes, scale, m, H, W, k, rng, work)
+        cv2.setNumThreads(1)
+        try:
+            return self._stages_3_5_now(planes, scale, m, H, W, k, rng, work)
+        finally:
+            cv2.setNumThreads(threads)
+
+    def _stages_3_5_now(self, planes, scale, m, H, W, k, rng, work) -> np.ndarray:
         # Stage 3, per colour plane, on linear light (the PSF also applies ``scale``).
         if self.psf_sigma_px > 0:
             kernel = _psf_kernel(self.psf_sigma_px)

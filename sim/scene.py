@@ -211,13 +211,24 @@ def render_layout(cfg: SceneConfig, rig=None) -> tuple[int, int]:
                                                            rig.height))
 
 
+def stereo_buffer_size(cfg: SceneConfig, rig=None) -> tuple[int, int]:
+    """``(H, W)`` of the scene's off-screen buffer: a side-by-side pair at the image size
+    (segmentation, the pinhole camera) or ONE camera's colour render at the camera's
+    scale with its margin, whichever is larger. (A render larger than the image is drawn
+    one camera after the other: on llvmpipe a buffer twice as wide costs more per frame
+    than the second read-back; see :mod:`sim.render`.)"""
+    k, m = render_layout(cfg, rig)
+    return (max(cfg.height, k * (cfg.height + 2 * m)),
+            max(2 * cfg.width, k * (cfg.width + 2 * m)))
+
+
 def build_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
     """The world's MJCF (:data:`WORLD_FILES`) edited for ``cfg``, lights included (not yet
     compiled).
 
-    The off-screen buffer fits a side-by-side stereo pair at ``cfg``'s resolution, or its
-    camera's supersampled render with its distortion margin, ``(k (H + 2m), 2 k (W + 2m))``
-    (see :func:`render_layout`), or is ``buffer_size`` ``(H, W)``.
+    The off-screen buffer is :func:`stereo_buffer_size` (a side-by-side pair at ``cfg``'s
+    resolution, or one camera's supersampled render with its distortion margin, ``(k (H +
+    2m), k (W + 2m))``, see :func:`render_layout`), or ``buffer_size`` ``(H, W)``.
     """
     spec = _unlit_spec(cfg, buffer_size)
     _light(spec, cfg)
@@ -248,8 +259,7 @@ def _unlit_spec(cfg: SceneConfig, buffer_size=None) -> mujoco.MjSpec:
         _layout_robocup(spec, cfg)
     _place_landmarks(spec, cfg)
     if buffer_size is None:
-        k, m = render_layout(cfg, rig)
-        buffer_size = (k * (cfg.height + 2 * m), 2 * k * (cfg.width + 2 * m))
+        buffer_size = stereo_buffer_size(cfg, rig)
     glob = spec.visual.global_
     glob.offheight, glob.offwidth = buffer_size
     return spec
@@ -480,15 +490,18 @@ class SoccerScene:
             return self._render_pair(pose, pan, False, actors)
         self._place_actors(actors)
         m, K, ws = self._margin, self._camera_matrix, self._work
-        # Integrated exposures come as linear light in colour planes, a plain render as it is.
-        return tuple((cam.process if img.dtype == np.uint8 else cam.process_planes)(
-            img, rng, camera_matrix=K, margin=m, work=ws) for img in self._expose(pose, pan, motion))
 
-    def _expose(self, pose, pan, motion):
-        """Stages 1-2: ``(left, right)`` with the margin: the uint8 render ``(H + 2m,
-        W + 2m, 3)`` where there was nothing to integrate, else float32 linear light as
-        colour planes ``(3, H + 2m, W + 2m)`` (the scene's scratch arrays: valid until the
-        next call)."""
+        def finish(img):  # stages 3-5: an integrated exposure comes as linear light planes
+            return (cam.process if img.dtype == np.uint8 else cam.process_planes)(
+                img, rng, camera_matrix=K, margin=m, work=ws)
+
+        return tuple(self._expose(pose, pan, motion, finish))
+
+    def _expose(self, pose, pan, motion, finish=lambda img: img):
+        """Stages 1-2, then ``finish`` of each camera's exposure: ``(left, right)``. An
+        exposure has the margin: the uint8 render ``(H + 2m, W + 2m, 3)`` where there was
+        nothing to integrate, else float32 linear light as colour planes ``(3, H + 2m,
+        W + 2m)`` (the scene's scratch arrays: valid until the next call)."""
         cam, rig = self.config.camera, self.rig
         T, off = cam.exposure_s, cam.stereo_offset_s
         rows = rig.height + 2 * self._margin
@@ -497,7 +510,7 @@ class SoccerScene:
         if motion is None or not np.any(motion) or (T == 0 and readout == 0 and off == 0):
             motion, T, readout, off = None, 0.0, 0.0, 0.0  # a still picture
         if cam.subframes == 0 or (T == 0 and readout == 0):
-            return self._expose_approx(pose, pan, motion, t_rows if readout else None)
+            return self._expose_approx(pose, pan, motion, t_rows if readout else None, finish)
         times = xp.subframe_times(cam.subframes, T, readout)
         weights = xp.row_weights(times, t_rows, T)  # (rows, n)
         global_shutter = readout == 0  # then every row has the same weights
@@ -522,25 +535,26 @@ class SoccerScene:
                         np.copyto(acc[i], tmp)
                     else:
                         acc[i] += tmp
-        return tuple(acc)
+        return tuple(finish(a) for a in acc)
 
-    def _expose_approx(self, pose, pan, motion, t_rows):
+    def _expose_approx(self, pose, pan, motion, t_rows, finish):
         """Stage 2 in image space: one render at mid-exposure per camera, blurred (and
-        for a rolling shutter sheared) along the image motion of its centre."""
+        for a rolling shutter sheared) along the image motion of its centre; ``finish``
+        of each (the left one's while the right one renders)."""
         cam = self.config.camera
         states = [(pose, pan)]
         states.append(states[0] if motion is None else
                       xp.state_at(pose, pan, motion, cam.stereo_offset_s))
         self._set_state(*states[0], data=self._data)
         self._set_state(*states[1], data=self._data_right)
-        images = self._render_colour()
-        if motion is None and self._scale == 1:
-            return images  # nothing to integrate: the render as it is
-        out = []
-        for i, (img, (_, phi)) in enumerate(zip(images, states)):
+        k, m = self._scale, self._margin
+        if motion is None and k == 1:  # nothing to integrate: the render as it is
+            return tuple(finish(img) for img in self._render_colour())
+
+        def expose(i, img):
             lin = self._integrate_pixels(img, i)
             if motion is not None:
-                speed = xp.image_speed(self.rig, phi, motion, 1.0 - 2.0 * i)  # left: +1
+                speed = xp.image_speed(self.rig, states[i][1], motion, 1.0 - 2.0 * i)
                 blurred = self._work.get(("blurred", i), lin.shape)
                 for c in range(3):  # each colour plane on its own, as one 3-channel image
                     dst = blurred[c]
@@ -549,8 +563,10 @@ class SoccerScene:
                     if plane is not dst:
                         np.copyto(dst, plane)
                 lin = blurred
-            out.append(lin)
-        return tuple(out)
+            return finish(lin)
+
+        return self._stereo_renderer().render_each((self._data, self._data_right), expose,
+                                                   scale=k, margin=m)
 
     def _render_colour(self):
         """The pair at the camera's scale and margin, left from ``_data``, right from
@@ -572,6 +588,7 @@ class SoccerScene:
             ck.area_planes(img, xp._decode_lut16(float(gamma)), np.float32(1.0 / xp._U16),
                            planes)
             return planes
+        img = np.ascontiguousarray(img)  # a read-back view runs bottom-up
         if k == 1:
             lin = xp.to_linear(img, gamma, out=ws.get(("linear", i), img.shape))
         else:

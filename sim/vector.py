@@ -5,8 +5,9 @@ every stage is already an array computation over robots (unicycle kinematics, th
 :meth:`sim.sensors.SyntheticStereoSensor.observe` and :class:`sim.sensors.HeadingSensor`,
 :func:`localization.globalfix.global_fix_batch`, the task's batched twins in
 :mod:`sim.tasks`), so a step of 1024 robots costs a few numpy passes instead of 1024
-Python env steps. Rendered envs stay with gymnasium's ``"sync"`` / ``"async"``
-vectorisation.
+Python env steps. A rendered config (``sensor="rendered"``, the default) constructs
+:class:`sim.vector_rendered.RenderedStereoSoccerVectorEnv` instead (single envs in worker
+processes).
 
     envs = gym.make_vec("sim:StereoSoccer-v0", num_envs=1024,
                         vectorization_mode="vector_entry_point",
@@ -116,6 +117,20 @@ class StereoSoccerVectorEnv(VectorEnv):
 
     metadata = {"render_modes": [], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
+    def __new__(cls, *args, config: EnvConfig | None = None, sensor=None, **kwargs):
+        """A rendered config (``sensor="rendered"``, the default) gives a
+        :class:`sim.vector_rendered.RenderedStereoSoccerVectorEnv` of single envs."""
+        rendered = (sensor == "rendered" if isinstance(sensor, str) else
+                    sensor is None and (config.sensor if isinstance(config, EnvConfig)
+                                        else EnvConfig.sensor) == "rendered")
+        if cls is StereoSoccerVectorEnv and rendered:
+            from .vector_rendered import RenderedStereoSoccerVectorEnv
+            kw = dict(kwargs, config=config)
+            if sensor is not None:
+                kw["sensor"] = sensor
+            return RenderedStereoSoccerVectorEnv(*args, **kw)
+        return super().__new__(cls)
+
     def __init__(self, num_envs: int = 1, render_mode: str | None = None, *,
                  config: EnvConfig | None = None, task: Task | None = None,
                  sensor: str | None = None,
@@ -143,7 +158,8 @@ class StereoSoccerVectorEnv(VectorEnv):
                 f"without tracking or rendering; got {', '.join(wrong)}. For rendered images, "
                 "a tracking EKF or frames use gym.make_vec('sim:StereoSoccer-v0', num_envs=N, "
                 "vectorization_mode='async') (or 'sync'), which runs single envs; without a "
-                "vectorization_mode, gym.make_vec picks this native env")
+                "vectorization_mode, gym.make_vec picks this native env (or, for "
+                "sensor='rendered', sim.vector_rendered's env of single envs)")
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:

@@ -315,7 +315,9 @@ def test_distortion_margin_render_is_mujocos_wider_view():
         m = cam.render_margin_px(rig.camera_matrix, rig.width, rig.height)
         assert m > 5
         glob = s.model.vis.global_
-        assert (glob.offwidth, glob.offheight) == (2 * (rig.width + 2 * m), rig.height + 2 * m)
+        # One camera's render with the margin, or the 1x pair side by side if wider.
+        assert (glob.offwidth, glob.offheight) == (max(2 * rig.width, rig.width + 2 * m),
+                                                   rig.height + 2 * m)
         spec = build_spec(s.config, buffer_size=(rig.height + 2 * m, rig.width + 2 * m))
         for name in ("cam_left", "cam_right"):
             spec.camera(name).fovy = math.degrees(2 * math.atan((rig.height / 2 + m) / rig.f))

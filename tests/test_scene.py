@@ -436,3 +436,32 @@ def test_side_by_side_pair_equals_mujoco_renderer(scene):
                     sphere[m.geom(f"landmark_{name}_sphere").id] = True
                 expect = is_geom & sphere[np.where(is_geom, seg[..., 0], 0)]
                 np.testing.assert_array_equal(lab >= 0, expect)
+
+
+def test_one_camera_after_the_other_equals_mujoco_renderer():
+    """A render wider than half the buffer (the default camera's supersampled size) is
+    drawn one camera after the other into the buffer's corner: exactly mujoco.Renderer's
+    pixels, in the textured robocup world too."""
+    import mujoco
+
+    from sim.scene import SoccerScene
+
+    with SoccerScene(SceneConfig(world="robocup")) as s:
+        r = s._stereo_renderer()
+        assert not r.side_by_side(2, 0)
+        m = s.model
+        d = mujoco.MjData(m)
+        d.qpos[[m.jnt_qposadr[m.joint(j).id] for j in
+                ("robot_x", "robot_y", "robot_yaw", "head_pan")]] = (0.3, -0.2, 2.8, 0.3)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+        left, right = r.render(d, scale=2)
+        seen = []
+        got = r.render_each((d, d), lambda i, img: seen.append(i) or img.copy(), scale=2)
+        assert seen == [0, 1]
+        with mujoco.Renderer(m, 2 * s.rig.height, 2 * s.rig.width) as ref:
+            for cam, img, again in (("cam_left", left, got[0]), ("cam_right", right, got[1])):
+                ref.update_scene(d, camera=cam)
+                expect = ref.render()
+                np.testing.assert_array_equal(img, expect)
+                np.testing.assert_array_equal(again, expect)

@@ -153,9 +153,9 @@ def test_make_vec_gives_the_native_env_with_the_single_env_spaces():
 
 
 def test_unsupported_configurations_raise_clear_errors():
-    with pytest.raises(ValueError, match="vectorization_mode='async'"):
-        gym.make_vec(ENV_ID, num_envs=2)  # the id's default sensor renders
-    for bad in (dict(sensor="rendered"), dict(obs_mode="stereo"), dict(tracking=True)):
+    # (sensor="rendered", the id's default, gives the rendered vector env:
+    # tests/test_vector_rendered.py)
+    for bad in (dict(obs_mode="stereo"), dict(tracking=True)):
         with pytest.raises(ValueError, match=f"{next(iter(bad))}=.*async"):
             vec(2, **bad)
     with pytest.raises(ValueError, match="render_mode"):

@@ -29,12 +29,70 @@ from localization.vision import detect_landmarks
 from sim import exposure as xp
 from sim.scene import CAMERAS, PAN_JOINT, POSE_JOINTS, SoccerScene, build_spec, render_layout
 
-GOALS = {"env_over_render": (">=", 0.75), "camera_process_pair_ms": ("<=", 1.0),
+GOALS = {"env_over_render": (">=", 0.75), "render_stereo_over_bare": ("<=", 1.3),
+         "camera_process_pair_cpu_ms": ("<=", 1.0), "rendered_vector_over_single": (">=", 2.0),
          "batch_estimates_per_s": (">=", 1e6), "batch_over_loop": (">=", 100.0),
          "native_vector_steps_per_s": (">=", 2e5), "native_vector_over_single": (">=", 40.0),
          "vector_env_speedup": (">=", 1.6), "sweep_speedup": (">=", 1.6),
          "best_pan_ms": ("<=", 1.0), "robocup_over_plain_render": ("<=", 1.5),
          "detect_pair_ms": ("<=", 1.0)}
+
+#: What each key measures (printed beside it).
+MEANING = {
+    "bare_render_pair_per_s": "bare mujoco.Renderer, both cameras at the camera's render size",
+    "render_pair_per_s": "SoccerScene.render_stereo, default camera (render + stages 1-5)",
+    "env_step_per_s": "rendered env steps (default camera; detect, estimate)",
+    "env_over_render": "rendered env steps/s / bare renderer pairs/s (same blocks)",
+    "render_stereo_over_bare": "time of render_stereo / bare render of the same pair",
+    "camera_process_pair_ms": "stages 3-5 (CameraModel.process_planes) per pair, wall",
+    "camera_process_pair_cpu_ms": "stages 3-5 per pair, CPU time",
+    "camera_process_u8_pair_ms": "public CameraModel.process (uint8 in) per pair, wall",
+    "camera_process_u8_pair_cpu_ms": "public CameraModel.process per pair, CPU time",
+    "detect_pair_ms": "detect_landmarks(rig=) per default-camera pair, wall",
+    "detect_pair_cpu_ms": "detect_landmarks per pair, CPU time",
+    "landmarks_per_pair": "landmarks detected per benchmark pair",
+    "plain_render_pair_cpu_ms": "render_stereo CPU per pair, plain world",
+    "robocup_render_pair_cpu_ms": "render_stereo CPU per pair, robocup world",
+    "robocup_over_plain_render": "robocup / plain render CPU",
+    "env_step_synthetic_per_s": "synthetic-sensor env steps/s (features)",
+    "native_vector_steps_per_s": "native vector env (1024 synthetic robots), robot steps/s",
+    "native_vector_single_steps_per_s": "the single synthetic env in the same blocks",
+    "native_vector_over_single": "native vector robot steps/s / single env steps/s",
+    "batch_estimates_per_s": "single_landmark_pose, one batched call",
+    "loop_estimates_per_s": "single_landmark_pose, scalar calls",
+    "batch_over_loop": "batched / looped estimates per second",
+    "best_pan_ms": "localization.best_pan, 61 candidates",
+    "rendered_vector_steps_per_s": "rendered vector env (8 envs, worker processes), robot "
+                                   "steps/s",
+    "rendered_vector_single_steps_per_s": "the single rendered env in the same blocks",
+    "rendered_vector_over_single": "rendered vector robot steps/s / single env steps/s",
+    "rendered_vector_ceiling": "2 cores x single env wall / its CPU time: the most N "
+                               "processes can give without shared work",
+    "single_env_cpu_per_wall": "CPU time / wall time of one rendered env process",
+    "vector_env_steps_per_s": "gymnasium async vector env of 2 rendered envs, steps/s",
+    "vector_env_speedup": "async 2-env steps/s / single env steps/s",
+    "rss_growth_mb": "resident memory growth over rss_steps env steps",
+    "reproduce_s": "stereo-soccer reproduce (default), wall seconds",
+    "sweep_speedup": "4-cell Ray sweep on 2 CPUs vs serial",
+}
+
+#: Stages of the profile breakdown: (label, how its time is found in a cProfile, names as
+#: in _stage_ms). "tot": the callables' own time; "cum": their time with callees.
+BREAKDOWN = (
+    ("render (scene update, draw, vertex work)", "tot",
+     ("<mjv_updateScene>", "<mjr_render>", "render.py:render_each", "render.py:_draw")),
+    ("read-back (waits for the rasterizer)", "tot", ("<mjr_readPixels>",)),
+    ("resample (stage 1: 2x area mean, linear)", "cum",
+     ("area_planes", "area_downsample_linear", "to_linear")),
+    ("motion blur (stage 2)", "cum", ("blur_and_shear",)),
+    ("PSF", "tot", ("<sepFilter2D>",)),
+    ("distortion + Bayer sampling (remap)", "tot", ("<remap>",)),
+    ("noise + quantise + transfer curve", "cum", ("_noise_encode",)),
+    ("encode (demosaic, YUV 4:2:2, JPEG)", "tot", ("<cvtColor>", "<imencode>", "<imdecode>")),
+    ("detect", "cum", ("detect_landmarks",)),
+    ("estimate (global fix)", "cum", ("global_fix",)),
+    ("filter (EKF)", "cum", ("ekf.py:step",)),
+)
 
 
 def rate(fn, n, repeats):
@@ -94,8 +152,9 @@ def _bare_renderer(scene):
 
 
 def bench_camera(scene, states, repeats):
-    """Stages 3-5 (``CameraModel.process_linear``, what the scene runs, and the public
-    uint8 ``process``) on pairs of default-camera exposures: ms per pair, wall and CPU."""
+    """Stages 3-5 (``CameraModel.process_planes``, what the scene runs, its input copied
+    first, and the public uint8 ``process``) on pairs of default-camera exposures: ms per
+    pair, wall and CPU."""
     model, r = _bare_renderer(scene)
     d = mujoco.MjData(model)
     cam, rig = scene.config.camera, scene.rig
@@ -114,15 +173,19 @@ def bench_camera(scene, states, repeats):
         pairs.append(pair)
     r.close()
     K, rng, work = rig.camera_matrix, np.random.default_rng(0), xp.Workspace()
+    planes = [[np.ascontiguousarray(a.transpose(2, 0, 1)) for a in p] for p in pairs]
+    scratch = np.empty_like(planes[0][0])
     out = {}
     for key, fn, inputs in (
-            ("camera_process_pair", cam.process_linear, pairs),
+            ("camera_process_pair", cam.process_planes, planes),
             ("camera_process_u8_pair", cam.process,
              [[xp.to_display(a, cam.gamma) for a in p] for p in pairs])):
         it = iter(range(10**12))
 
         def run():
             for img in inputs[next(it) % len(inputs)]:
+                if img.dtype == np.float32:  # process_planes overwrites its input
+                    img = np.copyto(scratch, img) or scratch
                 fn(img, rng, camera_matrix=K, margin=m, work=work)
 
         wall, cpu = rate_both(run, 50, repeats)
@@ -177,11 +240,13 @@ def bench_render(scene, n, repeats, seed=0):
         for a in acts:
             env.step(a)
 
-    (bare_r, ours_r, env_r), (_, _, env_ratio) = interleaved([bare, ours, episode], 1, repeats)
+    (bare_r, ours_r, env_r), (_, ours_ratio, env_ratio) = interleaved([bare, ours, episode], 1,
+                                                                      repeats)
     env.close()
     r.close()
     out = {"bare_render_pair_per_s": bare_r * n, "render_pair_per_s": ours_r * n,
-           "env_step_per_s": env_r * n, "env_over_render": env_ratio}
+           "env_step_per_s": env_r * n, "env_over_render": env_ratio,
+           "render_stereo_over_bare": 1.0 / ours_ratio}
     out.update(bench_camera(scene, states, repeats))
     pairs = [scene.render_stereo(p, a) for p, a in states[:32]]
     pal, rig = scene.palette, scene.rig
@@ -317,6 +382,106 @@ def bench_best_pan(scene, n, repeats, rng):
     return 1e3 / rate(call, n, repeats)
 
 
+def _stage_ms(stats, how, names, calls):
+    """Milliseconds per call of the profile entries named ``names`` (see BREAKDOWN):
+    ``"<f>"`` a C function (a builtin or extension), ``"file.py:f"`` a Python function
+    of that file, ``"f"`` any Python function so named."""
+    total = 0.0
+    for (path, _, func), (_, _, tt, ct, _) in stats.items():
+        for name in names:
+            if name.startswith("<"):
+                hit = func == name or func.endswith(f".{name[1:]}")
+            elif ":" in name:
+                file, fn = name.split(":")
+                hit = func == fn and path.endswith(file)
+            else:
+                hit = func == name
+            if hit:
+                total += tt if how == "tot" else ct
+                break
+    return 1e3 * total / calls
+
+
+def profile_breakdown(scene, n, seed=0):
+    """Where one rendered env step and one ``render_stereo`` spend their time: cProfile of
+    ``n`` env steps (default camera) and of ``n`` render_stereo calls at their states with
+    their motion, in ms per call by stage (:data:`BREAKDOWN`; "other" is the rest: Python
+    glue, sensors, task; cProfile's own overhead inflates Python-heavy stages)."""
+    import cProfile
+    import pstats
+
+    env = gym.make("sim:StereoSoccer-v0", sensor="rendered", max_episode_steps=10 * n)
+    acts = np.random.default_rng(seed).uniform(-1, 1, size=(n, 3)).astype(np.float32)
+    env.reset(seed=seed)
+    for a in acts[:10]:
+        env.step(a)
+    env.reset(seed=seed)
+    prof = cProfile.Profile()
+    states = []
+    prof.enable()
+    for a in acts:
+        info = env.step(a)[4]
+        states.append((info["pose"], info["pan"]))
+    prof.disable()
+    cmd = env.unwrapped.robot.scale_action
+    motions = [np.array([*cmd(a)[:1], 0.0, *cmd(a)[1:]]) for a in acts]
+    env.close()
+    out = {}
+    for key, p in (("env_step", prof), ("render_stereo", None)):
+        if p is None:
+            p = cProfile.Profile()
+            for (pose, pan), mo in zip(states[:5], motions):
+                scene.render_stereo(pose, pan, motion=mo)  # warm-up
+            p.enable()
+            for (pose, pan), mo in zip(states, motions):
+                scene.render_stereo(pose, pan, motion=mo)
+            p.disable()
+        stats = pstats.Stats(p).stats
+        total = 1e3 * sum(v[2] for v in stats.values()) / n
+        rows = {label: _stage_ms(stats, how, names, n) for label, how, names in BREAKDOWN}
+        rows["other (Python glue, sensors, task)"] = total - sum(rows.values())
+        rows["total"] = total
+        out[key] = rows
+    return out
+
+
+def bench_rendered_vector(n, repeats, num_envs=8, seed=0):
+    """The rendered vector env (``gym.make_vec(..., vectorization_mode="vector_entry_point",
+    sensor="rendered")``: worker processes of single envs) of ``num_envs`` robots against
+    one rendered env in this process, in alternating blocks (``n`` single steps, ``n //
+    num_envs`` batched steps); and the ceiling without shared work: cores x the single
+    env's wall time / its CPU time (its rasterizer threads included)."""
+    single = gym.make("sim:StereoSoccer-v0", sensor="rendered")
+    envs = gym.make_vec("sim:StereoSoccer-v0", num_envs=num_envs,
+                        vectorization_mode="vector_entry_point", sensor="rendered")
+    single.reset(seed=seed)
+    envs.reset(seed=seed)
+    m = max(n // num_envs, 4)
+    acts = np.random.default_rng(seed).uniform(-1, 1, size=(m, num_envs, 3)).astype(np.float32)
+    cpu_wall = []
+
+    def one():
+        t, c = time.perf_counter(), time.process_time()
+        for k in range(n):
+            if any(single.step(acts[k % m, k % num_envs])[2:4]):
+                single.reset()
+        cpu_wall.append((time.process_time() - c) / (time.perf_counter() - t))
+
+    def batch():
+        for a in acts:
+            envs.step(a)
+
+    (r1, rn), (_, ratio) = interleaved([one, batch], 1, repeats)
+    envs.close()
+    single.close()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cpu = statistics.median(cpu_wall)
+    return {"rendered_vector_steps_per_s": rn * m * num_envs,
+            "rendered_vector_single_steps_per_s": r1 * n,
+            "rendered_vector_over_single": ratio * m * num_envs / n,
+            "single_env_cpu_per_wall": cpu, "rendered_vector_ceiling": cores / cpu}
+
+
 def bench_vector(n, repeats, seed=0):
     """An async vector env of 2 against 1 env (rendered), timed in alternating blocks."""
     single = gym.make("sim:StereoSoccer-v0", sensor="rendered")
@@ -416,8 +581,9 @@ def main(argv=None, prog=None):
     n, reps = (100, 5) if q else (300, 9)
     rng = np.random.default_rng(args.seed)
     res = {}
-    stages = ["render, env, detect", "robocup world", "env (synthetic)", "native vector env",
-              "batch estimation", "best_pan", "vector env", "memory"] + (
+    stages = ["render, env, detect", "profile", "robocup world", "env (synthetic)",
+              "native vector env", "batch estimation", "best_pan", "rendered vector env",
+              "vector env", "memory"] + (
                   [] if q else ["reproduction", "sweep"])
     from tqdm import tqdm
     bar = tqdm(stages, desc="benchmark", file=sys.stderr)
@@ -426,6 +592,10 @@ def main(argv=None, prog=None):
             bar.set_postfix_str(stage)
             if stage == "render, env, detect":
                 res.update(bench_render(scene, n, reps, args.seed))
+            elif stage == "profile":
+                breakdown = profile_breakdown(scene, n, args.seed)
+            elif stage == "rendered vector env":
+                res.update(bench_rendered_vector(n, reps, seed=args.seed))
             elif stage == "robocup world":
                 res.update(bench_world(scene, n // 10, reps, args.seed))
             elif stage == "env (synthetic)":
@@ -456,7 +626,18 @@ def main(argv=None, prog=None):
             ok = v >= goal[1] if goal[0] == ">=" else v <= goal[1]
             mark += "  OK" if ok else "  MISSED"
         val = f"{v:,.3f}" if isinstance(v, float) else str(v)
-        print(f"{k:<{width}}  {val:>16}{mark}")
+        print(f"{k:<{width}}  {val:>16}{mark:<18}  {MEANING.get(k, '')}".rstrip())
+    print("\nprofile breakdown, ms per call (cProfile of one rendered env step and one "
+          "render_stereo, default camera, with motion):")
+    labels = list(breakdown["env_step"])
+    lw = max(map(len, labels))
+    print(f"  {'stage':<{lw}}  {'env step':>9}  {'render_stereo':>13}")
+    for label in labels:
+        print(f"  {label:<{lw}}  {breakdown['env_step'][label]:>9.3f}  "
+              f"{breakdown['render_stereo'][label]:>13.3f}")
+    res["breakdown_ms"] = breakdown
+    res["command"] = " ".join(["stereo-soccer benchmark"] + list(
+        sys.argv[1:] if argv is None else argv))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=2)
