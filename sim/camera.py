@@ -24,8 +24,9 @@ Signal model of :meth:`CameraModel.process`. The ideal render is display-referre
 curve (BT.709's form, exponent ``1 / gamma``, linear toe). Optics act on linear light
 (the PSF in the ideal image, then the distortion map: the map's local scale is within ~10 %
 of 1 for robot_qvga, so the PSF's width changes little). The sensor collects
-``e = x * white_fill * full_well_e`` electrons and reads ``y = e * gain * FS / full_well_e`` raw DN (``FS = 2**raw_bits - 1``;
-unit gain maps the full well to full scale) with Gaussian noise of variance
+``e = x * white_fill * full_well_e`` electrons and reads ``y = e * gain * FS / full_well_e``
+raw DN (``FS = 2**raw_bits - 1``; unit gain maps the full well to full scale) with Gaussian
+noise of variance
 ``gain * FS / full_well_e * y + (read_noise_e * gain * FS / full_well_e) ** 2``; the raw is
 clipped to ``[0, min(1, gain) * FS]`` (ADC range, full well) and rounded. The image pipeline
 encodes the raw mosaic with the transfer curve to 8 bits and demosaics it (cheap ISPs do it

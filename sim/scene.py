@@ -389,7 +389,8 @@ class SoccerScene:
             raise ValueError(f"pan must be a finite number (radians), got {pan!r}")
         if abs(phi) > self._pan_limit + 1e-12:
             raise ValueError(f"pan={phi:.4f} rad is outside the head's range "
-                             f"+-{self._pan_limit:.4f} rad (pan_limit_deg={self.config.pan_limit_deg})")
+                             f"+-{self._pan_limit:.4f} rad "
+                             f"(pan_limit_deg={self.config.pan_limit_deg})")
         return p, phi
 
     def _actors(self, robots, ball):

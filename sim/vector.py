@@ -119,11 +119,13 @@ class StereoSoccerVectorEnv(VectorEnv):
 
     def __new__(cls, *args, config: EnvConfig | None = None, sensor=None, **kwargs):
         """A rendered config (``sensor="rendered"``, the default) gives a
-        :class:`sim.vector_rendered.RenderedStereoSoccerVectorEnv` of single envs."""
+        :class:`sim.vector_rendered.RenderedStereoSoccerVectorEnv` of single envs. (Called
+        with no arguments at all, as unpickling does, it is this class.)"""
         rendered = (sensor == "rendered" if isinstance(sensor, str) else
                     sensor is None and (config.sensor if isinstance(config, EnvConfig)
                                         else EnvConfig.sensor) == "rendered")
-        if cls is StereoSoccerVectorEnv and rendered:
+        called = bool(args or kwargs) or config is not None or sensor is not None
+        if cls is StereoSoccerVectorEnv and rendered and called:
             from .vector_rendered import RenderedStereoSoccerVectorEnv
             kw = dict(kwargs, config=config)
             if sensor is not None:

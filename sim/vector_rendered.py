@@ -12,9 +12,9 @@ Throughput. A rendered step is one MuJoCo render per camera on the software rast
 (llvmpipe), the camera chain, the detector and the estimators; on a CPU-only machine the
 step is CPU-bound and one process already uses about 1.3 cores (llvmpipe rasterizes in
 threads). The envs are therefore split into ``workers`` groups, each a fresh interpreter
-(never forked: see :mod:`sim._gl`; no re-import of the user's main module) that steps its envs one after the other with one
-rasterizer thread (``LP_NUM_THREADS=1``, set by :mod:`sim._gl` in workers) and one scene
-per env; the main process only sends actions and batches the results. With ``workers=0``
+(never forked: see :mod:`sim._gl`; no re-import of the user's main module) that steps its
+envs one after the other with one rasterizer thread (``LP_NUM_THREADS=1``) and one scene per
+env; the main process only sends actions and batches the results. With ``workers=0``
 everything runs in this process (no speed-up, the same numbers). ``docs/performance.md``
 has the measured ceiling on 2 cores and the plan for a GPU.
 

@@ -536,7 +536,8 @@ def bench_reproduce():
     import tempfile
     with tempfile.TemporaryDirectory() as out:
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "sim", "reproduce", "--out", out], check=True, stderr=subprocess.DEVNULL)
+        subprocess.run([sys.executable, "-m", "sim", "reproduce", "--out", out], check=True,
+                       stderr=subprocess.DEVNULL)
         return time.perf_counter() - t
 
 
@@ -570,7 +571,8 @@ def bench_sweep(trials_scale=1.0, seed=0):
 
 
 def main(argv=None, prog=None):
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true",
                     help="fewer repeats, skip the reproduction and the sweep (< 1 min)")
     ap.add_argument("--json", metavar="FILE", help="write the results to FILE as JSON")
@@ -615,7 +617,8 @@ def main(argv=None, prog=None):
                 res["reproduce_s"] = bench_reproduce()
             elif stage == "sweep":
                 res.update(bench_sweep(seed=args.seed))
-    res["machine"] = (f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+    res["machine"] = (f"{platform.machine()}, {os.cpu_count()} cores, "
+                      f"Python {platform.python_version()}, "
                       f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}, mujoco {mujoco.__version__}")
     width = max(map(len, res))
     for k, v in res.items():
