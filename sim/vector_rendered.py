@@ -14,7 +14,8 @@ step is CPU-bound and one process already uses about 1.3 cores (llvmpipe rasteri
 threads). The envs are therefore split into ``workers`` groups, each a fresh interpreter
 (never forked: see :mod:`sim._gl`; no re-import of the user's main module) that steps its
 envs one after the other with one rasterizer thread (``LP_NUM_THREADS=1``) and one scene per
-env; the main process only sends actions and batches the results. With ``workers=0``
+env; the main process only sends actions and batches the results (the images come through
+memory-mapped files in ``/dev/shm``, not the pipe). With ``workers=0``
 everything runs in this process (no speed-up, the same numbers). ``docs/performance.md``
 has the measured ceiling on 2 cores and the plan for a GPU.
 
@@ -26,9 +27,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 import traceback
 
 import numpy as np
+from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 
@@ -39,32 +42,46 @@ __all__ = ["RenderedStereoSoccerVectorEnv"]
 
 
 class _Group:
-    """Envs stepped one after the other, with gymnasium's ``NEXT_STEP`` autoreset."""
+    """Envs stepped one after the other, with gymnasium's ``NEXT_STEP`` autoreset.
 
-    def __init__(self, n: int, config: EnvConfig, task):
+    ``shared``: ``{key: (path, dtype, shape, start, stop)}``, observation arrays (the images)
+    that go through memory-mapped files instead of the pipe: env ``i``'s ``obs[key]`` is
+    written into row ``start + i`` of the file's ``shape`` array and returned as None."""
+
+    def __init__(self, n: int, config: EnvConfig, task, shared=None):
         self.envs = [StereoSoccerEnv(config=config, task=task) for _ in range(n)]
         self.ended = np.zeros(n, bool)
+        self.shared = {k: np.memmap(path, np.dtype(dt), "r+", shape=tuple(shape))[a:b]
+                       for k, (path, dt, shape, a, b) in (shared or {}).items()}
+
+    def _out(self, i, obs):
+        if not self.shared:
+            return obs
+        for k, rows in self.shared.items():
+            rows[i] = obs[k]
+        return {k: (None if k in self.shared else v) for k, v in obs.items()}
 
     def reset(self, seeds, options):
         out = [env.reset(seed=s, options=options) for env, s in zip(self.envs, seeds)]
         self.ended[:] = False
-        return out
+        return [(self._out(i, obs), info) for i, (obs, info) in enumerate(out)]
 
     def step(self, actions):
         out = []
         for i, (env, a) in enumerate(zip(self.envs, actions)):
             if self.ended[i]:
                 obs, info = env.reset()
-                out.append((obs, 0.0, False, False, info))
+                out.append((self._out(i, obs), 0.0, False, False, info))
             else:
                 obs, r, term, trunc, info = env.step(a)
-                out.append((obs, float(r), bool(term), bool(trunc), info))
+                out.append((self._out(i, obs), float(r), bool(term), bool(trunc), info))
             self.ended[i] = out[-1][2] or out[-1][3]
         return out
 
     def close(self):
         for env in self.envs:
             env.close()
+        self.shared = {}
 
 
 def _serve(conn):
@@ -72,8 +89,8 @@ def _serve(conn):
     ``("ok", result)`` or ``("error", text)`` out, until "close" or the parent goes away."""
     group = None
     try:
-        n, config, task = conn.recv()
-        group = _Group(n, config, task)
+        n, config, task, shared = conn.recv()
+        group = _Group(n, config, task, shared)
         conn.send(("ok", None))
         while True:
             cmd, args = conn.recv()
@@ -129,7 +146,7 @@ class _Worker:
     context must not be) and the user's main module is not imported again, so a script
     needs no ``if __name__ == "__main__"`` guard."""
 
-    def __init__(self, n, config, task, timeout_s):
+    def __init__(self, n, config, task, timeout_s, shared=None):
         from multiprocessing.connection import Connection
         self.timeout_s = timeout_s
         to_child_r, to_child_w = os.pipe()
@@ -147,7 +164,7 @@ class _Worker:
             os.close(from_child_w)
         self.conn = _Duplex(Connection(from_child_r, writable=False),
                             Connection(to_child_w, readable=False))
-        self.conn.send((n, config, task))
+        self.conn.send((n, config, task, shared))
         self._result("start")
 
     def send(self, cmd, *args):
@@ -260,13 +277,17 @@ class RenderedStereoSoccerVectorEnv(VectorEnv):
         for s in sizes:
             self._slices.append(slice(start, start + s))
             start += s
-        self._groups = []
+        self._groups, self._shared = [], {}
         try:
             if workers == 0:
                 self._groups.append(_Group(n, config, self.task))
             else:
-                for s in sizes:
-                    self._groups.append(_Worker(s, config, self.task, float(timeout_s)))
+                self._shared = _shared_arrays(self.single_observation_space, n)
+                for sl in self._slices:
+                    spec = {k: (path, a.dtype.str, a.shape, sl.start, sl.stop)
+                            for k, (path, a) in self._shared.items()}
+                    self._groups.append(_Worker(sl.stop - sl.start, config, self.task,
+                                                float(timeout_s), spec))
         except BaseException:
             self.close_extras()
             raise
@@ -302,7 +323,8 @@ class RenderedStereoSoccerVectorEnv(VectorEnv):
         infos = {}
         for i, (_, info) in enumerate(out):
             infos = self._add_info(infos, info, i)
-        self._obs = concatenate(self.single_observation_space, [o for o, _ in out], self._obs)
+        self._obs = concatenate(self.single_observation_space,
+                                [self._full(i, o) for i, (o, _) in enumerate(out)], self._obs)
         return _copy(self._obs), infos
 
     def step(self, actions):
@@ -313,16 +335,53 @@ class RenderedStereoSoccerVectorEnv(VectorEnv):
         infos = {}
         for i, res in enumerate(out):
             infos = self._add_info(infos, res[4], i)
-        self._obs = concatenate(self.single_observation_space, [r[0] for r in out], self._obs)
+        self._obs = concatenate(self.single_observation_space,
+                                [self._full(i, r[0]) for i, r in enumerate(out)], self._obs)
         rewards = np.array([r[1] for r in out], np.float64)
         terms = np.array([r[2] for r in out], bool)
         truncs = np.array([r[3] for r in out], bool)
         return _copy(self._obs), rewards, terms, truncs, infos
 
+    def _full(self, i, obs):
+        """Env ``i``'s observation with its shared arrays filled in (views of the files)."""
+        if not self._shared:
+            return obs
+        return {k: (self._shared[k][1][i] if k in self._shared else v) for k, v in obs.items()}
+
     def close_extras(self, **kwargs):
         groups, self._groups = getattr(self, "_groups", []), []
         for g in groups:
             g.close()
+        shared, self._shared = getattr(self, "_shared", {}), {}
+        for path, _ in shared.values():
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+
+
+def _shared_arrays(space, n) -> dict:
+    """``{key: (path, memmap (n, *shape))}`` for the observation's large arrays (images): a
+    file each, in ``/dev/shm`` where there is one (memory, not disk)."""
+    out = {}
+    if not isinstance(space, spaces.Dict):
+        return out
+    folder = "/dev/shm" if os.path.isdir("/dev/shm") else None
+    try:
+        for key, sub_space in space.spaces.items():
+            if not isinstance(sub_space, spaces.Box):
+                continue
+            shape, dtype = (n, *sub_space.shape), np.dtype(sub_space.dtype)
+            if int(np.prod(sub_space.shape)) * dtype.itemsize < 1 << 14:
+                continue  # small: the pipe is as cheap
+            fd, path = tempfile.mkstemp(prefix="stereo-soccer-obs-", dir=folder)
+            os.close(fd)
+            out[key] = (path, np.memmap(path, dtype, "w+", shape=shape))
+    except BaseException:
+        for path, _ in out.values():
+            os.unlink(path)
+        raise
+    return out
 
 
 def _copy(obs):
