@@ -1,5 +1,7 @@
 """The rendered vector env (sim.vector_rendered) behind gym.make_vec: the single env's
 observations and infos, env for env, for the same seeds and actions."""
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -57,7 +59,8 @@ def test_plain_make_vec_gives_the_rendered_vector_env_with_single_env_numbers():
     processes, each env the single env of seed + i."""
     envs = gym.make_vec(ENV_ID, num_envs=3, **SMALL)
     assert isinstance(envs, RenderedStereoSoccerVectorEnv)
-    assert len(envs._groups) == 2  # two workers on this machine's cores (or fewer envs)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert len(envs._groups) == min(3, cores)  # a worker per core, at most one per env
     assert envs.observation_space["left"].shape == (3, 240, 320, 3)
     actions = np.random.default_rng(1).uniform(-1, 1, (4, 3, 3)).astype(np.float32)
     out = _run_vector(envs, 11, actions)

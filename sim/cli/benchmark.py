@@ -66,8 +66,8 @@ MEANING = {
                                    "steps/s",
     "rendered_vector_single_steps_per_s": "the single rendered env in the same blocks",
     "rendered_vector_over_single": "rendered vector robot steps/s / single env steps/s",
-    "rendered_vector_ceiling": "2 cores x single env wall / its CPU time: the most N "
-                               "processes can give without shared work",
+    "rendered_vector_ceiling": "cores x single env wall / its CPU time: the most N "
+                               "processes give without shared work (idle machine only)",
     "single_env_cpu_per_wall": "CPU time / wall time of one rendered env process",
     "vector_env_steps_per_s": "gymnasium async vector env of 2 rendered envs, steps/s",
     "vector_env_speedup": "async 2-env steps/s / single env steps/s",
@@ -619,7 +619,9 @@ def main(argv=None, prog=None):
                 res.update(bench_sweep(seed=args.seed))
     res["machine"] = (f"{platform.machine()}, {os.cpu_count()} cores, "
                       f"Python {platform.python_version()}, "
-                      f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}, mujoco {mujoco.__version__}")
+                      f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}, mujoco {mujoco.__version__}"
+                      + (", load average %.1f at the end" % os.getloadavg()[0]
+                         if hasattr(os, "getloadavg") else ""))
     width = max(map(len, res))
     for k, v in res.items():
         goal = GOALS.get(k)
