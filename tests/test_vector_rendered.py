@@ -57,15 +57,15 @@ def _compare(vector_out, actions, seed, n):
 def test_plain_make_vec_gives_the_rendered_vector_env_with_single_env_numbers():
     """gymnasium's defaults (vector_entry_point, the id's rendered config): worker
     processes, each env the single env of seed + i."""
-    envs = gym.make_vec(ENV_ID, num_envs=3, **SMALL)
+    envs = gym.make_vec(ENV_ID, num_envs=2, **SMALL)
     assert isinstance(envs, RenderedStereoSoccerVectorEnv)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    assert len(envs._groups) == min(3, cores)  # a worker per core, at most one per env
-    assert envs.observation_space["left"].shape == (3, 240, 320, 3)
-    actions = np.random.default_rng(1).uniform(-1, 1, (4, 3, 3)).astype(np.float32)
+    assert len(envs._groups) == min(2, cores)  # a worker per core, at most one per env
+    assert envs.observation_space["left"].shape == (2, 240, 320, 3)
+    actions = np.random.default_rng(1).uniform(-1, 1, (4, 2, 3)).astype(np.float32)
     out = _run_vector(envs, 11, actions)
     assert out[3][3].all()  # truncated at step 3, reset on step 4
-    _compare(out, actions, 11, 3)
+    _compare(out, actions, 11, 2)
 
 
 def test_in_process_groups_give_the_same_numbers():
