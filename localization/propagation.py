@@ -22,6 +22,7 @@ product right, deterministically and with far fewer points than Monte Carlo.
 from __future__ import annotations
 
 import functools
+import functools
 import inspect
 import itertools
 import warnings
@@ -58,6 +59,18 @@ def _noise_spec(estimator):
     return spec
 
 
+_cached_signature = functools.lru_cache(maxsize=64)(inspect.signature)
+
+
+def _signature(estimator) -> inspect.Signature:
+    """``inspect.signature`` of an estimator, once per function (it costs ~0.1 ms a call;
+    an unhashable callable is inspected each time)."""
+    try:
+        return _cached_signature(estimator)
+    except TypeError:  # unhashable
+        return inspect.signature(estimator)
+
+
 def _bind(estimator, args, kwargs):
     """First-order estimate (validates the call), the noisy input means ``(..., k)`` and their
     covariance ``(..., k, k)``, and a function that evaluates the mean at perturbed inputs.
@@ -68,7 +81,7 @@ def _bind(estimator, args, kwargs):
     block (``noise_spec.cross``, e.g. ``pixel_cov12``) fills the entries between two blocks."""
     spec = _noise_spec(estimator)
     try:
-        bound = inspect.signature(estimator).bind(*args, **kwargs)
+        bound = _signature(estimator).bind(*args, **kwargs)
     except TypeError as exc:
         raise ValueError(f"bad arguments for {estimator.__name__}: {exc}") from None
     bound.apply_defaults()
