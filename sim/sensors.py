@@ -43,12 +43,7 @@ from localization.visibility import visible
 from .config import LandmarkSpec, SceneConfig
 from .exposure import check_motion
 from .synthetic_noise import GaussianPixelNoise  # the paper's corruptor (re-exported here)
-
-
-def _variance(name, v):
-    if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v >= 0):
-        raise ValueError(f"{name} must be a finite variance >= 0, got {v!r}")
-    return float(v)
+from .synthetic_noise import check_variance as _variance
 
 
 # ----------------------------------------------------------------------------- readings

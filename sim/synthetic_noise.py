@@ -341,7 +341,8 @@ def shipped_synthetic_model(preset) -> SyntheticNoiseModel | None:
 
 
 # ----------------------------------------------------------------------------- the corruptor
-def _variance(name, v):
+def check_variance(name, v) -> float:
+    """``v`` as a float if it is a finite variance >= 0, else ValueError naming ``name``."""
     if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v >= 0):
         raise ValueError(f"{name} must be a finite variance >= 0, got {v!r}")
     return float(v)
@@ -355,7 +356,7 @@ class GaussianPixelNoise:
     sigma_u2: float = SIGMA_U2_PAPER
 
     def __post_init__(self):
-        object.__setattr__(self, "sigma_u2", _variance("sigma_u2", self.sigma_u2))
+        object.__setattr__(self, "sigma_u2", check_variance("sigma_u2", self.sigma_u2))
 
     def __call__(self, uv: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """``uv (..., 4)`` plus noise; draws ``uv.shape`` normals whatever ``uv`` holds."""
