@@ -23,7 +23,8 @@ COMMANDS = MappingProxyType({
     "picture": ("picture", "the overview picture: both images and the field from above"),
     "sweep": ("sweep", "parameter sweeps of the experiment on Ray (extra .[sweep])"),
     "benchmark": ("benchmark", "time every stage; --json writes the figures"),
-    "fit-noise": ("fit_noise", "fit a camera preset's per-detection pixel-noise model"),
+    "fit-noise": ("fit_noise", "fit a camera preset's per-detection pixel-noise model "
+                               "(--synthetic: the synthetic sensor's)"),
     "calibrate-palette": ("calibrate_palette", "fit a world's colour table from labelled "
                                                "renders"),
     "calibrate": ("calibrate", "calibrate the stereo camera with OpenCV from chessboard "
