@@ -192,7 +192,7 @@ def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="obs_mode"):
         StereoSoccerEnv(obs_mode="pixels")
     with pytest.raises(ValueError, match="obs_mode"):
-        StereoSoccerVectorEnv(2, obs_mode="stereo")
+        StereoSoccerVectorEnv(2, sensor="synthetic", obs_mode="stereo")
     env = _agent_env()
     env.reset(seed=0)
     with pytest.raises(ValueError, match="NaN"):
@@ -290,7 +290,8 @@ def test_train_command_writes_model_and_eval(trained):
     assert "goto_true" not in report["references"]
     assert (out / "model.zip").is_file() and (out / "learning_curve.png").is_file()
     policy = make_policy(f"model:{out / 'model.zip'}")
-    assert policy.env_kwargs == {"obs_mode": "agent", "task": "waypoints"}
+    assert policy.env_kwargs == {"obs_mode": "agent", "task": "waypoints",
+                                 "synthetic_noise": "camera"}
     ep = run_episode(_agent_env(), policy, seed=0)
     assert ep["steps"] == 300
 

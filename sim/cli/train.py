@@ -13,8 +13,10 @@ Writes ``DIR/model.zip`` (the env keywords it needs are saved in it), ``DIR/trai
 "paired": {env: {baseline: {"mean", "se", "z", "episodes"}}}, "transfer_gap", ...}``.
 Held-out episode ``k`` starts from ``env.reset(seed=eval_seed + k)`` for every policy and
 both sensors (training envs are seeded ``seed .. seed + num_envs - 1`` and run on).
-``--env KEY=VALUE`` passes an env keyword to training and evaluation envs alike (e.g.
-``--env synthetic_noise=camera`` where the env has it).
+``--env KEY=VALUE`` passes an env keyword to training and evaluation envs alike. The
+synthetic sensor's noise model is always named: ``synthetic_noise="camera"`` unless
+``--env synthetic_noise=paper``, so the saved model's env keywords and ``eval.json`` say
+which sensor it trained on (a model saved without the keyword is evaluated on ``"camera"``).
 """
 from __future__ import annotations
 
@@ -37,7 +39,7 @@ BASELINES = ("goto", "goto_active", "zero", "random")
 REFERENCES = ("goto_true",)
 LEARNED = "ppo"
 ENVS = ("synthetic", "rendered")
-TASK_KWARGS = {"obs_mode": "agent", "task": "waypoints"}
+TASK_KWARGS = {"obs_mode": "agent", "task": "waypoints", "synthetic_noise": "camera"}
 
 
 def _parse_env_kw(text: str):
@@ -263,7 +265,8 @@ def main(argv=None, prog=None) -> int:
         meta = (json.loads(side.read_text()) if side.is_file()
                 else {"train_wall_s": None, "timesteps": None, "curve": [], "ppo": None})
         from sim.agents import ModelPolicy
-        env_kwargs = {**ModelPolicy(model_path).env_kwargs, **dict(args.env)}
+        env_kwargs = {"synthetic_noise": TASK_KWARGS["synthetic_noise"],
+                      **ModelPolicy(model_path).env_kwargs, **dict(args.env)}
         env_kwargs.pop("sensor", None)
         if model_path.resolve() != (out / "model.zip").resolve():
             (out / "model.zip").write_bytes(model_path.read_bytes())
