@@ -111,14 +111,20 @@ class StereoRenderer:
         w = scale * (self.width + 2 * margin)
         return 2 * w <= self._model.vis.global_.offwidth
 
-    def _draw(self, datas, segmentation: bool, scale: int = 1, margin: int = 0):
+    def _begin(self, segmentation: bool, scale: int, margin: int):
+        """Make the context current, set the segmentation flags and return the layout
+        ``(rects, full rect, buffers)`` of a pair at ``scale`` and ``margin``."""
         if self._con is None:
             raise RuntimeError("StereoRenderer used after close()")
-        halves, full, rgb = self._layout(scale, margin)
+        layout = self._layout(scale, margin)
         self._gl.make_current()
         flags = self._scn.flags
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segmentation
         flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segmentation
+        return layout
+
+    def _draw(self, datas, segmentation: bool, scale: int = 1, margin: int = 0):
+        halves, full, rgb = self._begin(segmentation, scale, margin)
         segmap = []
         for cam, rect, data in zip(self._cameras, halves, datas):
             self._update(cam, data, margin)
@@ -163,13 +169,7 @@ class StereoRenderer:
             img, _ = self._draw(datas, False, scale, margin)
             w = img.shape[1] // 2
             return [fn(0, img[:, :w]), fn(1, img[:, w:])]
-        if self._con is None:
-            raise RuntimeError("StereoRenderer used after close()")
-        rects, _, bufs = self._layout(scale, margin)
-        self._gl.make_current()
-        flags = self._scn.flags
-        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
-        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
+        rects, _, bufs = self._begin(False, scale, margin)
         results = []
         for i, (cam, data) in enumerate(zip(self._cameras, datas)):
             self._update(cam, data, margin)
